@@ -49,6 +49,8 @@ def _cmd_run(args) -> int:
     c = sim.config
     terms = [t for t, on in (("bonds", c.bonds), ("breakage", c.breakage), ("s0-history", c.s0_history),
                              ("contact", c.contact), ("indenter", c.indenter), ("clamp", c.clamp)) if on]
+    if c.breakage and c.damage == "smooth":
+        terms[terms.index("breakage")] = f"smooth breakage (w = {scene.damage['width']:g})"
     print(f"scene {scene.name}: {sim.n_nodes} nodes, {sim.n_bond_ends} bond ends "
           f"({sim.n_bond_ends / sim.n_nodes:.2f} per node), {int(sim.clamped.sum())} clamped; "
           f"{scene.run['steps']} steps of {scene.run['dt']:g} s in {c.dtype}; terms: {', '.join(terms)}")

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 
 from pdjax import material, neighbor
 from pdjax.model import Config, Model, Params, State
-from pdjax.terms import breakage, contact, indenter, pmb
+from pdjax.terms import breakage, contact, indenter, pmb, smooth_breakage
 
 
 def contact_reach(model: Model, config: Config) -> tuple[float, float, float]:
@@ -45,11 +45,14 @@ def bond_state(config: Config, x, u, fam):
 
 
 def make_forces(config: Config) -> Callable:
-    """forces(model, u, intact, s0, clist, step, params) -> (f, intact, s0, clist, f_indenter_total)."""
+    """forces(model, u, bonds, s0, clist, step, params) -> (f, bonds, s0, clist, f_indenter_total).
+
+    ``bonds`` is the breakage state: the intact bonds [N, M] (bool) of the sharp model, or the
+    overstretch history h [N, M] of the smooth one (`pdjax.terms.smooth_breakage`)."""
 
     tool = indenter.make(config.indenter_shape, config.indenter_axis, config.indenter_side)
 
-    def forces(model: Model, u, intact, s0, clist, step, p: Params):
+    def forces(model: Model, u, bonds, s0, clist, step, p: Params):
         fam = model.family
         reach, skin, mobile = contact_reach(model, config)
         f = jnp.zeros_like(u)
@@ -59,14 +62,21 @@ def make_forces(config: Config) -> Callable:
         if config.bonds or config.contact:
             geom, s = bond_state(config, x, u, fam)
         if config.bonds:
-            live = intact if config.breakage else fam.mask
+            live = live_bonds(config, bonds, fam, p)
             w = w + pmb.weight(geom, s, fam, live, k.c)
             if config.breakage:
                 crit = breakage.threshold(s0 if config.s0_history else None, fam, k.s00)
-                new_intact = breakage.break_bonds(intact, s, crit)
-                if config.s0_history:
-                    s0 = breakage.update_s0(intact, s, k.s00, k.alpha)
-                intact = new_intact
+                if config.damage == "smooth":
+                    # "frozen": breaking reads the stretch without its derivative (see pdjax.forward)
+                    sb = jax.lax.stop_gradient(s) if config.damage_gradient == "frozen" else s
+                    new_bonds = smooth_breakage.update_history(bonds, sb, crit, k.s00)
+                    if config.s0_history:
+                        s0 = smooth_breakage.update_s0(live, sb, k.s00, k.alpha, p.damage_width)
+                else:
+                    new_bonds = breakage.break_bonds(bonds, s, crit)
+                    if config.s0_history:
+                        s0 = breakage.update_s0(bonds, s, k.s00, k.alpha)
+                bonds = new_bonds
         if config.contact:
             d_family = contact.family_distance(fam, model.spacing)
             w = w + contact.family_weight(geom, fam, d_family, k.c, k.contact_horizon)
@@ -84,9 +94,23 @@ def make_forces(config: Config) -> Callable:
             f = f + fi
         if config.clamp:
             f = f * model.free
-        return f, intact, s0, clist, f_ind
+        return f, bonds, s0, clist, f_ind
 
     return forces
+
+
+def live_bonds(config: Config, bonds, fam, p: Params):
+    """What multiplies each bond's force: intact (sharp), mu (smooth), or every bond without breakage."""
+    if not (config.bonds and config.breakage):
+        return fam.mask
+    if config.damage == "smooth":
+        return smooth_breakage.intactness(bonds, p.damage_width, fam.mask)
+    return bonds
+
+
+def bonds_of(config: Config, state: State):
+    """The breakage state a `State` carries (see `make_forces`)."""
+    return state.history if config.damage == "smooth" else state.intact
 
 
 def make_step(config: Config) -> Callable[[State, Model, Params], State]:
@@ -103,13 +127,13 @@ def make_step(config: Config) -> Callable[[State, Model, Params], State]:
         else:  # float32 keeps the displacement form: absolute positions would lose its digits
             u = state.u + p.dt * v
         n = state.step + 1
-        f, intact, s0, clist, f_ind = forces(model, u, state.intact, state.s0, state.contact, n, p)
+        f, bonds, s0, clist, f_ind = forces(model, u, bonds_of(config, state), state.s0, state.contact, n, p)
         v = v + half * f
         work = state.indenter_work
         if config.indenter:  # the moving penalty does work F . v_indenter on the body; trapezoid rule
             work = work + 0.5 * p.dt * jnp.dot(state.indenter_force + f_ind, p.indenter_velocity)
-        return State(step=n, u=u, v=v, f=f, intact=intact, s0=s0, contact=clist,
-                     indenter_force=f_ind, indenter_work=work)
+        return _with_bonds(config, State(step=n, u=u, v=v, f=f, intact=None, s0=s0, contact=clist,
+                                         indenter_force=f_ind, indenter_work=work), bonds)
 
     return step
 
@@ -122,14 +146,22 @@ def initial_state(model: Model, config: Config, p: Params, v0=None) -> State:
     n = model.n
     u = jnp.zeros((3, n), dtype)
     v = jnp.zeros((3, n), dtype) if v0 is None else jnp.asarray(v0, dtype) * model.free
-    intact = model.family.mask if config.breakage and config.bonds else None
-    s0 = breakage.initial_s0(n, dtype) if intact is not None and config.s0_history else None
+    bonds = s0 = None
+    if config.breakage and config.bonds:
+        smooth = config.damage == "smooth"
+        bonds = smooth_breakage.initial_history(model.family.mask, dtype) if smooth else model.family.mask
+        if config.s0_history:  # smooth: a finite start, so that no inf reaches a gradient
+            s0 = jnp.full((n,), smooth_breakage.NO_BONDS, dtype) if smooth else breakage.initial_s0(n, dtype)
     clist = None
     if config.contact:
         clist = build_contact_list(model, config, u)._replace(builds=jnp.asarray(0, jnp.int32))
-    f, intact, s0, clist, f_ind = make_forces(config)(model, u, intact, s0, clist, jnp.asarray(0, jnp.int32), p)
-    return State(step=jnp.asarray(0, jnp.int32), u=u, v=v, f=f, intact=intact, s0=s0, contact=clist,
-                 indenter_force=f_ind, indenter_work=jnp.zeros((), dtype))
+    f, bonds, s0, clist, f_ind = make_forces(config)(model, u, bonds, s0, clist, jnp.asarray(0, jnp.int32), p)
+    return _with_bonds(config, State(step=jnp.asarray(0, jnp.int32), u=u, v=v, f=f, intact=None, s0=s0,
+                                     contact=clist, indenter_force=f_ind, indenter_work=jnp.zeros((), dtype)), bonds)
+
+
+def _with_bonds(config: Config, state: State, bonds) -> State:
+    return state._replace(history=bonds) if config.damage == "smooth" else state._replace(intact=bonds)
 
 
 def make_chunk(config: Config, steps: int) -> Callable[[State, Model, Params], State]:

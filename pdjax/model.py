@@ -39,6 +39,8 @@ class Config:
     indenter_shape: str = "sphere"  # or "plane"
     indenter_axis: int = 1  # plane: the axis it is perpendicular to
     indenter_side: int = -1  # plane: +1 for side lo (pushes up the axis), -1 for side hi
+    damage: str = "sharp"  # or "smooth" (pdjax.terms.smooth_breakage), with Params.damage_width
+    damage_gradient: str = "full"  # or "frozen": smooth breaking differentiated at a frozen stretch
 
 
 @partial(jax.tree_util.register_dataclass,
@@ -68,8 +70,9 @@ class Model:
 class Params(NamedTuple):
     """Physical parameters (SI units): micromodulus c, density rho, critical stretch s00 and alpha
     (scalars, or flattened per-type-pair tables, see `pdjax.material`),
-    time step dt, indenter stiffness k, radius, centre at t = 0 [3] and velocity [3].  A plane indenter
-    sits at the centre's coordinate along its axis."""
+    time step dt, indenter stiffness k, radius, centre at t = 0 [3] and velocity [3], and the width w
+    of the smooth damage model (unused by the sharp one).  A plane indenter sits at the centre's
+    coordinate along its axis."""
 
     micromodulus: jnp.ndarray
     density: jnp.ndarray
@@ -80,12 +83,14 @@ class Params(NamedTuple):
     indenter_radius: jnp.ndarray
     indenter_center: jnp.ndarray
     indenter_velocity: jnp.ndarray
+    damage_width: jnp.ndarray = 0.1
 
 
 class State(NamedTuple):
     """step; displacement u and velocity v [3, N]; force density f [3, N] at the current positions;
-    intact bonds [N, M] (None without breakage); s0 [N] (None without an s0 history); contact list
-    (None without contact); indenter force on the nodes (newtons, [3]) and the work it has done (J)."""
+    intact bonds [N, M] (sharp breakage, else None); s0 [N] (None without an s0 history); contact list
+    (None without contact); indenter force on the nodes (newtons, [3]) and the work it has done (J);
+    the overstretch history h [N, M] of smooth breakage (else None)."""
 
     step: jnp.ndarray
     u: jnp.ndarray
@@ -96,3 +101,4 @@ class State(NamedTuple):
     contact: Optional[ContactList]
     indenter_force: jnp.ndarray
     indenter_work: jnp.ndarray
+    history: Optional[jnp.ndarray] = None

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from pdjax import material
-from pdjax.integrator import bond_state
+from pdjax.integrator import bond_state, bonds_of, live_bonds
 from pdjax.model import Config, Model, Params, State
 from pdjax.terms import breakage, contact, indenter, pmb
 
@@ -39,7 +39,7 @@ def make_observer(config: Config) -> Callable[[State, Model, Params], dict]:
         ke_density = 0.5 * p.density * jnp.sum(v2)
         zero = jnp.zeros((), x.dtype)
         e_bond = e_contact = e_ind = virial = zero
-        live = state.intact if state.intact is not None else fam.mask
+        live = live_bonds(config, bonds_of(config, state), fam, p)  # 0/1, or mu with smooth damage
         k = material.bond_coefficients(model, p)
         if config.bonds or config.contact:
             geom, s = bond_state(config, x, state.u, fam)
@@ -61,7 +61,9 @@ def make_observer(config: Config) -> Callable[[State, Model, Params], dict]:
         ext = jnp.max(x, axis=1) - jnp.min(x, axis=1)
         box = jnp.prod(ext * (1.0 + 2.0 * SHRINK_PAD))
         pressure = (2.0 * ke_density + virial) / (3.0 * box)
-        broken = jnp.sum(fam.mask & ~live.astype(bool)) // 2 if state.intact is not None else jnp.zeros((), jnp.int32)
+        broken = jnp.zeros((), jnp.int32)
+        if config.bonds and config.breakage:  # smooth damage: bonds with mu < 1/2
+            broken = jnp.sum(fam.mask & (live < 0.5)) // 2
         total = ke + e_bond + e_contact + e_ind
         return {
             "kinetic_energy": ke,

@@ -92,6 +92,10 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "contact": ("bool", True, "short-range contact between all nodes"),
         "indenter": ("bool", True, "the rigid indenter (needs an [indenter] table)"),
     },
+    "damage": {
+        "model": ("choice:sharp,smooth", "sharp", "bond breaking: sharp (LAMMPS peri/pmb) or smooth (differentiable)"),
+        "width": ("width", 0.1, "smooth model: width w of the breaking band, in units of s00, 0 < w < 1"),
+    },
     "contact": {
         "skin": ("positive", 0.5, "Verlet-list skin in lattice spacings"),
         "capacity": ("count", 16, "initial partners per node in the contact list (grows on overflow)"),
@@ -100,6 +104,11 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "metrics": {
         "axis": ("choice:x,y,z", "y", "impact axis, along which the plate thickness runs"),
         "thickness": ("positive", None, "plate thickness (m); default the target's extent along the axis"),
+        "damage_temperature": ("nonnegative", 0.05, "smooth metrics: temperature of the test damage < 0.5 (0: sharp)"),
+        "length_temperature": ("nonnegative", None, "smooth metrics: temperature (m) of the test |dy| < thickness; "
+                                                   "default 0.1 lattice spacing (0: sharp)"),
+        "deflection_temperature": ("nonnegative", None, "smooth metrics: temperature (m) of the soft maximum of the "
+                                                       "deflection; default 0.05 lattice spacing (0: sharp)"),
     },
     "output": {
         "path": ("str", None, "HDF5 file; default <scene name>.h5"),
@@ -154,6 +163,8 @@ def _check(path: str, kind: str, value: Any):
         raise bad("must be > 0")
     if kind == "nonnegative" and value < 0:
         raise bad("must be >= 0")
+    if kind == "width" and not 0.0 < value < 1.0:
+        raise bad("must satisfy 0 < width < 1 (the band of overstretch, in units of s00, over which a bond breaks)")
     if kind == "fraction" and not 0.0 <= value < 1.0:
         raise bad("must satisfy 0 <= alpha < 1")
     return value
@@ -217,6 +228,7 @@ class Scene:
     contact: dict
     metrics: dict
     output: dict
+    damage: dict = field(default_factory=lambda: {"model": "sharp", "width": 0.1})
     raw: dict = field(repr=False, compare=False, default_factory=dict)
 
     @property
@@ -323,11 +335,12 @@ def scene_from_dict(raw: dict) -> Scene:
         raise SceneError(f"scene field 'material.horizon' = {material['horizon']!r}: the contact term needs a horizon of "
                          f"at least 1.5 lattice spacings ({1.5 * lattice['spacing']!r}); raise it or set terms.contact = false")
     metrics = _section("metrics", raw.get("metrics", {}), SCHEMA["metrics"])
+    damage = _section("damage", raw.get("damage", {}), SCHEMA["damage"])
     output = _section("output", raw.get("output", {}), SCHEMA["output"])
     return Scene(name=top["name"], description=top["description"], material=material, lattice=lattice,
                  target=target, clamps=clamps, indenter=indenter,
                  velocities=tuple(velocities), types=tuple(types), pairs=tuple(pairs), run=run, terms=terms, contact=contact,
-                 metrics=metrics, output=output, raw=raw)
+                 metrics=metrics, output=output, damage=damage, raw=raw)
 
 
 def _table_list(raw: dict, key: str) -> list:

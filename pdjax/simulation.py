@@ -88,7 +88,7 @@ def params_from_scene(scene: Scene, dtype, tables: dict | None = None) -> Params
         micromodulus=a(c), density=a(m["density"]), s00=a(s00), alpha=a(alpha),
         dt=a(scene.run["dt"]), indenter_stiffness=a(ind.get("stiffness", 0.0)),
         indenter_radius=a(ind.get("radius") or 0.0), indenter_center=a(ind.get("center") or (0.0, 0.0, 0.0)),
-        indenter_velocity=a(ind.get("velocity", (0.0, 0.0, 0.0))),
+        indenter_velocity=a(ind.get("velocity", (0.0, 0.0, 0.0))), damage_width=a(scene.damage["width"]),
     )
 
 
@@ -127,7 +127,8 @@ def config_from_scene(scene: Scene, has_clamps: bool, n_nodes: int, tables: dict
     return Config(absolute_positions=scene.run["dtype"] == "float64", bonds=t["bonds"], breakage=breakage, s0_history=breakage and any_alpha,
                   contact=t["contact"], indenter=t["indenter"], clamp=has_clamps, dtype=scene.run["dtype"],
                   contact_skin=scene.contact["skin"], contact_capacity=scene.contact["capacity"],
-                  cell_capacity=scene.contact["cell_capacity"], contact_rows=min(max(64, n_nodes // 16), n_nodes), **shape)
+                  cell_capacity=scene.contact["cell_capacity"], contact_rows=min(max(64, n_nodes // 16), n_nodes),
+                  damage=scene.damage["model"], **shape)
 
 
 def setup(scene: Scene) -> Simulation:

@@ -57,7 +57,7 @@ def test_unknown_top_level_key(key):
 
 
 @pytest.mark.parametrize("section", ["material", "lattice", "target", "indenter", "run", "terms", "contact",
-                                     "metrics", "output"])
+                                     "metrics", "output", "damage"])
 def test_unknown_key_in_section(section):
     msg = _error(_with(**{f"{section}.bogus": 1}))
     assert f"{section}.bogus" in msg
@@ -247,3 +247,19 @@ def test_overrides_apply():
     assert s.clamps[0].radius == 0.008 and s.run["dtype"] == "float32"
     raw = apply_overrides(BASE, {"run.steps": 3})
     assert raw["run"]["steps"] == 3 and BASE["run"]["steps"] == 10  # a copy
+
+
+@pytest.mark.parametrize("field,value,allowed", [
+    ("damage.width", 0.0, "0 < width < 1"), ("damage.width", 1.0, "0 < width < 1"), ("damage.width", -0.1, "0 < width < 1"),
+    ("damage.model", "soft", "sharp, smooth"), ("metrics.damage_temperature", -0.01, ">= 0"),
+    ("metrics.length_temperature", -1e-5, ">= 0"),
+])
+def test_smooth_damage_fields(field, value, allowed):
+    msg = _error(_with(**{field: value}))
+    assert field in msg and repr(value) in msg and allowed in msg
+
+
+def test_smooth_damage_scene_is_valid():
+    s = scene_from_dict(_with(**{"damage.model": "smooth", "damage.width": 0.03}))
+    assert s.damage == {"model": "smooth", "width": 0.03}
+    assert scene_from_dict(BASE).damage == {"model": "sharp", "width": 0.1}

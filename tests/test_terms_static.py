@@ -87,8 +87,13 @@ def _nm_outputs(eqns, prim, shape):
 
 def test_all_on_reads_every_parameter(sim):
     state, used, count, _ = _trace(sim)
-    assert all(used.values()), used
+    # the smooth damage width is the one parameter the (default) sharp model does not read
+    assert not used["damage_width"]
+    assert all(v for k, v in used.items() if k != "damage_width"), used
     assert state.contact is not None and state.intact is not None and state.s0 is not None
+    state, used, _, _ = _trace(sim, damage="smooth")
+    assert all(used.values()), used
+    assert state.intact is None and state.history is not None
 
 
 def test_contact_off(sim):

@@ -1,0 +1,301 @@
+"""The impact simulation as a pure function of its physical parameters, for jax.grad / jax.vmap / jax.jit.
+
+    sim = pdjax.setup(pdjax.load_scene("plate-impact", ["damage.model=smooth"]))
+    fwd = make_forward(sim).sized_for([{"speed": 200.0}, {"speed": 400.0}])
+    out = fwd({"s00": 0.006, "alpha": 0.25})           # an Outcome of arrays
+    g = jax.grad(lambda th: fwd(th).perforation_radius)({"s00": 0.006, "alpha": 0.25})
+    radii = jax.vmap(lambda v: fwd({"speed": v}).perforation_radius)(jnp.array([200.0, 300.0, 400.0]))
+
+``theta`` is a dict naming any subset of `PARAMETERS` (the fields of `pdjax.model.Params`, plus
+``speed``, the indenter's speed along the scene's direction of motion); the scene gives the rest.
+Lattice, bonds, the enabled terms and array capacities are static.
+
+What differs from `pdjax.simulation.run`, and why:
+- float64 runs use the displacement form of the bond geometry, not LAMMPS's absolute-position
+  arithmetic: that one sets r - r0 to zero below 2.2e-16 m, a dead band whose derivative is zero.
+  The two agree to round-off (1e-7 relative after 10 steps of the LAMMPS example);
+- reverse mode goes through ``jax.checkpoint``: the run is a lax.scan over chunks of ``chunk`` steps,
+  each chunk checkpointed (only its start state is kept), and inside a recomputed chunk each step is
+  checkpointed again, so memory grows with steps / chunk + chunk states, not with the step count;
+- there is no Python between chunks, so a contact list that fills up cannot be reallocated during
+  the run: `Outcome.overflow` says so, `Forward.check` raises, and `Forward.sized_for` sizes the
+  capacities beforehand from forward runs at the parameters that will be used;
+- no stability guard either: `Outcome.finite` is False when the state blew up (`Forward.check`).
+
+How long a gradient stays useful.  Fracture is unstable: a bond in its breaking band sheds load onto
+its neighbours and pulls them into theirs, and the exact derivative of the smooth model follows that
+feedback.  It matches finite differences until the plate starts to perforate, then grows about tenfold
+every 50 steps and describes round-off-scale wiggles of a rough landscape, not its trend
+(docs/differentiable.md, benchmarks/gradient_horizon.py).  Two remedies, both here:
+- take the metric when the hole has formed, not at the end of a long run: `hole_steps` gives the steps
+  the indenter needs to clear the plate, by which the perforation radius has settled;
+- ``gradient="frozen"``: breaking reads the stretch through ``stop_gradient``, so the derivative keeps
+  the direct effect of s00 and alpha on which bonds break along the computed trajectory and drops the
+  load-shedding feedback.  It is biased (the derivative of no function), stays bounded for hundreds of
+  steps after perforation and follows the large-scale trend of the radius; the debris collisions of a
+  much longer run make it grow too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, Mapping, NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pdjax import integrator, smooth_metrics
+from pdjax.model import Config, Model, Params, State
+from pdjax.terms import breakage
+
+PARAMETERS = Params._fields + ("speed",)
+
+
+class Outcome(NamedTuple):
+    """What one simulation returns (float arrays unless stated).
+
+    perforation_radius, back_face_deflection: the smooth metrics (m, `pdjax.smooth_metrics`);
+    damage [N]: per node (mu-weighted with smooth damage); u, v [3, N]: final displacement, velocity;
+    kinetic_energy (J); finite (bool): no NaN/inf in the final state; overflow (bool): the contact
+    list ran out of room (the run is then invalid, see `Forward.sized_for`); contact_need [3]: the
+    capacities it needed (rows, partners per row, nodes per cell row)."""
+
+    perforation_radius: jnp.ndarray
+    back_face_deflection: jnp.ndarray
+    damage: jnp.ndarray
+    u: jnp.ndarray
+    v: jnp.ndarray
+    kinetic_energy: jnp.ndarray
+    finite: jnp.ndarray
+    overflow: jnp.ndarray
+    contact_need: jnp.ndarray
+
+
+class ForwardError(RuntimeError):
+    """A differentiable run is not usable (blew up, or its contact list overflowed)."""
+
+
+def merge(base: Params, theta: Mapping[str, Any], direction, config: Config | None = None) -> Params:
+    """``base`` with the entries of ``theta`` put in (``speed`` along ``direction``)."""
+    unknown = sorted(set(theta) - set(PARAMETERS))
+    if unknown:
+        raise KeyError(f"parameter '{unknown[0]}' is not one pdjax can vary; allowed: {', '.join(PARAMETERS)}")
+    if config is not None and "alpha" in theta and not config.s0_history:
+        raise KeyError("parameter 'alpha' has no effect here: the scene's alpha is 0, so the s0 history (Eq. 8) is "
+                       "compiled out; build the forward with make_forward(sim, alpha=True)")
+    if "speed" in theta and "indenter_velocity" in theta:
+        raise KeyError("give 'speed' or 'indenter_velocity', not both")
+    new = {}
+    for k, v in theta.items():
+        if k == "speed":
+            new["indenter_velocity"] = jnp.asarray(v, base.indenter_velocity.dtype) * jnp.asarray(direction, base.indenter_velocity.dtype)
+        else:
+            ref = getattr(base, k)
+            new[k] = jnp.broadcast_to(jnp.asarray(v, ref.dtype), jnp.shape(ref))
+    return base._replace(**new)
+
+
+def _simulate(model: Model, p: Params, v0, *, config: Config, steps: int, chunk: int, remat: str,
+              metric: Callable) -> Outcome:
+    step = integrator.make_step(config)
+    if remat == "nested":
+        step = jax.checkpoint(step)
+
+    def steps_of(n):
+        def run(state: State, model: Model, p: Params) -> State:
+            return jax.lax.scan(lambda s, _: (step(s, model, p), None), state, None, length=n)[0]
+        return run
+
+    state = integrator.initial_state(model, config, p, v0)
+    n_chunks, rest = divmod(steps, chunk)
+    if n_chunks:
+        block = steps_of(chunk)
+        if remat in ("nested", "chunk"):
+            block = jax.checkpoint(block)
+        state = jax.lax.scan(lambda s, _: (block(s, model, p), None), state, None, length=n_chunks)[0]
+    if rest:
+        state = steps_of(rest)(state, model, p)
+    live = integrator.live_bonds(config, integrator.bonds_of(config, state), model.family, p)
+    dmg = breakage.damage(live, model.family)
+    m = metric(state.u, dmg)
+    v2 = jnp.sum(state.v * state.v, axis=0)
+    finite = jnp.all(jnp.isfinite(state.u)) & jnp.all(jnp.isfinite(state.v))
+    if config.contact:
+        overflow, need = state.contact.overflow, state.contact.need
+    else:
+        overflow, need = jnp.asarray(False), jnp.zeros(3, jnp.int32)
+    return Outcome(perforation_radius=m["perforation_radius"], back_face_deflection=m["back_face_deflection"],
+                   damage=dmg, u=state.u, v=state.v, kinetic_energy=0.5 * p.density * jnp.sum(model.volume * v2),
+                   finite=finite, overflow=overflow, contact_need=need)
+
+
+class _Host:
+    """Host-side data carried as static metadata, compared by identity (NumPy arrays do not hash)."""
+
+    def __init__(self, value):
+        self.value = value
+
+
+@dataclass(frozen=True, eq=False)  # hashed by identity, so that jax.jit(forward) works
+class Forward:
+    """``forward(theta) -> Outcome``: a pure function of the parameters in ``theta`` (see module doc).
+
+    Build it with `make_forward`.  Attributes: the discretised ``model``, the scene's ``params``, the
+    static ``config``, ``steps``, ``chunk`` (steps per checkpointed chunk) and ``remat``.
+
+    A Forward is also a pytree whose leaves are the model's and the parameters' arrays, so it can be
+    an argument of a jitted function, ``jax.jit(lambda fwd, th: fwd(th))(fwd, th)``; closing over it
+    instead makes those arrays constants of the compiled program (slower to compile, same result)."""
+
+    model: Model
+    params: Params
+    config: Config
+    steps: int
+    chunk: int
+    remat: str
+    direction: tuple
+    v0: Any
+    temperatures: smooth_metrics.Temperatures
+    _fn: Callable = dataclasses.field(repr=False, compare=False)
+    _geometry: _Host = dataclasses.field(repr=False, compare=False)
+
+    def __call__(self, theta: Mapping[str, Any] | None = None) -> Outcome:
+        return self._fn(self.model, self.full_params(theta or {}), self.v0)
+
+    def full_params(self, theta: Mapping[str, Any]) -> Params:
+        """The scene's parameters with ``theta`` put in."""
+        return merge(self.params, theta, self.direction, self.config)
+
+    def check(self, out: Outcome) -> Outcome:
+        """Raise `ForwardError` if ``out`` (possibly a batch) blew up or overflowed its contact list."""
+        if not bool(np.all(np.asarray(out.finite))):
+            raise ForwardError("the differentiable run produced NaN or inf: the time step is too large for these "
+                               "parameters (see `pdjax run` for the stability limits), or the indenter is too stiff")
+        if bool(np.any(np.asarray(out.overflow))):
+            raise ForwardError("the contact list overflowed during the run, so some contacts were dropped; call "
+                               "forward.sized_for([...]) with the parameters you will use")
+        return out
+
+    def replace(self, **changes) -> "Forward":
+        """A copy with other settings (config, steps, chunk, remat, temperatures), recompiled."""
+        kw = dict(config=self.config, steps=self.steps, chunk=self.chunk, remat=self.remat,
+                  temperatures=self.temperatures)
+        kw.update(changes)
+        return _build(self.model, self.params, self.direction, self.v0, self._geometry, **kw)
+
+    def sized_for(self, thetas: Sequence[Mapping[str, Any]], margin: float = 1.5, attempts: int = 4) -> "Forward":
+        """A copy whose contact-list capacities hold the runs at every ``theta`` (forward runs, one
+        vmapped call per attempt), with ``margin`` times what they needed."""
+        if not self.config.contact:
+            return self
+        thetas = list(thetas) or [{}]
+        keys = sorted(set().union(*thetas))
+        batch = {k: jnp.stack([_value(self, t, k) for t in thetas]) for k in keys}
+        fwd = self
+        for _ in range(attempts):
+            out = jax.vmap(fwd)(batch) if keys else jax.tree_util.tree_map(lambda x: x[None], fwd({}))
+            need = np.asarray(out.contact_need).max(axis=0)
+            c = fwd.config
+            grow = lambda have, want: max(have, int(math.ceil(want * margin)) + 1)
+            cfg = dataclasses.replace(c, contact_rows=min(grow(c.contact_rows, need[2]), self.model.n),
+                                      contact_capacity=grow(c.contact_capacity, need[0]),
+                                      cell_capacity=grow(c.cell_capacity, need[1]))
+            overflowed = bool(np.any(np.asarray(out.overflow)))
+            if cfg == c and not overflowed:
+                return fwd
+            fwd = fwd.replace(config=cfg)
+            if not overflowed:
+                return fwd
+        raise ForwardError(f"the contact list still overflows after {attempts} reallocations (need {need.tolist()})")
+
+
+def hole_steps(scene, speed: float | None = None, margin: float = 1.25) -> int:
+    """Steps for the sphere indenter to pass through the plate (its top clears the back face), times
+    ``margin``: by then the perforation radius has (nearly) stopped changing.  ``speed`` defaults to
+    the scene's; pass the slowest of a batch."""
+    ind = scene.indenter
+    if ind is None or ind["shape"] != "sphere":
+        raise ValueError("hole_steps needs a scene with a sphere indenter")
+    ax = scene.impact_axis
+    v = np.asarray(ind["velocity"], float)
+    speed = float(np.linalg.norm(v)) if speed is None else float(speed)
+    if speed <= 0:
+        raise ValueError(f"speed = {speed!r}: must be > 0")
+    lo, hi = _extent(scene, ax)
+    top = ind["center"][ax] + ind["radius"]
+    travel = (top - lo) if v[ax] <= 0 else (hi - (ind["center"][ax] - ind["radius"]))
+    return int(math.ceil(margin * travel / (speed * scene.run["dt"])))
+
+
+def _extent(scene, ax: int) -> tuple[float, float]:
+    from pdjax import lattice
+    x0 = lattice.fill(scene.target, scene.lattice["spacing"])
+    return float(x0[:, ax].min()), float(x0[:, ax].max())
+
+
+def _value(fwd: Forward, theta: Mapping[str, Any], key: str):
+    """theta[key], or the scene's value of that parameter when theta leaves it out."""
+    if key in theta:
+        return jnp.asarray(theta[key])
+    if key == "speed":
+        return jnp.linalg.norm(fwd.params.indenter_velocity)
+    return getattr(fwd.params, key)
+
+
+def _build(model, params, direction, v0, geometry, *, config, steps, chunk, remat, temperatures) -> Forward:
+    if remat not in ("nested", "chunk", "none"):
+        raise ValueError(f"remat = {remat!r}: must be 'nested' (chunks and steps checkpointed), 'chunk' or 'none'")
+    if not (isinstance(steps, int) and steps > 0):
+        raise ValueError(f"steps = {steps!r}: must be a positive integer")
+    if not (isinstance(chunk, int) and chunk > 0):
+        raise ValueError(f"chunk = {chunk!r}: must be a positive integer (steps per checkpointed chunk)")
+    x0, spacing, thickness, axis = geometry.value
+    metric = smooth_metrics.make_metrics(x0, spacing, thickness, axis, temperatures)
+    fn = jax.jit(lambda m, p, v: _simulate(m, p, v, config=config, steps=steps, chunk=min(chunk, steps),
+                                           remat=remat, metric=metric))
+    return Forward(model=model, params=params, config=config, steps=steps, chunk=min(chunk, steps), remat=remat,
+                   direction=direction, v0=v0, temperatures=temperatures, _fn=fn, _geometry=geometry)
+
+
+jax.tree_util.register_dataclass(Forward, data_fields=["model", "params", "v0"],
+                                 meta_fields=["config", "steps", "chunk", "remat", "direction", "temperatures", "_fn",
+                                              "_geometry"])
+
+
+def make_forward(sim, *, steps: int | None = None, chunk: int | None = None, remat: str = "nested",
+                 damage: str | None = None, alpha: bool | None = None, gradient: str = "full",
+                 temperatures: smooth_metrics.Temperatures | None = None) -> Forward:
+    """The simulation ``sim`` (from `pdjax.setup`) as a pure function of its parameters.
+
+    steps: number of time steps (default the scene's run.steps); chunk: steps per checkpointed chunk
+    (default about sqrt(steps), which balances the chunk states kept against those recomputed);
+    remat: 'nested' (default), 'chunk' (chunks only: faster gradients, more memory) or 'none';
+    damage: 'smooth' or 'sharp' (default the scene's damage.model); alpha: compile the s0 history of
+    Eq. 8 in, so that alpha can vary (default: only when the scene's alpha is nonzero, since with
+    alpha = 0 it costs a soft minimum per node and step for nothing); gradient: 'full' (the exact
+    derivative of the smooth model) or 'frozen' (breaking differentiated at a frozen stretch history,
+    bounded over long horizons, see the module doc); temperatures: of the smooth metrics (default the
+    scene's [metrics] temperatures)."""
+    scene = sim.scene
+    steps = scene.run["steps"] if steps is None else steps
+    chunk = max(1, int(round(math.sqrt(steps)))) if chunk is None else chunk
+    damage = scene.damage["model"] if damage is None else damage
+    if damage not in ("sharp", "smooth"):
+        raise ValueError(f"damage = {damage!r}: must be 'sharp' or 'smooth'")
+    if gradient not in ("full", "frozen"):
+        raise ValueError(f"gradient = {gradient!r}: must be 'full' (exact) or 'frozen' (breaking at a frozen stretch)")
+    history = sim.config.s0_history if alpha is None else bool(alpha) and sim.config.breakage
+    config = dataclasses.replace(sim.config, absolute_positions=False, damage=damage, s0_history=history,
+                                 damage_gradient=gradient)
+    vel = np.asarray(sim.params.indenter_velocity, np.float64)
+    speed = float(np.linalg.norm(vel))
+    direction = tuple(float(d) for d in (vel / speed if speed > 0 else np.zeros(3)))
+    v0 = None if sim.v0 is None else jnp.asarray(sim.v0.T, sim.model.x0.dtype)
+    temperatures = smooth_metrics.Temperatures(**{k: scene.metrics[f"{k}_temperature"] for k in
+                                                  smooth_metrics.Temperatures._fields}) if temperatures is None else temperatures
+    geometry = _Host((sim.x0, float(sim.model.spacing), float(scene.thickness), int(scene.impact_axis)))
+    return _build(sim.model, sim.params, direction, v0, geometry, config=config, steps=steps, chunk=chunk,
+                  remat=remat, temperatures=temperatures)
