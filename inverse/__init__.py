@@ -1,1 +1,18 @@
-"""Inverse calibration of fracture parameters (s00, alpha) with optax: not yet implemented (issue 5)."""
+"""Calibration of fracture parameters (s00, alpha) against measured metrics, with optax.
+
+Pipeline: `Target` (a measurement and the parameters of its experiment) -> `Objective` (all targets in
+one vmapped, differentiated forward call) -> an optax optimiser (`levenberg_marquardt` by default) ->
+`Result` (best point, uncertainty, full history; `Result.save`, `plot_history`).
+
+    import inverse
+    res = inverse.calibrate(fwd, targets, {"s00": 0.0044, "alpha": 0.175})
+"""
+
+from inverse.calibrate import CalibrationError, Iteration, Objective, Result, calibrate
+from inverse.optimizers import levenberg_marquardt
+from inverse.report import plot_history
+from inverse.targets import Target
+from inverse.transforms import DEFAULT_BOUNDS, to_physical, to_unconstrained
+
+__all__ = ["Target", "Objective", "calibrate", "Result", "Iteration", "CalibrationError", "levenberg_marquardt",
+           "plot_history", "DEFAULT_BOUNDS", "to_physical", "to_unconstrained"]

@@ -1,4 +1,4 @@
-"""Command line: ``pdjax run``, ``pdjax scenes``, ``pdjax metrics``."""
+"""Command line: ``pdjax run``, ``pdjax scenes``, ``pdjax metrics``, ``pdjax calibrate``."""
 
 from __future__ import annotations
 
@@ -96,6 +96,12 @@ def _cmd_metrics(args) -> int:
     return 0
 
 
+def _cmd_calibrate(args) -> int:
+    from inverse.cli import run_calibration
+
+    return run_calibration(args.targets, args.set, max_iter=args.max_iter, history=args.history, plot=args.plot)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="pdjax", description="Differentiable peridynamics impact simulations (JAX).")
     sub = ap.add_subparsers(dest="cmd")
@@ -112,11 +118,18 @@ def main(argv: list[str] | None = None) -> int:
     m.add_argument("file")
     m.add_argument("--frame", type=int, default=-1, help="frame index (default: the last)")
     m.add_argument("--json", action="store_true")
+    c = sub.add_parser("calibrate", help="fit s00, alpha (or other parameters) to measured perforation radii")
+    c.add_argument("targets", help="calibration TOML file (scene, parameters, [[target]] measurements)")
+    c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scene field")
+    c.add_argument("--max-iter", type=int, help="iteration limit (overrides optimizer.max_iter)")
+    c.add_argument("--history", help="history file (JSON); default <targets stem>-history.json")
+    c.add_argument("--plot", help="plot of loss and parameters (PNG); default <targets stem>.png")
     args = ap.parse_args(argv)
     if args.cmd is None:
         ap.print_help()
         return 1
-    return {"run": _cmd_run, "scenes": _cmd_scenes, "metrics": _cmd_metrics}[args.cmd](args)
+    return {"run": _cmd_run, "scenes": _cmd_scenes, "metrics": _cmd_metrics,
+            "calibrate": _cmd_calibrate}[args.cmd](args)
 
 
 if __name__ == "__main__":

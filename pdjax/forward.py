@@ -4,7 +4,7 @@
     fwd = make_forward(sim).sized_for([{"speed": 200.0}, {"speed": 400.0}])
     out = fwd({"s00": 0.006, "alpha": 0.25})           # an Outcome of arrays
     g = jax.grad(lambda th: fwd(th).perforation_radius)({"s00": 0.006, "alpha": 0.25})
-    radii = jax.vmap(lambda v: fwd({"speed": v}).perforation_radius)(jnp.array([200.0, 300.0, 400.0]))
+    radii = fwd.map({"speed": jnp.array([200.0, 300.0, 400.0])}).perforation_radius    # one vmapped call
 
 ``theta`` is a dict naming any subset of `PARAMETERS` (the fields of `pdjax.model.Params`, plus
 ``speed``, the indenter's speed along the scene's direction of motion); the scene gives the rest.
@@ -52,6 +52,7 @@ from pdjax.model import Config, Model, Params, State
 from pdjax.terms import breakage
 
 PARAMETERS = Params._fields + ("speed",)
+BATCH_AXIS = "pdjax_batch"  # the vmap axis of Forward.map
 
 
 class Outcome(NamedTuple):
@@ -161,9 +162,34 @@ class Forward:
     temperatures: smooth_metrics.Temperatures
     _fn: Callable = dataclasses.field(repr=False, compare=False)
     _geometry: _Host = dataclasses.field(repr=False, compare=False)
+    _fn_batched: Callable = dataclasses.field(repr=False, compare=False, default=None)
 
     def __call__(self, theta: Mapping[str, Any] | None = None) -> Outcome:
         return self._fn(self.model, self.full_params(theta or {}), self.v0)
+
+    def map(self, batch: Mapping[str, Any], theta: Mapping[str, Any] | None = None, *,
+            vectorize: bool | None = None) -> Outcome:
+        """Runs for a batch of parameters in one compiled call: ``batch`` maps names to arrays with a
+        leading batch axis, ``theta`` (unbatched, e.g. the parameters being fitted) applies to all.
+
+        vectorize: True runs the members side by side (``jax.vmap``), False one after the other inside
+        the same program (``lax.map``); None picks vmap on accelerators and lax.map on the CPU, where
+        the batched gathers of the bond arrays make vmap 1.7x slower than lax.map (3 members, plate-impact,
+        2 cores).  Under vmap the members share the contact list's rebuild decisions, so its rebuild stays
+        a branch (``jax.vmap(forward)`` would turn it into a select that rebuilds at every step).
+        grad, jacfwd and jit apply to it as to the forward."""
+        theta = dict(theta or {})
+        clash = sorted(set(theta) & set(batch))
+        if clash:
+            raise KeyError(f"parameter '{clash[0]}' is given both batched and unbatched")
+        if not batch:
+            return jax.tree_util.tree_map(lambda x: x[None], self(theta))
+        if vectorize is None:
+            vectorize = jax.default_backend() != "cpu"
+        if vectorize:
+            run = lambda b: self._fn_batched(self.model, self.full_params({**theta, **b}), self.v0)
+            return jax.vmap(run, axis_name=BATCH_AXIS)(dict(batch))
+        return jax.lax.map(lambda b: self._fn(self.model, self.full_params({**theta, **b}), self.v0), dict(batch))
 
     def full_params(self, theta: Mapping[str, Any]) -> Params:
         """The scene's parameters with ``theta`` put in."""
@@ -196,7 +222,7 @@ class Forward:
         batch = {k: jnp.stack([_value(self, t, k) for t in thetas]) for k in keys}
         fwd = self
         for _ in range(attempts):
-            out = jax.vmap(fwd)(batch) if keys else jax.tree_util.tree_map(lambda x: x[None], fwd({}))
+            out = fwd.map(batch)
             need = np.asarray(out.contact_need).max(axis=0)
             c = fwd.config
             grow = lambda have, want: max(have, int(math.ceil(want * margin)) + 1)
@@ -254,15 +280,19 @@ def _build(model, params, direction, v0, geometry, *, config, steps, chunk, rema
         raise ValueError(f"chunk = {chunk!r}: must be a positive integer (steps per checkpointed chunk)")
     x0, spacing, thickness, axis = geometry.value
     metric = smooth_metrics.make_metrics(x0, spacing, thickness, axis, temperatures)
-    fn = jax.jit(lambda m, p, v: _simulate(m, p, v, config=config, steps=steps, chunk=min(chunk, steps),
-                                           remat=remat, metric=metric))
+    def compiled(cfg):
+        return jax.jit(lambda m, p, v: _simulate(m, p, v, config=cfg, steps=steps, chunk=min(chunk, steps),
+                                                 remat=remat, metric=metric))
+
+    batched = dataclasses.replace(config, rebuild_axis=BATCH_AXIS) if config.contact else config
     return Forward(model=model, params=params, config=config, steps=steps, chunk=min(chunk, steps), remat=remat,
-                   direction=direction, v0=v0, temperatures=temperatures, _fn=fn, _geometry=geometry)
+                   direction=direction, v0=v0, temperatures=temperatures, _fn=compiled(config), _geometry=geometry,
+                   _fn_batched=compiled(batched))
 
 
 jax.tree_util.register_dataclass(Forward, data_fields=["model", "params", "v0"],
                                  meta_fields=["config", "steps", "chunk", "remat", "direction", "temperatures", "_fn",
-                                              "_geometry"])
+                                              "_geometry", "_fn_batched"])
 
 
 def make_forward(sim, *, steps: int | None = None, chunk: int | None = None, remat: str = "nested",

@@ -83,7 +83,8 @@ def make_forces(config: Config) -> Callable:
         if config.bonds or config.contact:
             f = f + pmb.pair_force(w, geom)
         if config.contact:
-            clist = neighbor.update(x, model.x0, clist, reach, skin, model.horizon, mobile, config.cell_capacity)
+            clist = neighbor.update(x, model.x0, clist, reach, skin, model.horizon, mobile, config.cell_capacity,
+                                    config.rebuild_axis)
             c_l, h_l = material.pair_coefficients(model, p, clist.owner[:, None], clist.idx)
             f = f + contact.list_force(x, clist, model.volume, c_l, h_l, model.spacing)
         f_ind = jnp.zeros(3, u.dtype)

@@ -91,13 +91,20 @@ def build(x: jnp.ndarray, x0: jnp.ndarray, reach: float, exclude: float, mobile:
 
 
 def update(x: jnp.ndarray, x0: jnp.ndarray, lst: ContactList, reach: float, skin: float, exclude: float,
-           mobile: float, cell_capacity: int) -> ContactList:
-    """Rebuild ``lst`` if any node moved more than skin/2 since the last build; keep the sticky flags."""
+           mobile: float, cell_capacity: int, axis_name: str | None = None) -> ContactList:
+    """Rebuild ``lst`` if any node moved more than skin/2 since the last build; keep the sticky flags.
+
+    axis_name: a vmap axis over which the decision is shared (all rebuild when one must).  Under vmap a
+    per-member predicate turns lax.cond into a select that builds the list at every step; a shared one
+    keeps it a branch.  Rebuilding early is exact: the list is then just fresher."""
     moved = jnp.max(norm2(x - lst.x_ref))
+    due = moved > (0.5 * skin) ** 2
+    if axis_name is not None:
+        due = jax.lax.psum(due.astype(jnp.int32), axis_name) > 0
 
     def rebuild(_):
         new = build(x, x0, reach, exclude, mobile, lst.idx.shape[0], lst.idx.shape[1], cell_capacity)
         return new._replace(overflow=new.overflow | lst.overflow, need=jnp.maximum(new.need, lst.need),
                             builds=lst.builds + 1)
 
-    return jax.lax.cond(moved > (0.5 * skin) ** 2, rebuild, lambda _: lst, None)
+    return jax.lax.cond(due, rebuild, lambda _: lst, None)

@@ -85,6 +85,13 @@ def test_vmap_over_speeds_equals_separate_runs(fwd):
     assert float(batch[0]) != float(batch[1])
     jitted = jax.jit(fwd)({"speed": 300.0})
     np.testing.assert_allclose(np.asarray(jitted.u), np.asarray(fwd({"speed": 300.0}).u), rtol=0, atol=1e-12)
+    # Forward.map: side by side (shared contact-list rebuilds) and one after the other give the same runs
+    for vectorize in (True, False):
+        out = fwd.map({"speed": speeds}, {"alpha": 0.25}, vectorize=vectorize)
+        np.testing.assert_allclose(np.asarray(out.perforation_radius), np.asarray(batch), rtol=1e-7)
+        assert np.asarray(out.u).shape == (2, 3, fwd.model.n)
+    with pytest.raises(KeyError, match="both batched and unbatched"):
+        fwd.map({"speed": speeds}, {"speed": 300.0})
 
 
 @pytest.mark.parametrize("theta", [{"indenter_stiffness": 1e20}, {"speed": 600.0}], ids=["k=1e20", "600 m/s"])

@@ -1,0 +1,63 @@
+"""``pdjax calibrate TARGETS.toml``: fit, print progress and the result, write the history and a plot."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+
+def run_calibration(path: str, overrides: list[str], max_iter: int | None = None, history: str | None = None,
+                    plot: str | None = None, quiet: bool = False) -> int:
+    import pdjax
+    from inverse.calibrate import CalibrationError, calibrate
+    from inverse.report import plot_history, summary
+    from inverse.spec import SpecError, default_steps, load_spec
+    from pdjax import smooth_metrics
+    from pdjax.forward import ForwardError, make_forward
+    from pdjax.scene import SceneError
+
+    try:
+        spec = load_spec(path, overrides)
+        sim = pdjax.setup(spec.scene)
+        steps = spec.steps or default_steps(spec.scene, spec.targets)
+        alpha = True if "alpha" in spec.init else None
+        fwd = make_forward(sim, steps=steps, damage="smooth", alpha=alpha, gradient=spec.gradient)
+        ref = None
+        if spec.residuals == "sharp":
+            ref = make_forward(sim, steps=steps, damage="sharp", alpha=alpha,
+                               temperatures=smooth_metrics.Temperatures(0.0, 0.0, 0.0))
+    except (SpecError, SceneError, ValueError, KeyError) as e:
+        print(f"pdjax: error: {e.args[0] if e.args else e}", file=sys.stderr)
+        return 2
+    opt = spec.optimizer
+    if max_iter is not None:
+        opt["max_iter"] = max_iter
+    history_path = history or spec.history
+    plot_path = plot or spec.plot
+    print(f"calibrating {', '.join(sorted(spec.init))} of scene {spec.scene.name} ({sim.n_nodes} nodes) against "
+          f"{len(spec.targets)} targets: {steps} steps each; residuals of the {spec.residuals} model, Jacobian of "
+          f"the smooth one (w = {spec.scene.damage['width']:g}, {spec.gradient} gradient, {spec.jacobian} mode); "
+          f"{opt['method']}")
+    t0 = time.perf_counter()
+    names = sorted(spec.init)
+
+    def progress(h):
+        ps = "  ".join(f"{n} {h.params[n]:.6g}" for n in names)
+        tag = "" if h.improved else "  (no improvement)"
+        print(f"iter {h.iteration:3d}  loss {h.loss:10.4g}  {ps}  |grad| {h.grad_norm:9.3g}  "
+              f"{h.wall_s:6.1f} s (total {time.perf_counter() - t0:6.1f} s){tag}{'  ' + h.note if h.note else ''}",
+              flush=True)
+
+    try:
+        res = calibrate(fwd, spec.targets, spec.init, spec.make_optimizer(), bounds=spec.bounds or None,
+                        max_iter=opt["max_iter"], tol=opt.get("tol", 1e-3), loss_tol=opt.get("loss_tol", 0.0),
+                        jacobian=spec.jacobian, callback=None if quiet else progress, reference=ref)
+    except (CalibrationError, ForwardError, ValueError, KeyError) as e:
+        print(f"pdjax: calibration stopped: {e.args[0] if e.args else e}", file=sys.stderr)
+        return 3
+    print(summary(res, spec.truth))
+    res.settings["scene"] = spec.scene.name
+    res.settings["truth"] = spec.truth
+    print(f"  history: {res.save(history_path)}")
+    print(f"  plot: {plot_history(res, plot_path, spec.truth)}")
+    return 0

@@ -1,0 +1,60 @@
+"""Plots and tables of a calibration."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping
+
+import numpy as np
+
+
+def plot_history(result, path: str | Path, truth: Mapping[str, float] | None = None) -> Path:
+    """Loss and each parameter against iteration, saved as PNG; ``truth`` draws known values (twin runs).
+    Rejected (not improving) points are drawn hollow."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    h = result.history
+    it = np.array([x.iteration for x in h])
+    ok = np.array([x.improved for x in h])
+    fig, axes = plt.subplots(1, 1 + len(result.names), figsize=(4.2 * (1 + len(result.names)), 3.4))
+    loss = np.array([x.loss for x in h])
+    ax = axes[0]
+    ax.semilogy(it, np.where(np.isfinite(loss), np.maximum(loss, 1e-300), np.nan), "-", color="0.6")
+    ax.semilogy(it[ok], np.maximum(loss[ok], 1e-300), "o", color="C0")
+    ax.semilogy(it[~ok], np.maximum(np.where(np.isfinite(loss[~ok]), loss[~ok], np.nan), 1e-300), "o", mfc="none", color="C0")
+    ax.set(xlabel="iteration", ylabel="loss 0.5 sum((pred - meas) / sigma)^2", title="loss")
+    for ax, n in zip(axes[1:], result.names):
+        v = np.array([x.params[n] for x in h])
+        ax.plot(it, v, "-", color="0.6")
+        ax.plot(it[ok], v[ok], "o", color="C1")
+        ax.plot(it[~ok], v[~ok], "o", mfc="none", color="C1")
+        if truth and n in truth:
+            ax.axhline(truth[n], color="k", ls="--", lw=1, label=f"true {truth[n]:g}")
+            ax.legend()
+        best, err = result.params[n], result.stderr[n]
+        ax.set(xlabel="iteration", ylabel=n, title=f"{n} = {best:.4g} +- {err:.2g}")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def summary(result, truth: Mapping[str, float] | None = None) -> str:
+    """The fitted parameters with uncertainties, the residual table and why it stopped, as text."""
+    lines = [f"{'converged' if result.converged else 'stopped'} after {result.iterations} iterations "
+             f"({result.reason}), {result.wall_s:.1f} s; loss {result.loss:.4g}"]
+    for n in result.names:
+        s = f"  {n:8s} = {result.params[n]:.6g} +- {result.stderr[n]:.2g}"
+        if truth and n in truth:
+            err = result.params[n] - truth[n]
+            s += f"   (true {truth[n]:g}: error {err:+.3g}" + (f", {100 * err / truth[n]:+.2f} %)" if truth[n] else ")")
+        lines.append(s)
+    lines.append("  target                      metric                 measured      fitted    (fit-meas)/sigma")
+    for (i, m, v, s), p in zip(result.rows, result.predictions):
+        label = result.targets[i].describe() if result.targets else str(i)
+        lines.append(f"  {label:27s} {m:22s} {v * 1e3:8.4f} mm {p * 1e3:8.4f} mm   {(p - v) / s:+.2f}")
+    return "\n".join(lines)

@@ -1,0 +1,212 @@
+"""A calibration described in a TOML file (``pdjax calibrate TARGETS.toml``).
+
+    scene = "plate-impact"                 # built-in scene or a scene TOML file (relative to this file)
+    set = ["damage.width=0.1"]             # scene overrides, as with pdjax run --set
+    steps = 316                            # optional; default: inverse.spec.default_steps
+    gradient = "frozen"                    # "frozen" (default, bounded over long runs) or "full"
+    jacobian = "forward"                   # "forward" (jax.jacfwd, default) or "reverse"
+    residuals = "sharp"                    # the model fitted: "sharp" (LAMMPS semantics, default) or
+                                           # "smooth"; the Jacobian always comes from the smooth model
+
+    [parameters]                           # what is calibrated, its start and optional bounds
+    s00 = { init = 0.0044 }
+    alpha = { init = 0.175, lower = 0.0, upper = 1.0 }
+
+    [optimizer]                            # all optional
+    method = "levenberg-marquardt"         # or "adam", "sgd" (optax), with learning_rate
+    max_iter = 20
+    tol = 1e-3
+
+    [output]                               # optional; default <file stem>-history.json and .png
+    history = "fit-history.json"
+    plot = "fit.png"
+
+    [truth]                                # optional: known values (twin experiments) for errors and plots
+    s00 = 0.00627
+
+    [[target]]                             # one per experiment
+    speed = 200.0                          # parameters of this experiment (pdjax.forward.PARAMETERS)
+    perforation_radius = 3.25e-3           # metres; and/or back_face_deflection
+    radius_sigma = 2e-5                    # optional uncertainties (metres)
+    label = "200 m/s"
+
+Lengths are metres, as everywhere in pdjax.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import optax
+
+from inverse.optimizers import levenberg_marquardt
+from inverse.targets import Target
+from pdjax.forward import PARAMETERS
+from pdjax.scene import Scene, SceneError, builtin_scenes, load_scene
+
+TOP = {"scene", "set", "steps", "gradient", "jacobian", "residuals", "parameters", "optimizer", "output", "truth",
+       "target"}
+TARGET_FIELDS = {"perforation_radius", "back_face_deflection", "radius_sigma", "deflection_sigma", "label"}
+OPTIMIZER_FIELDS = {"method", "learning_rate", "damping", "max_step", "max_iter", "tol", "loss_tol"}
+METHODS = ("levenberg-marquardt", "adam", "sgd")
+
+
+class SpecError(ValueError):
+    """A calibration file is malformed: the message names the field, the value and what is allowed."""
+
+
+@dataclass
+class Spec:
+    path: Path
+    scene: Scene
+    steps: int | None
+    gradient: str
+    jacobian: str
+    residuals: str
+    init: dict[str, float]
+    bounds: dict[str, tuple]
+    targets: list[Target]
+    optimizer: dict[str, Any]
+    history: Path
+    plot: Path
+    truth: dict[str, float] = field(default_factory=dict)
+
+    def make_optimizer(self) -> optax.GradientTransformation:
+        o = self.optimizer
+        if o["method"] == "levenberg-marquardt":
+            return levenberg_marquardt(damping=o.get("damping", 1e-3), max_step=o.get("max_step", 0.5))
+        lr = o.get("learning_rate", 0.05)
+        return optax.adam(lr) if o["method"] == "adam" else optax.sgd(lr)
+
+
+def _num(where: str, v, positive: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(float(v)):
+        raise SpecError(f"{where} = {v!r}: must be a number")
+    if positive and not v > 0:
+        raise SpecError(f"{where} = {v!r}: must be > 0")
+    return float(v)
+
+
+def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
+    """Read and check a calibration file; ``overrides`` are extra scene overrides (``--set``)."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except OSError as e:
+        raise SpecError(f"{path}: cannot read: {e.strerror or e}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise SpecError(f"{path}: not valid TOML: {e}") from None
+    where = path.name
+    unknown = sorted(set(raw) - TOP)
+    if unknown:
+        raise SpecError(f"{where}: unknown field '{unknown[0]}'; allowed: {', '.join(sorted(TOP))}")
+    scene_src = raw.get("scene", "plate-impact")
+    if not isinstance(scene_src, str):
+        raise SpecError(f"{where}: scene = {scene_src!r}: must be a built-in scene name or a TOML file")
+    if scene_src not in builtin_scenes() and not Path(scene_src).is_absolute():
+        scene_src = str(path.parent / scene_src)
+    sets = raw.get("set", [])
+    if not (isinstance(sets, list) and all(isinstance(s, str) for s in sets)):
+        raise SpecError(f"{where}: set = {sets!r}: must be a list of 'key=value' strings")
+    try:
+        scene = load_scene(scene_src, list(sets) + list(overrides or []))
+    except SceneError as e:
+        raise SpecError(f"{where}: scene: {e}") from None
+    steps = raw.get("steps")
+    if steps is not None and not (isinstance(steps, int) and not isinstance(steps, bool) and steps > 0):
+        raise SpecError(f"{where}: steps = {steps!r}: must be a positive integer")
+    gradient = raw.get("gradient", "frozen")
+    if gradient not in ("frozen", "full"):
+        raise SpecError(f"{where}: gradient = {gradient!r}: must be 'frozen' or 'full'")
+    jacobian = raw.get("jacobian", "forward")
+    if jacobian not in ("forward", "reverse"):
+        raise SpecError(f"{where}: jacobian = {jacobian!r}: must be 'forward' or 'reverse'")
+
+    residuals = raw.get("residuals", "sharp")
+    if residuals not in ("sharp", "smooth"):
+        raise SpecError(f"{where}: residuals = {residuals!r}: must be 'sharp' (fit the LAMMPS model) or 'smooth'")
+
+    params = raw.get("parameters")
+    if not isinstance(params, dict) or not params:
+        raise SpecError(f"{where}: [parameters] is missing or empty: name what to calibrate, "
+                        "e.g. s00 = {{ init = 0.0044 }}")
+    init, bounds = {}, {}
+    for name, p in params.items():
+        if name not in PARAMETERS:
+            raise SpecError(f"{where}: parameters.{name}: not a parameter pdjax can calibrate; "
+                            f"allowed: {', '.join(PARAMETERS)}")
+        if isinstance(p, (int, float)) and not isinstance(p, bool):
+            p = {"init": p}
+        if not isinstance(p, dict) or "init" not in p:
+            raise SpecError(f"{where}: parameters.{name} = {p!r}: must be a table with init (and optional lower, upper)")
+        bad = sorted(set(p) - {"init", "lower", "upper"})
+        if bad:
+            raise SpecError(f"{where}: parameters.{name}.{bad[0]}: unknown; allowed: init, lower, upper")
+        init[name] = _num(f"{where}: parameters.{name}.init", p["init"])
+        if "lower" in p or "upper" in p:
+            from inverse.transforms import DEFAULT_BOUNDS
+            lo, hi = DEFAULT_BOUNDS.get(name, (-math.inf, math.inf))
+            bounds[name] = (_num(f"{where}: parameters.{name}.lower", p.get("lower", lo)),
+                            _num(f"{where}: parameters.{name}.upper", p.get("upper", hi)))
+
+    opt = dict(raw.get("optimizer", {}))
+    bad = sorted(set(opt) - OPTIMIZER_FIELDS)
+    if bad:
+        raise SpecError(f"{where}: optimizer.{bad[0]}: unknown; allowed: {', '.join(sorted(OPTIMIZER_FIELDS))}")
+    opt.setdefault("method", "levenberg-marquardt")
+    if opt["method"] not in METHODS:
+        raise SpecError(f"{where}: optimizer.method = {opt['method']!r}: must be one of {', '.join(METHODS)}")
+    mi = opt.setdefault("max_iter", 20)
+    if not (isinstance(mi, int) and not isinstance(mi, bool) and mi >= 0):
+        raise SpecError(f"{where}: optimizer.max_iter = {mi!r}: must be an integer >= 0")
+    for k in ("learning_rate", "damping", "max_step", "tol", "loss_tol"):
+        if k in opt:
+            opt[k] = _num(f"{where}: optimizer.{k}", opt[k], positive=k in ("learning_rate", "max_step"))
+            if opt[k] < 0:
+                raise SpecError(f"{where}: optimizer.{k} = {opt[k]!r}: must be >= 0")
+
+    rows = raw.get("target")
+    if not isinstance(rows, list) or not rows:
+        raise SpecError(f"{where}: no [[target]] tables: give one per measurement (its parameters, e.g. speed, "
+                        "and its perforation_radius in metres)")
+    targets = []
+    for i, t in enumerate(rows):
+        tw = f"{where}: target {i + 1}"
+        bad = sorted(set(t) - TARGET_FIELDS - set(PARAMETERS))
+        if bad:
+            raise SpecError(f"{tw}: unknown field '{bad[0]}'; allowed: {', '.join(sorted(TARGET_FIELDS))} and the "
+                            f"parameters {', '.join(PARAMETERS)}")
+        ov = {k: _num(f"{tw}: {k}", v) for k, v in t.items() if k in PARAMETERS}
+        try:
+            targets.append(Target(overrides=ov, **{k: v for k, v in t.items() if k in TARGET_FIELDS}))
+        except (KeyError, ValueError) as e:
+            raise SpecError(f"{tw}: {e.args[0] if e.args else e}") from None
+
+    out = raw.get("output", {})
+    bad = sorted(set(out) - {"history", "plot"})
+    if bad:
+        raise SpecError(f"{where}: output.{bad[0]}: unknown; allowed: history, plot")
+    history = Path(out.get("history", f"{path.stem}-history.json"))
+    plot = Path(out.get("plot", f"{path.stem}.png"))
+    truth = {k: _num(f"{where}: truth.{k}", v) for k, v in raw.get("truth", {}).items()}
+    return Spec(path=path, scene=scene, steps=steps, gradient=gradient, jacobian=jacobian, residuals=residuals,
+                init=init, bounds=bounds,
+                targets=targets, optimizer=opt, history=history, plot=plot, truth=truth)
+
+
+def default_steps(scene: Scene, targets: list[Target]) -> int:
+    """The horizon of a calibration: the scene's run.steps, or, when the targets vary the speed of a
+    sphere indenter, `pdjax.forward.hole_steps` at the slowest of them (the radius has settled then,
+    and a longer run only makes gradients less useful)."""
+    from pdjax.forward import hole_steps
+
+    speeds = [t.overrides["speed"] for t in targets if "speed" in t.overrides]
+    if speeds and len(speeds) < len(targets) and scene.indenter is not None:
+        speeds.append(math.hypot(*scene.indenter["velocity"]))
+    if speeds and scene.indenter is not None and scene.indenter["shape"] == "sphere":
+        return hole_steps(scene, min(speeds))
+    return scene.run["steps"]

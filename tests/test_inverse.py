@@ -1,0 +1,186 @@
+"""`inverse` on impact simulations (float64): the objective's residuals and Jacobian, the calibration
+loop, and ``pdjax calibrate`` end to end.
+
+Scene: the reduced plate of tests/test_forward.py (plate-impact with a 4 mm plate clamped beyond 3 mm,
+985 nodes), alpha 0.25, smooth damage w = 0.3, 80 steps: perforated at 300 m/s and inside the horizon
+where the exact gradient describes the function.
+"""
+
+import json
+import re
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import inverse
+import pdjax
+from inverse import transforms
+from pdjax.cli import main
+from pdjax.forward import make_forward
+from pdjax.smooth_metrics import Temperatures
+
+REDUCED = ["target.radius=0.004", "clamp.0.radius=0.003", "material.alpha=0.25", "damage.model=smooth",
+           "damage.width=0.3"]
+S00, ALPHA = 0.00627, 0.25
+SPEEDS = (300.0, 320.0)
+
+
+@pytest.fixture(scope="module")
+def fwd():
+    sim = pdjax.setup(pdjax.load_scene("plate-impact", REDUCED))
+    return make_forward(sim, steps=80, chunk=10).sized_for([{"speed": v} for v in SPEEDS])
+
+
+@pytest.fixture(scope="module")
+def truth(fwd):
+    out = fwd.map({"speed": jnp.asarray(SPEEDS)}, {"s00": S00, "alpha": ALPHA})
+    return [float(r) for r in out.perforation_radius], [float(d) for d in out.back_face_deflection]
+
+
+def _objective(fwd, truth, mode="forward"):
+    radii, defl = truth
+    targets = [inverse.Target({"speed": v}, perforation_radius=r * 1.02, back_face_deflection=d + 1e-5)
+               for v, r, d in zip(SPEEDS, radii, defl)]
+    b = transforms.bounds_for(["alpha", "s00"])
+    return inverse.Objective(fwd, targets, ["alpha", "s00"], b, jacobian=mode), b
+
+
+def test_objective_residuals_and_jacobian(fwd, truth):
+    obj, b = _objective(fwd, truth)
+    z = transforms.to_unconstrained({"s00": S00 * 1.05, "alpha": ALPHA * 0.95}, b)
+    r, J, pred, out = obj.evaluate(z)
+    assert r.shape == (4,) and J.shape == (4, 2)  # 2 radii + 2 deflections; columns alpha, s00 (sorted)
+    # residuals are the separate runs' metrics, weighted by the targets' sigmas
+    for i, v in enumerate(SPEEDS):
+        o = fwd({"speed": v, "s00": S00 * 1.05, "alpha": ALPHA * 0.95})
+        np.testing.assert_allclose(float(pred[i]), float(o.perforation_radius), rtol=1e-7)
+        np.testing.assert_allclose(float(pred[2 + i]), float(o.back_face_deflection), rtol=1e-7, atol=1e-12)
+    meas = np.array([row[2] for row in obj.rows])
+    sig = np.array([row[3] for row in obj.rows])
+    np.testing.assert_allclose(np.asarray(r), (np.asarray(pred) - meas) / sig, rtol=1e-12)
+    # forward- and reverse-mode Jacobians agree, and match central differences in z
+    _, Jr, _, _ = _objective(fwd, truth, "reverse")[0].evaluate(z)
+    np.testing.assert_allclose(np.asarray(J), np.asarray(Jr), rtol=1e-8, atol=1e-8 * float(jnp.max(jnp.abs(J))))
+    h = 1e-5
+    for k, name in enumerate(["alpha", "s00"]):
+        zp = dict(z, **{name: z[name] + h})
+        zm = dict(z, **{name: z[name] - h})
+        fd = (np.asarray(obj.evaluate(zp)[0]) - np.asarray(obj.evaluate(zm)[0])) / (2 * h)
+        # the radius rows; 1e-3: this checks the assembly (column order, transform, weights), which would
+        # be off by O(1); the forward's own derivative is checked to 1e-4 in test_forward.py
+        np.testing.assert_allclose(np.asarray(J[:2, k]), fd[:2], rtol=1e-3)
+    assert np.all(np.abs(np.asarray(J[:2])) > 0)
+
+
+def test_reference_model_gives_the_residuals(fwd, truth):
+    """With the sharp model as reference, predictions are the sharp metrics, the Jacobian the smooth one's."""
+    sharp = make_forward(pdjax.setup(pdjax.load_scene("plate-impact", REDUCED)), steps=80, damage="sharp",
+                         temperatures=Temperatures(0.0, 0.0, 0.0)).sized_for(
+                             [{"speed": v} for v in SPEEDS])
+    obj, b = _objective(fwd, truth)
+    with_ref = inverse.Objective(fwd, obj.targets, obj.names, b, reference=sharp)
+    z = transforms.to_unconstrained({"s00": S00, "alpha": ALPHA}, b)
+    r, J, pred, _ = obj.evaluate(z)
+    r_s, J_s, pred_s, _ = with_ref.evaluate(z)
+    np.testing.assert_allclose(np.asarray(J_s), np.asarray(J), rtol=1e-12)  # same derivative, another program
+    o = sharp.map({"speed": jnp.asarray(SPEEDS)}, {"s00": S00, "alpha": ALPHA})
+    np.testing.assert_allclose(np.asarray(pred_s[:2]), np.asarray(o.perforation_radius), rtol=1e-12)
+    assert np.any(np.asarray(pred_s) != np.asarray(pred))  # sharp and smooth metrics differ
+    # the sharp radius is a whole number of open columns
+    n_open = np.pi * np.asarray(pred_s[:2]) ** 2 / 5e-4**2
+    np.testing.assert_allclose(n_open, np.round(n_open), atol=1e-9)
+
+
+def test_calibration_recovers_self_consistent_targets(fwd, truth):
+    """Targets from the same smooth model at a known s00: from 15 % off, Levenberg-Marquardt recovers it
+    to 0.5 % in a few iterations, and its uncertainty estimate is of the size of the error.  (Two
+    speeds this close cannot also separate alpha from s00 on this small plate: see test_inverse_twin.)"""
+    radii, _ = truth
+    targets = [inverse.Target({"speed": v, "alpha": ALPHA}, perforation_radius=r, label=f"{v:g} m/s")
+               for v, r in zip(SPEEDS, radii)]
+    seen = []
+    res = inverse.calibrate(fwd, targets, {"s00": S00 * 1.15}, max_iter=8, tol=1e-4, callback=seen.append)
+    assert [h.iteration for h in seen] == list(range(len(res.history)))
+    assert res.converged and res.iterations < 8, res.reason
+    assert res.loss < 1e-3 * res.history[0].loss
+    assert all(h.wall_s > 0 and np.isfinite(h.grad_norm) for h in res.history)
+    assert res.history[np.argmin([h.loss for h in res.history])].params == res.params  # the best point is returned
+    assert abs(res.params["s00"] / S00 - 1) < 5e-3, res.params
+    assert 0 < res.stderr["s00"] < 0.05 * S00 and np.all(np.isfinite(res.covariance))
+
+
+def test_calibration_with_an_optax_optimizer(fwd, truth):
+    import optax
+    radii, _ = truth
+    targets = [inverse.Target({"speed": v}, perforation_radius=r) for v, r in zip(SPEEDS, radii)]
+    res = inverse.calibrate(fwd, targets, {"s00": S00 * 1.1}, optax.adam(0.05), max_iter=3)
+    losses = [h.loss for h in res.history]
+    assert len(losses) == 4 and res.loss == min(losses) < 0.5 * losses[0]  # adam moves downhill on s00 alone
+
+
+def test_calibration_errors(fwd, truth):
+    radii, _ = truth
+    targets = [inverse.Target({"speed": 300.0}, perforation_radius=radii[0])]
+    with pytest.raises(KeyError, match="cannot calibrate 'S00'"):
+        inverse.calibrate(fwd, targets, {"S00": 0.006})
+    with pytest.raises(KeyError, match="'speed' is both calibrated and set per target"):
+        inverse.calibrate(fwd, targets, {"speed": 310.0})
+    with pytest.raises(ValueError, match="init is empty"):
+        inverse.calibrate(fwd, targets, {})
+    unstable = fwd.replace(steps=60)  # dt 7x the stability limit: the plate explodes (finite, at 1e10 m/s)
+    with pytest.raises(inverse.CalibrationError, match="blew up at the starting point"):
+        inverse.calibrate(unstable, targets, {"dt": 1e-6}, bounds={"dt": (1e-9, 1e-4)}, max_iter=0)
+
+
+TOML = """
+scene = "plate-impact"
+set = ["target.radius=0.004", "clamp.0.radius=0.003", "damage.width=0.3"]
+steps = 60
+gradient = "full"
+residuals = "smooth"
+
+[parameters]
+s00 = {{ init = {s00} }}
+alpha = {{ init = 0.2 }}
+
+[optimizer]
+max_iter = 1
+
+[truth]
+s00 = 0.00627
+alpha = 0.25
+
+[[target]]
+speed = 300.0
+perforation_radius = 7.0e-4
+label = "300 m/s"
+
+[[target]]
+speed = 320.0
+perforation_radius = 9.0e-4
+"""
+
+
+def test_cli_calibrate_writes_history_and_plot(tmp_path, capsys):
+    p = tmp_path / "fit.toml"
+    p.write_text(TOML.format(s00=0.006))
+    rc = main(["calibrate", str(p), "--history", str(tmp_path / "h.json"), "--plot", str(tmp_path / "h.png")])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    assert "iter   0" in out and "iter   1" in out and "true 0.00627" in out, out
+    assert re.search(r"s00 += [0-9.e-]+ \+- [0-9.e-]+", out), out
+    h = json.loads((tmp_path / "h.json").read_text())
+    assert len(h["history"]) == 2 and set(h["params"]) == {"s00", "alpha"} and h["settings"]["steps"] == 60
+    assert all(k in h["history"][0] for k in ("loss", "params", "grad_norm", "wall_s"))
+    assert (tmp_path / "h.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_calibrate_reports_bad_files(tmp_path, capsys):
+    p = tmp_path / "fit.toml"
+    p.write_text(TOML.format(s00=-0.006))
+    assert main(["calibrate", str(p)]) == 3
+    assert "initial s00 = -0.006 is not strictly inside its bounds" in capsys.readouterr().err
+    p.write_text(TOML.format(s00=0.006).replace("speed = 320.0", "speeed = 320.0"))
+    assert main(["calibrate", str(p)]) == 2
+    assert "target 2: unknown field 'speeed'" in capsys.readouterr().err

@@ -1,0 +1,182 @@
+"""The pieces of `inverse` that need no impact simulation: transforms, targets, the calibration file,
+and Levenberg-Marquardt as an optax transformation on analytic least-squares problems."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from inverse import transforms
+from inverse.optimizers import levenberg_marquardt
+from inverse.spec import SpecError, load_spec
+from inverse.targets import Target, sigmas
+
+
+def test_transforms_round_trip_and_stay_inside_bounds():
+    b = transforms.bounds_for(["s00", "alpha", "indenter_stiffness"], {"indenter_stiffness": (1e17, 1e21)})
+    theta = {"s00": 0.00627, "alpha": 0.25, "indenter_stiffness": 3e19}
+    z = transforms.to_unconstrained(theta, b)
+    back = transforms.to_physical(z, b)
+    for k in theta:
+        np.testing.assert_allclose(float(back[k]), theta[k], rtol=1e-12)
+    far = transforms.to_physical({"s00": jnp.asarray(-50.0), "alpha": jnp.asarray(40.0),
+                                  "indenter_stiffness": jnp.asarray(-40.0)}, b)
+    assert 0 < float(far["s00"]) and 0 <= float(far["alpha"]) <= 1 and 1e17 <= float(far["indenter_stiffness"]) <= 1e21
+    d = transforms.jacobian_diag(z, b)
+    np.testing.assert_allclose(float(d["s00"]), 0.00627, rtol=1e-12)  # d exp(z)/dz
+    np.testing.assert_allclose(float(d["alpha"]), 0.25 * 0.75, rtol=1e-12)  # sigmoid'
+
+
+@pytest.mark.parametrize("bounds, init, match", [
+    ({"alpha": (0.5, 0.2)}, {"alpha": 0.3}, "lower < upper"),
+    ({"s00": (-math.inf, 1.0)}, {"s00": 0.1}, "finite lower"),
+    ({"k": (0, 1)}, {"s00": 0.1}, "not calibrated"),
+    (None, {"alpha": 0.0}, "strictly inside"),
+    (None, {"s00": -0.001}, "strictly inside"),
+])
+def test_transform_errors_name_the_parameter(bounds, init, match):
+    with pytest.raises((ValueError, KeyError), match=match):
+        b = transforms.bounds_for(sorted(init), bounds)
+        transforms.to_unconstrained(init, b)
+
+
+def test_target_checks_and_default_sigmas():
+    with pytest.raises(KeyError, match="'velocity' is not a parameter"):
+        Target({"velocity": 200.0}, perforation_radius=1e-3)
+    with pytest.raises(ValueError, match="give perforation_radius"):
+        Target({"speed": 200.0})
+    with pytest.raises(ValueError, match="radius_sigma = -1"):
+        Target({"speed": 200.0}, perforation_radius=1e-3, radius_sigma=-1)
+    with pytest.raises(ValueError, match="perforation_radius = nan"):
+        Target({"speed": 200.0}, perforation_radius=float("nan"))
+    t = [Target({"speed": 200.0}, perforation_radius=2e-3, back_face_deflection=1e-4),
+         Target({"speed": 300.0}, perforation_radius=3e-3, radius_sigma=1e-5)]
+    rows = sigmas(t, 5e-4)
+    assert [(i, m) for i, m, _, _ in rows] == [(0, "perforation_radius"), (1, "perforation_radius"),
+                                               (0, "back_face_deflection")]
+    # one lattice column more changes r = sqrt(n a^2 / pi) by about a^2 / (2 pi r)
+    n = math.pi * 2e-3**2 / 5e-4**2
+    np.testing.assert_allclose(rows[0][3], math.sqrt((n + 1) * 5e-4**2 / math.pi) - 2e-3, rtol=0.02)
+    assert rows[1][3] == 1e-5 and rows[2][3] == pytest.approx(5e-6)
+
+
+def _lm_loop(residual, z, opt, iters):
+    state = opt.init(z)
+    jac = jax.jacfwd(residual)
+    losses = []
+    for _ in range(iters):
+        r, J = residual(z), jac(z)
+        loss = 0.5 * float(r @ r)
+        losses.append(loss)
+        upd, state = opt.update(J.T @ r, state, z, value=jnp.asarray(loss), jacobian=J, residuals=r)
+        z = optax.apply_updates(z, upd)
+    return z, losses, state
+
+
+def test_levenberg_marquardt_solves_rosenbrock():
+    # residuals (1 - x, 10 (y - x^2)): minimum 0 at (1, 1), a curved valley a gradient method crawls along
+    res = lambda z: jnp.stack([1 - z[0], 10 * (z[1] - z[0] ** 2)])
+    z, losses, _ = _lm_loop(res, jnp.array([-1.2, 1.0]), levenberg_marquardt(), 40)
+    np.testing.assert_allclose(np.asarray(z), [1.0, 1.0], atol=1e-8)
+    best = np.minimum.accumulate(losses)
+    assert best[-1] < 1e-16
+    z_adam, adam_losses, _ = _lm_loop(res, jnp.array([-1.2, 1.0]), optax.with_extra_args_support(optax.adam(0.05)), 40)
+    assert min(adam_losses) > 1e3 * best[-1]  # the Gauss-Newton model is what makes few iterations enough
+
+
+def test_levenberg_marquardt_returns_to_the_best_point_after_a_bad_step():
+    # exact linear model: one undamped step lands on the solution
+    A = jnp.array([[2.0, 0.0], [0.0, 0.5], [1.0, 1.0]])
+    b = jnp.array([1.0, 2.0, 0.0])
+    res = lambda z: A @ z - b
+    opt = levenberg_marquardt(damping=0.0, max_step=10.0)
+    z0 = jnp.zeros(2)
+    state = opt.init(z0)
+    r, J = res(z0), A
+    upd, state = opt.update(J.T @ r, state, z0, value=0.5 * r @ r, jacobian=J, residuals=r)
+    z1 = z0 + upd
+    np.testing.assert_allclose(np.asarray(z1), np.linalg.lstsq(np.asarray(A), np.asarray(b), rcond=None)[0], rtol=1e-10)
+    # pretend z1 was worse (e.g. the run blew up): the next step starts again from z0, more damped
+    upd, state2 = opt.update(J.T @ r, state, z1, value=jnp.inf, jacobian=J * 0, residuals=r * 0)
+    z2 = z1 + upd
+    assert not bool(state2.accepted) and float(state2.damping) > float(state.damping)
+    np.testing.assert_allclose(np.asarray(state2.best_params), np.asarray(z0))
+    # the trust radius shrinks to a quarter of the rejected step
+    np.testing.assert_allclose(float(jnp.linalg.norm(z2 - z0)), 0.25 * float(jnp.linalg.norm(z1 - z0)), rtol=1e-12)
+
+
+def test_levenberg_marquardt_clips_its_step():
+    res = lambda z: jnp.stack([z[0] - 100.0, z[1]])
+    opt = levenberg_marquardt(damping=0.0, max_step=0.5)
+    z = jnp.zeros(2)
+    state = opt.init(z)
+    r, J = res(z), jax.jacfwd(res)(z)
+    upd, _ = opt.update(J.T @ r, state, z, value=0.5 * r @ r, jacobian=J, residuals=r)
+    np.testing.assert_allclose(float(jnp.linalg.norm(upd)), 0.5, rtol=1e-12)
+    with pytest.raises(ValueError, match="max_step"):
+        levenberg_marquardt(max_step=0.0)
+
+
+GOOD = """
+scene = "plate-impact"
+set = ["target.radius=0.004", "clamp.0.radius=0.003"]
+[parameters]
+s00 = { init = 0.0044 }
+alpha = { init = 0.175, upper = 0.9 }
+[[target]]
+speed = 300.0
+perforation_radius = 2.3e-3
+"""
+
+
+def test_spec_reads_a_calibration_file(tmp_path):
+    p = tmp_path / "fit.toml"
+    p.write_text(GOOD)
+    s = load_spec(p)
+    assert s.init == {"s00": 0.0044, "alpha": 0.175} and s.bounds == {"alpha": (0.0, 0.9)}
+    assert s.targets[0].overrides == {"speed": 300.0} and s.gradient == "frozen"
+    assert s.history.name == "fit-history.json" and s.plot.name == "fit.png"
+    assert s.scene.target.radius == 0.004
+
+
+@pytest.mark.parametrize("change, match", [
+    (("[[target]]", "[[targets]]"), "unknown field 'targets'"),
+    (("speed = 300.0", "sped = 300.0"), "target 1: unknown field 'sped'"),
+    (("perforation_radius = 2.3e-3", "perforation_radius = -1.0"), "perforation_radius = -1.0"),
+    (("s00 = { init = 0.0044 }", "s0 = { init = 0.0044 }"), "parameters.s0: not a parameter"),
+    (("s00 = { init = 0.0044 }", "s00 = { start = 0.0044 }"), "must be a table with init"),
+    (('scene = "plate-impact"', 'scene = "no-such-scene"'), "scene"),
+    (("[[target]]", "[optimizer]\nmethod = \"bfgs\"\n[[target]]"), "optimizer.method = 'bfgs'"),
+    (("[[target]]", "[optimizer]\nmax_iter = -2\n[[target]]"), "optimizer.max_iter = -2"),
+    (("^", 'gradient = "exact"\n'), "gradient = 'exact'"),  # ^: put in front
+    (("^", 'residuals = "lammps"\n'), "residuals = 'lammps'"),
+])
+def test_spec_errors_name_the_field(tmp_path, change, match):
+    p = tmp_path / "fit.toml"
+    text = change[1] + GOOD if change[0] == "^" else GOOD.replace(*change)
+    p.write_text(text)
+    with pytest.raises(SpecError, match=match):
+        load_spec(p)
+
+
+def test_spec_needs_targets_and_parameters(tmp_path):
+    p = tmp_path / "fit.toml"
+    p.write_text('scene = "plate-impact"\n[parameters]\ns00 = 0.004\n')
+    with pytest.raises(SpecError, match=r"no \[\[target\]\]"):
+        load_spec(p)
+    p.write_text('scene = "plate-impact"\n[[target]]\nspeed = 200.0\nperforation_radius = 1e-3\n')
+    with pytest.raises(SpecError, match=r"\[parameters\] is missing"):
+        load_spec(p)
+    with pytest.raises(SpecError, match="cannot read"):
+        load_spec(tmp_path / "missing.toml")
+
+
+def test_the_example_calibration_file_loads():
+    from pathlib import Path
+
+    s = load_spec(Path(__file__).parent.parent / "examples" / "twin.toml")
+    assert [t.overrides["speed"] for t in s.targets] == [200.0, 300.0, 400.0]
+    assert s.residuals == "sharp" and s.steps == 316 and s.truth == {"s00": 0.00627, "alpha": 0.25}
