@@ -15,8 +15,17 @@ from __future__ import annotations
 import numpy as np
 
 
+# Damage takes discrete values (broken bond volume over family volume) and is exactly 0.5 for many nodes
+# of a symmetric lattice; computed in another order it comes out 0.49999999999999944, and the strict
+# test damage < 0.5 flips whole symmetric groups of columns (16 columns, 0.22 mm of radius, seen on
+# plate-impact at 200 m/s).  Distinct damage values differ by at least V_j / sum V ~ 4e-3, so testing
+# against 0.5 - DAMAGE_ROUNDOFF is the exact-arithmetic test, in float64 and float32 alike.
+DAMAGE_ROUNDOFF = 1e-6
+
+
 def retained(x0: np.ndarray, x: np.ndarray, damage: np.ndarray, thickness: float, axis: int = 1) -> np.ndarray:
-    return (damage < 0.5) & (np.abs(x[:, axis] - x0[:, axis]) < thickness)
+    """damage < 0.5 (exactly: see DAMAGE_ROUNDOFF) and |y - y0| < thickness."""
+    return (damage < 0.5 - DAMAGE_ROUNDOFF) & (np.abs(x[:, axis] - x0[:, axis]) < thickness)
 
 
 def _columns(x0: np.ndarray, spacing: float, axis: int) -> np.ndarray:

@@ -43,7 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pdjax.metrics import _columns
+from pdjax.metrics import DAMAGE_ROUNDOFF, _columns
 
 MetricsFn = Callable[[jnp.ndarray, jnp.ndarray], dict]
 
@@ -140,7 +140,7 @@ def make_metrics(x0: np.ndarray, spacing: float, thickness: float, axis: int = 1
         dtype = jnp.result_type(u.dtype, damage.dtype, y0.dtype)
         y = y0 + u[axis]  # as x = x0 + u.T, so that T = 0 matches pdjax.metrics bit for bit
         dy = y - y0
-        g_d, lg_d = _gate((0.5 - damage).astype(dtype), damage < 0.5, t_damage)
+        g_d, lg_d = _gate((0.5 - damage).astype(dtype), damage < 0.5 - DAMAGE_ROUNDOFF, t_damage)
         g_l, lg_l = _gate((thickness - jnp.abs(dy)).astype(dtype), jnp.abs(dy) < thickness, t_length)
         r = g_d * g_l
 

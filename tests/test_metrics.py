@@ -68,6 +68,17 @@ def test_ejected_node_is_not_retained():
     assert not metrics.retained(x0, x2, np.zeros(len(x0)), T, 1)[one]
 
 
+def test_damage_of_exactly_one_half_is_not_retained_whatever_the_rounding():
+    # the same set of broken bonds summed in another order gives 0.49999999999999944 instead of 0.5:
+    # both are damage 0.5 and must not count as retained; the next damage value down (a bond less of
+    # ~120) must
+    x0 = _plate()
+    for d, kept in ((0.5, False), (0.49999999999999944, False), (np.float32(0.5) - np.float32(3e-8), False),
+                    (0.5 - 1 / 240, True), (0.0, True), (1.0, False)):
+        damage = np.full(len(x0), d)
+        assert bool(metrics.retained(x0, x0, damage, T, 1)[0]) is kept, d
+
+
 def test_back_face_deflection():
     x0 = _plate()
     x = x0.copy()
