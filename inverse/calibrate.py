@@ -127,7 +127,7 @@ class Objective:
         if reference is not None and reference.model.n != forward.model.n:
             raise ValueError(f"reference has {reference.model.n} nodes and forward {forward.model.n}: they must "
                              "discretise the same scene")
-        self._batch = {k: jnp.stack([jnp.asarray(t.overrides[k] if k in t.overrides else _scene_value(forward, k),
+        self._batch = {k: jnp.stack([jnp.asarray(t.overrides[k] if k in t.overrides else forward.value(k),
                                                  jnp.float64) for t in self.targets]) for k in self.keys}
         self._compile()
 
@@ -173,12 +173,6 @@ class Objective:
         self.forward = self.forward.sized_for(self.thetas(theta))
         if self.reference is not None:
             self.reference = self.reference.sized_for(self.thetas(theta))
-
-
-def _scene_value(fwd: Forward, key: str):
-    if key == "speed":
-        return jnp.linalg.norm(fwd.params.indenter_velocity)
-    return getattr(fwd.params, key)
 
 
 def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, float],

@@ -191,6 +191,12 @@ class Forward:
             return jax.vmap(run, axis_name=BATCH_AXIS)(dict(batch))
         return jax.lax.map(lambda b: self._fn(self.model, self.full_params({**theta, **b}), self.v0), dict(batch))
 
+    def value(self, key: str):
+        """The scene's value of parameter ``key`` (``speed``: the norm of the indenter velocity)."""
+        if key == "speed":
+            return jnp.linalg.norm(self.params.indenter_velocity)
+        return getattr(self.params, key)
+
     def full_params(self, theta: Mapping[str, Any]) -> Params:
         """The scene's parameters with ``theta`` put in."""
         return merge(self.params, theta, self.direction, self.config)
@@ -219,7 +225,7 @@ class Forward:
             return self
         thetas = list(thetas) or [{}]
         keys = sorted(set().union(*thetas))
-        batch = {k: jnp.stack([_value(self, t, k) for t in thetas]) for k in keys}
+        batch = {k: jnp.stack([jnp.asarray(t[k]) if k in t else self.value(k) for t in thetas]) for k in keys}
         fwd = self
         for _ in range(attempts):
             out = fwd.map(batch)
@@ -260,15 +266,6 @@ def _extent(scene, ax: int) -> tuple[float, float]:
     from pdjax import lattice
     x0 = lattice.fill(scene.target, scene.lattice["spacing"])
     return float(x0[:, ax].min()), float(x0[:, ax].max())
-
-
-def _value(fwd: Forward, theta: Mapping[str, Any], key: str):
-    """theta[key], or the scene's value of that parameter when theta leaves it out."""
-    if key in theta:
-        return jnp.asarray(theta[key])
-    if key == "speed":
-        return jnp.linalg.norm(fwd.params.indenter_velocity)
-    return getattr(fwd.params, key)
 
 
 def _build(model, params, direction, v0, geometry, *, config, steps, chunk, remat, temperatures) -> Forward:
