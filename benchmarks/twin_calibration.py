@@ -55,7 +55,19 @@ def main(argv=None):
     ap.add_argument("--max-iter", type=int, default=15)
     ap.add_argument("--gradient", default="frozen", choices=["frozen", "full"])
     ap.add_argument("--residuals", default="sharp", choices=["sharp", "smooth"])
+    ap.add_argument("--jacobian-every", type=int, default=0,
+                    help="differentiate the smooth model every k-th iteration (0, default: only at the start; "
+                         "a fitted trend in between)")
+    ap.add_argument("--roughness", type=float, default=0.1,
+                    help="scale (log s00, logit alpha) below which the sharp radius is rough (default 0.1: "
+                         "its jumps, ~0.1 mm, outweigh the trend over shorter steps, benchmarks/noise_floor.py)")
+    ap.add_argument("--min-step", type=float, default=0.1,
+                    help="floor of Levenberg-Marquardt's trust radius (the same roughness scale)")
+    ap.add_argument("--sigma", type=float, default=None,
+                    help="radius uncertainty (mm) of every target; default one lattice column")
     ap.add_argument("--plot", default=None, help="PNG of the history")
+    ap.add_argument("--history", default=None, help="JSON of the result and its history (Result.save), which "
+                    "benchmarks/baseline_vs_gradient.py --gradient-history reads")
     args = ap.parse_args(argv)
     over = REDUCED if args.reduced else []
     scene = pdjax.load_scene("plate-impact", over)
@@ -66,7 +78,9 @@ def main(argv=None):
     print(f"plate-impact{' (reduced)' if args.reduced else ''}, float64, {steps} steps; sharp targets at "
           f"s00 = {TRUTH['s00']}, alpha = {TRUTH['alpha']}: " +
           ", ".join(f"{v:g} m/s -> {r * 1e3:.4f} mm" for v, r in zip(SPEEDS, radii)) + f"  ({t_targets:.1f} s)")
-    targets = [inverse.Target({"speed": v}, perforation_radius=r, label=f"{v:g} m/s") for v, r in zip(SPEEDS, radii)]
+    sig = None if args.sigma is None else 1e-3 * args.sigma
+    targets = [inverse.Target({"speed": v}, perforation_radius=r, radius_sigma=sig, label=f"{v:g} m/s")
+               for v, r in zip(SPEEDS, radii)]
     sim = pdjax.setup(pdjax.load_scene("plate-impact", over + ["damage.model=smooth", f"damage.width={args.width}"]))
     fwd = make_forward(sim, steps=steps, alpha=True, gradient=args.gradient)
     fs, fa = (float(x) for x in args.start.split(","))
@@ -78,9 +92,11 @@ def main(argv=None):
     def progress(h):
         print(f"  iter {h.iteration:2d}  loss {h.loss:10.4g}  s00 {h.params['s00']:.6g}  alpha {h.params['alpha']:.5f}"
               f"  radii {' '.join(f'{p * 1e3:.4f}' for p in h.predictions)} mm  {h.wall_s:5.1f} s"
-              + ("" if h.improved else "  (rejected)"), flush=True)
+              + ("" if h.improved else "  (rejected)") + (f"  [{h.note}]" if h.note else ""), flush=True)
 
-    res = inverse.calibrate(fwd, targets, init, max_iter=args.max_iter, callback=progress, reference=ref)
+    res = inverse.calibrate(fwd, targets, init, inverse.levenberg_marquardt(min_step=args.min_step),
+                            max_iter=args.max_iter, callback=progress, reference=ref,
+                            jacobian_every=args.jacobian_every, roughness=args.roughness)
     print(summary(res, TRUTH))
     es = abs(res.params["s00"] / TRUTH["s00"] - 1)
     ea = abs(res.params["alpha"] - TRUTH["alpha"])
@@ -89,6 +105,9 @@ def main(argv=None):
           f"calibration {res.wall_s:.1f} s, with targets {res.wall_s + t_targets:.1f} s")
     if args.plot:
         print(f"plot: {plot_history(res, args.plot, TRUTH)}")
+    if args.history:
+        res.settings.update(truth=TRUTH, start=init, reduced=args.reduced)
+        print(f"history: {res.save(args.history)}")
     return res
 
 

@@ -8,11 +8,12 @@ one vmapped, differentiated forward call) -> an optax optimiser (`levenberg_marq
     res = inverse.calibrate(fwd, targets, {"s00": 0.0044, "alpha": 0.175})
 """
 
-from inverse.calibrate import CalibrationError, Iteration, Objective, Result, calibrate
-from inverse.optimizers import levenberg_marquardt
+from inverse.calibrate import CalibrationError, Evaluation, Iteration, Objective, Result, calibrate
+from inverse.optimizers import fit_trend, levenberg_marquardt
 from inverse.report import plot_history
 from inverse.targets import Target
 from inverse.transforms import DEFAULT_BOUNDS, to_physical, to_unconstrained
 
-__all__ = ["Target", "Objective", "calibrate", "Result", "Iteration", "CalibrationError", "levenberg_marquardt",
+__all__ = ["Target", "Objective", "Evaluation", "calibrate", "Result", "Iteration", "CalibrationError",
+           "levenberg_marquardt", "fit_trend",
            "plot_history", "DEFAULT_BOUNDS", "to_physical", "to_unconstrained"]

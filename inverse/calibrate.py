@@ -26,7 +26,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -35,7 +35,7 @@ import optax
 from jax.flatten_util import ravel_pytree
 
 from inverse import transforms
-from inverse.optimizers import levenberg_marquardt
+from inverse.optimizers import fit_trend, levenberg_marquardt
 from inverse.targets import Target, check_consistent, sigmas
 from pdjax.forward import PARAMETERS, Forward
 
@@ -47,7 +47,9 @@ class CalibrationError(RuntimeError):
 @dataclass
 class Iteration:
     """One evaluation: parameters, loss, gradient norm (w.r.t. the optimiser's coordinates), the
-    predictions per residual row, whether the point improved on the best so far, wall time (s)."""
+    predictions per residual row, whether the point improved on the best so far, wall time (s; the
+    first evaluation of each kind includes compiling it, which ``note`` says), where its Jacobian came
+    from."""
 
     iteration: int
     params: dict[str, float]
@@ -57,6 +59,7 @@ class Iteration:
     improved: bool
     wall_s: float
     note: str = ""
+    jacobian: str = "automatic differentiation"  # or "fitted" (the trend through the points seen, no derivative run)
 
 
 @dataclass
@@ -103,11 +106,27 @@ class Result:
         return path
 
 
+class Evaluation(NamedTuple):
+    """What `Objective.evaluate` returns: weighted ``residuals`` [m], their ``jacobian`` [m, n] w.r.t. the
+    flattened optimiser coordinates (None when not asked for), ``predictions`` [m] (metres), the
+    ``outcome`` batched over targets (the reference's when there is one), ``finite`` and ``overflow``
+    over every run made (the reference's and the differentiated one's), and ``top_speed``, the largest
+    node speed in any of them (m/s: a run that breaks every bond ends finite but absurdly fast)."""
+
+    residuals: jnp.ndarray
+    jacobian: jnp.ndarray | None
+    predictions: jnp.ndarray
+    outcome: Any
+    finite: jnp.ndarray
+    overflow: jnp.ndarray
+    top_speed: jnp.ndarray
+
+
 class Objective:
     """Weighted residuals of all targets and their Jacobian, in one compiled call.
 
-    ``evaluate(z)`` -> (residuals [m], jacobian [m, n] w.r.t. the flattened z, predictions [m],
-    outcomes batched over targets).  ``z`` is a dict in the optimiser's coordinates
+    ``evaluate(z)`` -> `Evaluation`; ``evaluate(z, jacobian=False)`` runs only the model that gives the
+    residuals (no tangents: 3-5x cheaper).  ``z`` is a dict in the optimiser's coordinates
     (`inverse.transforms`).
 
     With a ``reference`` forward (typically the sharp model, whose semantics match LAMMPS), the
@@ -136,7 +155,7 @@ class Objective:
         is_r = jnp.asarray([m == "perforation_radius" for _, m, _, _ in self.rows])
         meas = jnp.asarray([v for *_, v, _ in self.rows])
         sig = jnp.asarray([s for *_, s in self.rows])
-        names, bounds, mode = self.names, self.bounds, self.mode
+        bounds, mode = self.bounds, self.mode
 
         def residuals(zflat, unravel, fwd, batch):
             theta = transforms.to_physical(unravel(zflat), bounds)
@@ -144,29 +163,36 @@ class Objective:
             pred = jnp.where(is_r, out.perforation_radius[idx], out.back_face_deflection[idx])
             return (pred - meas) / sig, (pred, out)
 
-        def evaluate(zflat, fwd, batch, unravel, ref):
-            jac = jax.jacfwd if mode == "forward" else jax.jacrev
-            J, (pred, out) = jac(lambda zf: residuals(zf, unravel, fwd, batch), has_aux=True)(zflat)
-            if ref is not None:
-                _, (pred, ref_out) = residuals(zflat, unravel, ref, batch)
-                out = out._replace(perforation_radius=ref_out.perforation_radius,
-                                   back_face_deflection=ref_out.back_face_deflection,
-                                   finite=out.finite & ref_out.finite, overflow=out.overflow | ref_out.overflow,
-                                   v=jnp.maximum(jnp.abs(out.v), jnp.abs(ref_out.v)))
-            r = (pred - meas) / sig
-            return r, J, pred, out
+        def top_speed(out):
+            return jnp.max(jnp.sqrt(jnp.sum(out.v ** 2, axis=-2)))
 
-        z0 = {n: jnp.zeros(()) for n in names}
+        def evaluate(zflat, fwd, batch, unravel, ref, with_jacobian):
+            runs = []
+            J = None
+            if with_jacobian:
+                jac = jax.jacfwd if mode == "forward" else jax.jacrev
+                J, (pred, out) = jac(lambda zf: residuals(zf, unravel, fwd, batch), has_aux=True)(zflat)
+                runs.append(out)
+            if ref is not None or not with_jacobian:
+                _, (pred, out) = residuals(zflat, unravel, fwd if ref is None else ref, batch)
+                runs.append(out)
+            r = (pred - meas) / sig
+            finite = jnp.all(jnp.stack([jnp.all(o.finite) for o in runs]))
+            overflow = jnp.any(jnp.stack([jnp.any(o.overflow) for o in runs]))
+            speed = jnp.max(jnp.stack([top_speed(o) for o in runs]))
+            return Evaluation(r, J, pred, out, finite, overflow, speed)
+
+        z0 = {n: jnp.zeros(()) for n in self.names}
         _, self._unravel = ravel_pytree(z0)
-        self._evaluate = jax.jit(evaluate, static_argnums=(3,))
+        self._evaluate = jax.jit(evaluate, static_argnums=(3, 5))
 
     def thetas(self, theta: Mapping[str, float]) -> list[dict]:
         """The full parameter sets of all targets at ``theta`` (for sizing the contact list)."""
         return [{**{k: float(v) for k, v in theta.items()}, **dict(t.overrides)} for t in self.targets]
 
-    def evaluate(self, z: Mapping[str, Any]):
+    def evaluate(self, z: Mapping[str, Any], jacobian: bool = True) -> Evaluation:
         zflat, _ = ravel_pytree({n: jnp.asarray(z[n], jnp.float64) for n in self.names})
-        return self._evaluate(zflat, self.forward, self._batch, self._unravel, self.reference)
+        return self._evaluate(zflat, self.forward, self._batch, self._unravel, self.reference, bool(jacobian))
 
     def resize(self, theta: Mapping[str, float]):
         """Reallocate the contact lists for the targets at ``theta`` (recompiles)."""
@@ -178,6 +204,7 @@ class Objective:
 def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, float],
               optimizer: optax.GradientTransformation | None = None, *, bounds: Mapping[str, tuple] | None = None,
               max_iter: int = 20, tol: float = 1e-3, loss_tol: float = 0.0, jacobian: str = "forward",
+              jacobian_every: int = 1, roughness: float = 0.02,
               callback: Callable[[Iteration], None] | None = None, size_contact: bool = True,
               reference: Forward | None = None) -> Result:
     """Fit the parameters named in ``init`` (starting there) to ``targets``.
@@ -188,7 +215,20 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     below ``loss_tol``; ``callback(iteration)`` is called after every evaluation (progress output);
     size_contact: size the forward's contact list for the targets at ``init`` first (and again
     whenever it overflows); reference: a forward (e.g. the sharp model) whose predictions define the
-    residuals, ``forward`` then only giving the Jacobian (see `Objective`)."""
+    residuals, ``forward`` then only giving the Jacobian (see `Objective`).
+
+    jacobian_every: differentiate the forward at the start and at every ``jacobian_every``-th
+    iteration after it (1: every iteration, each step from the derivative at its point; 0: only at the
+    start).  In between an iteration runs only the residual model (3-5x cheaper), and the steps use a
+    linear trend r ~ c + J dz fitted to every point evaluated so far, weighted by
+    exp(-|dz|^2 / (2 (3 roughness)^2)) around the best point, with the last derivative as the prior of
+    J (it weighs like one point at distance ``roughness``): `fit_trend`.  ``roughness`` is the scale in
+    the optimiser's coordinates below which the objective is rough rather than smooth; the sharp radius
+    changes by whole symmetric groups of lattice columns within 1 % of s00 (benchmarks/noise_floor.py),
+    so a derivative or a secant over one short step measures that roughness, while a fit through
+    several points follows the trend.  The steps then aim at the trend's least-squares point, accepted
+    or rejected on the loss actually computed, and the covariance is the trend's.
+    roughness = 0 keeps the last derivative unchanged between derivative runs."""
     if not init:
         raise ValueError("init is empty: name the parameters to calibrate with their starting values, "
                          "e.g. {'s00': 0.0044, 'alpha': 0.175}")
@@ -199,6 +239,11 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
         raise ValueError(f"max_iter = {max_iter!r}: must be an integer >= 0")
     if not (tol >= 0 and loss_tol >= 0):
         raise ValueError(f"tol = {tol!r}, loss_tol = {loss_tol!r}: must be >= 0")
+    if not (isinstance(jacobian_every, int) and jacobian_every >= 0):
+        raise ValueError(f"jacobian_every = {jacobian_every!r}: must be an integer >= 0 (1: a Jacobian every "
+                         "iteration, k: every k-th, 0: only at the start)")
+    if not roughness >= 0:
+        raise ValueError(f"roughness = {roughness!r}: must be >= 0 (optimiser coordinates; 0: no trend fit)")
     names = sorted(init)
     bnd = transforms.bounds_for(names, bounds)
     z = transforms.to_unconstrained(init, bnd)
@@ -212,22 +257,31 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     update = jax.jit(opt.update)
     runaway = 100.0 * (_wave_speed(forward) + max(_speeds(forward, targets)))
     history: list[Iteration] = []
-    best = None  # (loss, z, J, r, pred)
+    best = None  # (loss, z, J, r, pred, r_model): J and r_model are the Jacobian and residuals the steps use there
+    points: list[tuple[np.ndarray, np.ndarray]] = []  # (z, r) of every finite evaluation
+    fitted = jacobian_every != 1 and roughness > 0
+    prior = None
+    compiled: set[bool] = set()
     reason, converged = f"iteration limit ({max_iter})", False
     prev_best_theta = None
     for it in range(max_iter + 1):
         t0 = time.perf_counter()
         theta = {n: float(v) for n, v in transforms.to_physical(z, bnd).items()}
-        r, J, pred, out = obj.evaluate(z)
-        if size_contact and bool(np.any(np.asarray(out.overflow))):
+        fresh = best is None or (jacobian_every > 0 and it % jacobian_every == 0)
+        ev = obj.evaluate(z, jacobian=fresh)
+        if size_contact and bool(ev.overflow):
             obj.resize(theta)
-            r, J, pred, out = obj.evaluate(z)
-        note = ""
-        r, J, pred = np.asarray(r), np.asarray(J), np.asarray(pred)
-        vmax = float(np.nanmax(np.sqrt(np.sum(np.asarray(out.v) ** 2, axis=-2))))
-        finite = bool(np.all(np.asarray(out.finite))) and np.all(np.isfinite(r)) and np.all(np.isfinite(J))
+            ev = obj.evaluate(z, jacobian=fresh)
+        notes = [] if fresh in compiled else ["wall time includes compilation"]
+        compiled.add(fresh)
+        r, pred, vmax = np.asarray(ev.residuals), np.asarray(ev.predictions), float(ev.top_speed)
+        zflat = np.asarray(ravel_pytree(z)[0])
+        if fresh:
+            prior = np.asarray(ev.jacobian)
+        J = prior
+        finite = bool(ev.finite) and np.all(np.isfinite(r)) and np.all(np.isfinite(J))
         finite = finite and vmax < runaway  # an instability that breaks every bond ends finite but absurd
-        if np.any(np.asarray(out.overflow)):
+        if bool(ev.overflow):
             raise CalibrationError(f"iteration {it}: the contact list overflowed at {theta}; "
                                    "call calibrate(..., size_contact=True)")
         if not finite:
@@ -235,17 +289,28 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
                 raise CalibrationError(f"the simulation blew up at the starting point {theta} (NaN/inf, or nodes "
                                        f"at {vmax:.3g} m/s, over {runaway:.3g} = 100 x (wave speed + indenter "
                                        "speed)): reduce run.dt or the indenter stiffness, or start elsewhere")
-            loss, note = math.inf, f"run blew up (node speed {vmax:.3g} m/s): step rejected"
-            r, J = np.zeros_like(r), np.zeros_like(J)
+            loss = math.inf
+            notes.append(f"run blew up (node speed {vmax:.3g} m/s): step rejected")
+            r, J = np.zeros_like(r), best[2]
         else:
             loss = 0.5 * float(r @ r)
-        g = J.T @ r
+            points.append((zflat, r))
         improved = best is None or loss < best[0]
         if improved:
-            best = (loss, dict(z), J, r, pred)
+            best = (loss, dict(z), J, r, pred, r)
+        if fitted:  # the trend through every point seen near the best one, the derivative run as its prior
+            zb = np.asarray(ravel_pytree(best[1])[0])
+            dz = np.stack([p - zb for p, _ in points])
+            w = np.exp(-0.5 * np.sum(dz ** 2, axis=1) / (3.0 * roughness) ** 2)
+            c, Jf = fit_trend(dz, np.stack([q for _, q in points]), w, prior, roughness ** 2)
+            best = (best[0], best[1], Jf, best[3], best[4], c)
+            J = Jf
+            notes.append(f"trend through {int(np.sum(w > 0.01))} of {len(points)} points")
+        g = J.T @ r
         h = Iteration(iteration=it, params=theta, loss=loss, grad_norm=float(np.linalg.norm(g)),
                       predictions=[float(p) for p in pred], improved=bool(improved),
-                      wall_s=time.perf_counter() - t0, note=note)
+                      wall_s=time.perf_counter() - t0, note="; ".join(notes),
+                      jacobian="automatic differentiation" if fresh else "fitted")
         history.append(h)
         if callback is not None:
             callback(h)
@@ -262,9 +327,11 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
         if it == max_iter:
             break
         grads = obj._unravel(jnp.asarray(g))
-        upd, state = update(grads, state, z, value=jnp.asarray(loss), jacobian=jnp.asarray(J), residuals=jnp.asarray(r))
+        rr = best[5] if improved else r  # with a fitted trend: its value at the (new) best point
+        upd, state = update(grads, state, z, value=jnp.asarray(loss), jacobian=jnp.asarray(J), residuals=jnp.asarray(rr),
+                            best_jacobian=jnp.asarray(best[2]), best_residuals=jnp.asarray(best[5]))
         z = optax.apply_updates(z, upd)
-    loss, zb, J, r, pred = best
+    loss, zb, J, r, pred, _ = best
     theta = {n: float(v) for n, v in transforms.to_physical(zb, bnd).items()}
     cov = _covariance(J, r, zb, bnd, names)
     stderr = {n: float(math.sqrt(cov[i, i])) if np.isfinite(cov[i, i]) and cov[i, i] >= 0 else math.inf
@@ -275,6 +342,8 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
                   settings={"steps": obj.forward.steps, "damage": obj.forward.config.damage,
                             "residuals": "smooth" if reference is None else reference.config.damage,
                             "gradient": obj.forward.config.damage_gradient, "jacobian": jacobian,
+                            "jacobian_every": jacobian_every, "roughness": roughness,
+                            "covariance_jacobian": "fitted trend" if fitted else "automatic differentiation",
                             "width": float(obj.forward.params.damage_width),
                             "bounds": {n: list(b) for n, b in bnd.items()}})
 

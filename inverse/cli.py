@@ -51,7 +51,8 @@ def run_calibration(path: str, overrides: list[str], max_iter: int | None = None
     try:
         res = calibrate(fwd, spec.targets, spec.init, spec.make_optimizer(), bounds=spec.bounds or None,
                         max_iter=opt["max_iter"], tol=opt.get("tol", 1e-3), loss_tol=opt.get("loss_tol", 0.0),
-                        jacobian=spec.jacobian, callback=None if quiet else progress, reference=ref)
+                        jacobian=spec.jacobian, jacobian_every=opt["jacobian_every"],
+                        roughness=opt.get("roughness", 0.02), callback=None if quiet else progress, reference=ref)
     except (CalibrationError, ForwardError, ValueError, KeyError) as e:
         print(f"pdjax: calibration stopped: {e.args[0] if e.args else e}", file=sys.stderr)
         return 3

@@ -16,6 +16,9 @@
     method = "levenberg-marquardt"         # or "adam", "sgd" (optax), with learning_rate
     max_iter = 20
     tol = 1e-3
+    jacobian_every = 1                     # differentiate every k-th iteration (0: only at the start);
+    roughness = 0.02                       # in between, a trend fitted over points ~3 x roughness apart
+    min_step = 0.0                         # levenberg-marquardt: floor of the trust radius
 
     [output]                               # optional; default <file stem>-history.json and .png
     history = "fit-history.json"
@@ -51,7 +54,8 @@ from pdjax.scene import Scene, SceneError, builtin_scenes, load_scene
 TOP = {"scene", "set", "steps", "gradient", "jacobian", "residuals", "parameters", "optimizer", "output", "truth",
        "target"}
 TARGET_FIELDS = {"perforation_radius", "back_face_deflection", "radius_sigma", "deflection_sigma", "label"}
-OPTIMIZER_FIELDS = {"method", "learning_rate", "damping", "max_step", "max_iter", "tol", "loss_tol"}
+OPTIMIZER_FIELDS = {"method", "learning_rate", "damping", "max_step", "max_iter", "tol", "loss_tol", "jacobian_every",
+                    "roughness", "min_step"}
 METHODS = ("levenberg-marquardt", "adam", "sgd")
 
 
@@ -78,7 +82,8 @@ class Spec:
     def make_optimizer(self) -> optax.GradientTransformation:
         o = self.optimizer
         if o["method"] == "levenberg-marquardt":
-            return levenberg_marquardt(damping=o.get("damping", 1e-3), max_step=o.get("max_step", 0.5))
+            return levenberg_marquardt(damping=o.get("damping", 1e-3), max_step=o.get("max_step", 0.5),
+                                       min_step=o.get("min_step", 0.0))
         lr = o.get("learning_rate", 0.05)
         return optax.adam(lr) if o["method"] == "adam" else optax.sgd(lr)
 
@@ -160,10 +165,11 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
     opt.setdefault("method", "levenberg-marquardt")
     if opt["method"] not in METHODS:
         raise SpecError(f"{where}: optimizer.method = {opt['method']!r}: must be one of {', '.join(METHODS)}")
-    mi = opt.setdefault("max_iter", 20)
-    if not (isinstance(mi, int) and not isinstance(mi, bool) and mi >= 0):
-        raise SpecError(f"{where}: optimizer.max_iter = {mi!r}: must be an integer >= 0")
-    for k in ("learning_rate", "damping", "max_step", "tol", "loss_tol"):
+    for k, default in (("max_iter", 20), ("jacobian_every", 1)):
+        mi = opt.setdefault(k, default)
+        if not (isinstance(mi, int) and not isinstance(mi, bool) and mi >= 0):
+            raise SpecError(f"{where}: optimizer.{k} = {mi!r}: must be an integer >= 0")
+    for k in ("learning_rate", "damping", "max_step", "min_step", "tol", "loss_tol", "roughness"):
         if k in opt:
             opt[k] = _num(f"{where}: optimizer.{k}", opt[k], positive=k in ("learning_rate", "max_step"))
             if opt[k] < 0:

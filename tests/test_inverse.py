@@ -49,7 +49,7 @@ def _objective(fwd, truth, mode="forward"):
 def test_objective_residuals_and_jacobian(fwd, truth):
     obj, b = _objective(fwd, truth)
     z = transforms.to_unconstrained({"s00": S00 * 1.05, "alpha": ALPHA * 0.95}, b)
-    r, J, pred, out = obj.evaluate(z)
+    r, J, pred = obj.evaluate(z)[:3]
     assert r.shape == (4,) and J.shape == (4, 2)  # 2 radii + 2 deflections; columns alpha, s00 (sorted)
     # residuals are the separate runs' metrics, weighted by the targets' sigmas
     for i, v in enumerate(SPEEDS):
@@ -60,7 +60,7 @@ def test_objective_residuals_and_jacobian(fwd, truth):
     sig = np.array([row[3] for row in obj.rows])
     np.testing.assert_allclose(np.asarray(r), (np.asarray(pred) - meas) / sig, rtol=1e-12)
     # forward- and reverse-mode Jacobians agree, and match central differences in z
-    _, Jr, _, _ = _objective(fwd, truth, "reverse")[0].evaluate(z)
+    Jr = _objective(fwd, truth, "reverse")[0].evaluate(z).jacobian
     np.testing.assert_allclose(np.asarray(J), np.asarray(Jr), rtol=1e-8, atol=1e-8 * float(jnp.max(jnp.abs(J))))
     h = 1e-5
     for k, name in enumerate(["alpha", "s00"]):
@@ -81,8 +81,8 @@ def test_reference_model_gives_the_residuals(fwd, truth):
     obj, b = _objective(fwd, truth)
     with_ref = inverse.Objective(fwd, obj.targets, obj.names, b, reference=sharp)
     z = transforms.to_unconstrained({"s00": S00, "alpha": ALPHA}, b)
-    r, J, pred, _ = obj.evaluate(z)
-    r_s, J_s, pred_s, _ = with_ref.evaluate(z)
+    r, J, pred = obj.evaluate(z)[:3]
+    r_s, J_s, pred_s = with_ref.evaluate(z)[:3]
     np.testing.assert_allclose(np.asarray(J_s), np.asarray(J), rtol=1e-12)  # same derivative, another program
     o = sharp.map({"speed": jnp.asarray(SPEEDS)}, {"s00": S00, "alpha": ALPHA})
     np.testing.assert_allclose(np.asarray(pred_s[:2]), np.asarray(o.perforation_radius), rtol=1e-12)
@@ -108,6 +108,23 @@ def test_calibration_recovers_self_consistent_targets(fwd, truth):
     assert res.history[np.argmin([h.loss for h in res.history])].params == res.params  # the best point is returned
     assert abs(res.params["s00"] / S00 - 1) < 5e-3, res.params
     assert 0 < res.stderr["s00"] < 0.05 * S00 and np.all(np.isfinite(res.covariance))
+
+
+def test_trend_calibration_differentiates_only_at_the_start(fwd, truth):
+    """jacobian_every=0: one jacfwd at the start, then residual-only runs whose steps use a trend fitted
+    through the points seen; it recovers s00 as the fully differentiated fit does."""
+    radii, _ = truth
+    targets = [inverse.Target({"speed": v, "alpha": ALPHA}, perforation_radius=r) for v, r in zip(SPEEDS, radii)]
+    res = inverse.calibrate(fwd, targets, {"s00": S00 * 1.15}, max_iter=10, tol=1e-4, jacobian_every=0,
+                            roughness=0.01)
+    kinds = [h.jacobian for h in res.history]
+    assert kinds[0] == "automatic differentiation" and set(kinds[1:]) == {"fitted"}, kinds
+    assert "compilation" in res.history[0].note and "compilation" in res.history[1].note
+    assert res.converged, res.reason
+    assert abs(res.params["s00"] / S00 - 1) < 5e-3, res.params
+    assert res.settings["jacobian_every"] == 0
+    with pytest.raises(ValueError, match="jacobian_every"):
+        inverse.calibrate(fwd, targets, {"s00": S00}, jacobian_every=-1)
 
 
 def test_calibration_with_an_optax_optimizer(fwd, truth):

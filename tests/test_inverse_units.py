@@ -10,7 +10,7 @@ import optax
 import pytest
 
 from inverse import transforms
-from inverse.optimizers import levenberg_marquardt
+from inverse.optimizers import fit_trend, levenberg_marquardt
 from inverse.spec import SpecError, load_spec
 from inverse.targets import Target, sigmas
 
@@ -108,6 +108,58 @@ def test_levenberg_marquardt_returns_to_the_best_point_after_a_bad_step():
     np.testing.assert_allclose(float(jnp.linalg.norm(z2 - z0)), 0.25 * float(jnp.linalg.norm(z1 - z0)), rtol=1e-12)
 
 
+def test_fit_trend_is_the_prior_alone_then_the_regression():
+    rng = np.random.default_rng(3)
+    A, c0 = rng.standard_normal((3, 2)), rng.standard_normal(3)
+    prior = rng.standard_normal((3, 2))
+    # one point at the reference: its residuals and the prior
+    c, J = fit_trend(np.zeros((1, 2)), c0[None], np.ones(1), prior, 0.01)
+    np.testing.assert_allclose(c, c0, rtol=1e-12)
+    np.testing.assert_allclose(J, prior, rtol=1e-12)
+    # exact linear data at many points: the map itself, whatever the (weak) prior
+    dz = rng.standard_normal((12, 2))
+    R = c0 + dz @ A.T
+    c, J = fit_trend(dz, R, np.ones(12), prior, 1e-12)
+    np.testing.assert_allclose(J, A, rtol=1e-8)
+    np.testing.assert_allclose(c, c0, rtol=1e-8)
+    # rough data (the trend plus jumps of +-0.3): the fitted slope stays within the jumps' size of the trend
+    noisy = R + 0.3 * rng.choice([-1.0, 1.0], size=R.shape)
+    _, Jn = fit_trend(dz, noisy, np.ones(12), prior, 1e-12)
+    assert np.abs(Jn - A).max() < 0.3, Jn - A
+    # a strong prior wins
+    _, Jp = fit_trend(dz, R, np.ones(12), prior, 1e8)
+    np.testing.assert_allclose(Jp, prior, atol=1e-5)
+    with pytest.raises(ValueError, match="shapes"):
+        fit_trend(dz, R[:3], np.ones(12), prior, 0.1)
+    with pytest.raises(ValueError, match="weights"):
+        fit_trend(dz, R, np.zeros(12), prior, 0.1)
+
+
+def test_levenberg_marquardt_steps_back_with_the_revised_best_jacobian():
+    """After a rejected step the caller's revised Jacobian at the best point sets the next step."""
+    A = jnp.array([[2.0, 0.0], [0.0, 0.5], [1.0, 1.0]])
+    b = jnp.array([1.0, 2.0, 0.0])
+    opt = levenberg_marquardt(damping=0.0, max_step=100.0)
+    z0 = jnp.zeros(2)
+    r0 = A @ z0 - b
+    wrong = jnp.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])  # a poor model of A
+    state = opt.init(z0)
+    upd, state = opt.update(wrong.T @ r0, state, z0, value=0.5 * r0 @ r0, jacobian=wrong, residuals=r0)
+    z1 = z0 + upd
+    r1 = A @ z1 - b
+    assert 0.5 * float(r1 @ r1) > 0.5 * float(r0 @ r0)  # the poor model's step is rejected
+    upd, s_kept = opt.update(None, state, z1, value=0.5 * r1 @ r1, jacobian=wrong, residuals=r1)
+    upd2, s_rev = opt.update(None, state, z1, value=0.5 * r1 @ r1, jacobian=wrong, residuals=r1,
+                             best_jacobian=A, best_residuals=r0)
+    np.testing.assert_allclose(np.asarray(s_kept.jtj), np.asarray(wrong.T @ wrong))
+    np.testing.assert_allclose(np.asarray(s_rev.jtj), np.asarray(A.T @ A))
+    # both go back to z0; the revised one heads for the true least-squares solution
+    sol = np.linalg.lstsq(np.asarray(A), np.asarray(b), rcond=None)[0]
+    step = np.asarray(z1 + upd2 - z0)
+    cos = step @ sol / (np.linalg.norm(step) * np.linalg.norm(sol))
+    assert cos > 0.999, cos
+
+
 def test_levenberg_marquardt_clips_its_step():
     res = lambda z: jnp.stack([z[0] - 100.0, z[1]])
     opt = levenberg_marquardt(damping=0.0, max_step=0.5)
@@ -151,6 +203,8 @@ def test_spec_reads_a_calibration_file(tmp_path):
     (('scene = "plate-impact"', 'scene = "no-such-scene"'), "scene"),
     (("[[target]]", "[optimizer]\nmethod = \"bfgs\"\n[[target]]"), "optimizer.method = 'bfgs'"),
     (("[[target]]", "[optimizer]\nmax_iter = -2\n[[target]]"), "optimizer.max_iter = -2"),
+    (("[[target]]", "[optimizer]\njacobian_every = 0.5\n[[target]]"), "optimizer.jacobian_every = 0.5"),
+    (("[[target]]", "[optimizer]\nroughness = -1\n[[target]]"), "optimizer.roughness = -1"),
     (("^", 'gradient = "exact"\n'), "gradient = 'exact'"),  # ^: put in front
     (("^", 'residuals = "lammps"\n'), "residuals = 'lammps'"),
 ])
@@ -180,3 +234,4 @@ def test_the_example_calibration_file_loads():
     s = load_spec(Path(__file__).parent.parent / "examples" / "twin.toml")
     assert [t.overrides["speed"] for t in s.targets] == [200.0, 300.0, 400.0]
     assert s.residuals == "sharp" and s.steps == 316 and s.truth == {"s00": 0.00627, "alpha": 0.25}
+    assert s.optimizer["jacobian_every"] == 0 and s.optimizer["roughness"] == 0.1
