@@ -276,9 +276,7 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
         compiled.add(fresh)
         r, pred, vmax = np.asarray(ev.residuals), np.asarray(ev.predictions), float(ev.top_speed)
         zflat = np.asarray(ravel_pytree(z)[0])
-        if fresh:
-            prior = np.asarray(ev.jacobian)
-        J = prior
+        J = np.asarray(ev.jacobian) if fresh else prior
         finite = bool(ev.finite) and np.all(np.isfinite(r)) and np.all(np.isfinite(J))
         finite = finite and vmax < runaway  # an instability that breaks every bond ends finite but absurd
         if bool(ev.overflow):
@@ -295,6 +293,7 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
         else:
             loss = 0.5 * float(r @ r)
             points.append((zflat, r))
+            prior = J  # only a finite run's derivative becomes the trend's prior
         improved = best is None or loss < best[0]
         if improved:
             best = (loss, dict(z), J, r, pred, r)
