@@ -23,7 +23,6 @@ import json
 import math
 import time
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -114,18 +113,15 @@ def main(argv=None):
     sharp = sharp_forward(over, steps).sized_for([{"speed": v, **init} for v in SPEEDS] +
                                                  [{"speed": v, **TRUTH} for v in SPEEDS])
     obj = inverse.Objective(sharp, targets, names, bnd)
-    sig = np.array([row[3] for row in obj.rows])
     meas = np.array([row[2] for row in obj.rows])
-    batch = {"speed": jnp.asarray(SPEEDS)}
-    radius = jax.jit(lambda th: sharp.map(batch, th).perforation_radius)
     z0 = np.array([float(transforms.to_unconstrained(init, bnd)[n]) for n in names])
     phys = lambda x: {n: float(v) for n, v in transforms.to_physical(dict(zip(names, map(jnp.asarray, x))), bnd).items()}
     rows_nm, best = [], [math.inf, None]
     t0 = time.perf_counter()
 
-    def loss(x):
-        r = np.asarray(radius(phys(x)))
-        return 0.5 * float(np.sum(((r - meas) / sig) ** 2))
+    def loss(x):  # the calibration's own residuals, without the derivative run
+        r = np.asarray(obj.evaluate(dict(zip(names, map(jnp.asarray, x))), jacobian=False).residuals)
+        return 0.5 * float(r @ r)
 
     def seen(x, v):
         if v < best[0]:

@@ -9,7 +9,8 @@ r = c + b_s ln(s00) + b_a alpha per speed, and reports the scatter about it and 
 Gauss-Newton covariance sigma^2 (B^T B)^-1 of (ln s00, alpha) with sigma the scatter, the precision that
 any estimator fitting these three radii can have (the truth's own radii carry the same scatter).
 
-    python benchmarks/noise_floor.py              # plate-impact, 6285 nodes, float64, ~6.5 min here
+    python benchmarks/noise_floor.py              # plate-impact, 6285 nodes, float64: 377 s of runs alone
+                                                  # (906 s beside a test run), ~17 min with sizing
     python benchmarks/noise_floor.py --reduced    # the smaller plate of the twin benchmark
 """
 
@@ -23,8 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import pdjax
-from pdjax.forward import hole_steps, make_forward
-from pdjax.smooth_metrics import Temperatures
+from pdjax.forward import hole_steps
+from twin_calibration import sharp_forward
 
 SPEEDS = (200.0, 300.0, 400.0)
 S00, ALPHA = 0.00627, 0.25
@@ -38,10 +39,8 @@ def points():
 
 def sharp_radii(overrides, pts):
     """[len(pts), 3] sharp perforation radii (m) after `hole_steps` at 200 m/s, one lax.map."""
-    sim = pdjax.setup(pdjax.load_scene("plate-impact", overrides + ["material.alpha=0.25"]))
-    steps = hole_steps(sim.scene, min(SPEEDS))
-    fwd = make_forward(sim, steps=steps, damage="sharp", temperatures=Temperatures(0.0, 0.0, 0.0))
-    fwd = fwd.sized_for([{"speed": v, "s00": s, "alpha": a} for v in SPEEDS for s, a in pts])
+    steps = hole_steps(pdjax.load_scene("plate-impact", overrides), min(SPEEDS))
+    fwd = sharp_forward(overrides, steps).sized_for([{"speed": v, "s00": s, "alpha": a} for v in SPEEDS for s, a in pts])
 
     def one(sa):
         return fwd.map({"speed": jnp.asarray(SPEEDS)}, {"s00": sa[0], "alpha": sa[1]}, vectorize=False)
