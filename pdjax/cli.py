@@ -5,7 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
+
+_LAUNCH = time.perf_counter()  # the console script imports this module first: launch time, near enough
 
 import numpy as np
 
@@ -61,7 +64,9 @@ def _cmd_run(args) -> int:
         return 3
     o, m = res.observables, res.metrics
     print(f"done: {res.steps} steps in {res.wall_s:.1f} s ({res.ms_per_step:.2f} ms/step, compile {res.compile_s:.1f} s, "
-          f"{res.contact_builds} contact-list builds)")
+          f"{res.contact_builds} contact-list builds, {res.reallocations} reallocations)")
+    if res.first_step_at is not None:
+        print(f"  first step {res.first_step_at - _LAUNCH:.1f} s after launch")
     print(f"  kinetic energy {float(o['kinetic_energy']):.4g} J, bond energy {float(o['bond_energy']):.4g} J, "
           f"indenter work {float(o['indenter_work']):.4g} J, broken bonds {int(o['broken_bonds'])}")
     f = np.asarray(o["indenter_force"])

@@ -10,10 +10,11 @@
 ``speed``, the indenter's speed along the scene's direction of motion); the scene gives the rest.
 Lattice, bonds, the enabled terms and array capacities are static.
 
-What differs from `pdjax.simulation.run`, and why:
-- float64 runs use the displacement form of the bond geometry, not LAMMPS's absolute-position
-  arithmetic: that one sets r - r0 to zero below 2.2e-16 m, a dead band whose derivative is zero.
-  The two agree to round-off (1e-7 relative after 10 steps of the LAMMPS example);
+The step is `pdjax.integrator.make_step` of the scene's `Config`, the one `pdjax run` and the LAMMPS
+comparison use, with the scene's ``run.arithmetic``: the same scene gives the same trajectory in every
+driver (tests/test_drivers.py).  LAMMPS's arithmetic sets r - r0 to zero below 2.2e-16 m; that dead
+band is differentiated as the identity (`pdjax.terms.pmb.stretch_absolute`), so gradients see the
+displacement form's derivative.  What differs from `pdjax.simulation.run`, and why:
 - reverse mode goes through ``jax.checkpoint``: the run is a lax.scan over chunks of ``chunk`` steps,
   each chunk checkpointed (only its start state is kept), and inside a recomputed chunk each step is
   checkpointed again, so memory grows with steps / chunk + chunk states, not with the step count;
@@ -61,8 +62,8 @@ class Outcome(NamedTuple):
     perforation_radius, back_face_deflection: the smooth metrics (m, `pdjax.smooth_metrics`);
     damage [N]: per node (mu-weighted with smooth damage); u, v [3, N]: final displacement, velocity;
     kinetic_energy (J); finite (bool): no NaN/inf in the final state; overflow (bool): the contact
-    list ran out of room (the run is then invalid, see `Forward.sized_for`); contact_need [3]: the
-    capacities it needed (rows, partners per row, nodes per cell row)."""
+    list ran out of room (the run is then invalid, see `Forward.sized_for`); contact_need [5]: the
+    capacities it needed (`pdjax.neighbor.ContactList`); contact_builds: how often it was built."""
 
     perforation_radius: jnp.ndarray
     back_face_deflection: jnp.ndarray
@@ -73,6 +74,7 @@ class Outcome(NamedTuple):
     finite: jnp.ndarray
     overflow: jnp.ndarray
     contact_need: jnp.ndarray
+    contact_builds: jnp.ndarray
 
 
 class ForwardError(RuntimeError):
@@ -125,12 +127,12 @@ def _simulate(model: Model, p: Params, v0, *, config: Config, steps: int, chunk:
     v2 = jnp.sum(state.v * state.v, axis=0)
     finite = jnp.all(jnp.isfinite(state.u)) & jnp.all(jnp.isfinite(state.v))
     if config.contact:
-        overflow, need = state.contact.overflow, state.contact.need
+        overflow, need, builds = state.contact.overflow, state.contact.need, state.contact.builds
     else:
-        overflow, need = jnp.asarray(False), jnp.zeros(3, jnp.int32)
+        overflow, need, builds = jnp.asarray(False), jnp.zeros(5, jnp.int32), jnp.zeros((), jnp.int32)
     return Outcome(perforation_radius=m["perforation_radius"], back_face_deflection=m["back_face_deflection"],
                    damage=dmg, u=state.u, v=state.v, kinetic_energy=0.5 * p.density * jnp.sum(model.volume * v2),
-                   finite=finite, overflow=overflow, contact_need=need)
+                   finite=finite, overflow=overflow, contact_need=need, contact_builds=builds)
 
 
 class _Host:
@@ -220,7 +222,9 @@ class Forward:
 
     def sized_for(self, thetas: Sequence[Mapping[str, Any]], margin: float = 1.5, attempts: int = 4) -> "Forward":
         """A copy whose contact-list capacities hold the runs at every ``theta`` (forward runs, one
-        vmapped call per attempt), with ``margin`` times what they needed."""
+        vmapped call per attempt), with ``margin`` times what they needed; with the scene's
+        ``contact.fast = "auto"``, the fast nodes' search is switched on when those runs rebuilt the
+        list at most steps (`pdjax.integrator.fast_if_due`)."""
         if not self.config.contact:
             return self
         thetas = list(thetas) or [{}]
@@ -231,15 +235,14 @@ class Forward:
             out = fwd.map(batch)
             need = np.asarray(out.contact_need).max(axis=0)
             c = fwd.config
-            grow = lambda have, want: max(have, int(math.ceil(want * margin)) + 1)
-            cfg = dataclasses.replace(c, contact_rows=min(grow(c.contact_rows, need[2]), self.model.n),
-                                      contact_capacity=grow(c.contact_capacity, need[0]),
-                                      cell_capacity=grow(c.cell_capacity, need[1]))
+            cfg = integrator.grown_capacities(c, need, self.model.n, margin)
+            builds = int(np.asarray(out.contact_builds).max())
+            cfg = integrator.fast_if_due(cfg, builds, self.steps, need) or cfg
             overflowed = bool(np.any(np.asarray(out.overflow)))
             if cfg == c and not overflowed:
                 return fwd
             fwd = fwd.replace(config=cfg)
-            if not overflowed:
+            if not overflowed and cfg.contact_fast == c.contact_fast:  # a new search is sized by another run
                 return fwd
         raise ForwardError(f"the contact list still overflows after {attempts} reallocations (need {need.tolist()})")
 
@@ -315,7 +318,7 @@ def make_forward(sim, *, steps: int | None = None, chunk: int | None = None, rem
     if gradient not in ("full", "frozen"):
         raise ValueError(f"gradient = {gradient!r}: must be 'full' (exact) or 'frozen' (breaking at a frozen stretch)")
     history = sim.config.s0_history if alpha is None else bool(alpha) and sim.config.breakage
-    config = dataclasses.replace(sim.config, absolute_positions=False, damage=damage, s0_history=history,
+    config = dataclasses.replace(sim.config, damage=damage, s0_history=history,
                                  damage_gradient=gradient)
     vel = np.asarray(sim.params.indenter_velocity, np.float64)
     speed = float(np.linalg.norm(vel))

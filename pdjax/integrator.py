@@ -10,6 +10,8 @@ Terms are chosen in Python while tracing, so a scene without contact (say) has n
 
 from __future__ import annotations
 
+import dataclasses
+import math
 from functools import partial
 from typing import Callable
 
@@ -28,10 +30,47 @@ def contact_reach(model: Model, config: Config) -> tuple[float, float, float]:
     return rc + skin, skin, neighbor.mobile_threshold(model.horizon, rc, skin)
 
 
-def build_contact_list(model: Model, config: Config, u) -> neighbor.ContactList:
+def build_contact_list(model: Model, config: Config, u, x_prev=None) -> neighbor.ContactList:
+    """A fresh contact list at displacements u; its fast nodes moved most since ``x_prev`` (positions)."""
     reach, _, mobile = contact_reach(model, config)
     return neighbor.build(model.x0 + u, model.x0, reach, model.horizon, mobile, config.contact_rows,
-                          config.contact_capacity, config.cell_capacity)
+                          config.contact_capacity, config.cell_capacity, config.contact_fast, x_prev,
+                          config.contact_active, config.contact_fast_active)
+
+
+def grown_capacities(config: Config, need, n_nodes: int, margin: float = 1.5) -> Config:
+    """``config`` with every contact-list capacity at least ``margin`` times what ``need`` (a list's
+    `need`, or the largest over a batch) asks for; rows are capped at the node count.  The one rule
+    every driver uses when a list overflowed or is sized beforehand."""
+    need = [int(v) for v in need]
+    grow = lambda have, want: max(have, int(math.ceil(want * margin)) + 1)  # noqa: E731
+    return dataclasses.replace(config, contact_capacity=grow(config.contact_capacity, need[0]),
+                               cell_capacity=grow(config.cell_capacity, need[1]),
+                               contact_rows=min(grow(config.contact_rows, need[2]), n_nodes),
+                               contact_active=min(grow(config.contact_active, need[3]), n_nodes),
+                               contact_fast_active=min(grow(config.contact_fast_active, need[4]), config.contact_fast))
+
+
+def fast_if_due(config: Config, builds: int, steps: int, need) -> Config | None:
+    """The config with the fast nodes' search switched on, when the scene leaves it to pdjax ("auto")
+    and the last ``steps`` rebuilt the list ``builds`` times: more than one step in four, with more
+    than 512 mobile rows (then a build costs about two plain steps or more, measured on plate-impact,
+    while on lammps-example, 164 builds in 1000 steps of a few hundred rows, the search would cost
+    more than it saves).  None when nothing changes."""
+    if config.contact_fast or not config.contact_fast_auto or 4 * builds <= steps or int(need[2]) <= 512:
+        return None
+    k = config.contact_fast_auto
+    return dataclasses.replace(config, contact_fast=k, contact_fast_active=max(config.contact_fast_active, k // 8))
+
+
+def list_contact_force(model: Model, p: Params, x, clist: neighbor.ContactList):
+    """Contact force density [3, N] of the pairs outside the bond family: the Verlet list's and the
+    fast nodes'."""
+    f = 0.0
+    for rows in (clist.rows, clist.fast_rows) if clist.fast.shape[0] else (clist.rows,):
+        c_l, h_l = material.pair_coefficients(model, p, rows.owner[:, None], rows.idx)
+        f = f + contact.list_force(x, rows, model.volume, c_l, h_l, model.spacing)
+    return f
 
 
 def bond_state(config: Config, x, u, fam):
@@ -83,10 +122,9 @@ def make_forces(config: Config) -> Callable:
         if config.bonds or config.contact:
             f = f + pmb.pair_force(w, geom)
         if config.contact:
-            clist = neighbor.update(x, model.x0, clist, reach, skin, model.horizon, mobile, config.cell_capacity,
-                                    config.rebuild_axis)
-            c_l, h_l = material.pair_coefficients(model, p, clist.owner[:, None], clist.idx)
-            f = f + contact.list_force(x, clist, model.volume, c_l, h_l, model.spacing)
+            clist = neighbor.update(x, model.x0, clist, reach, skin, model.horizon, mobile, config.contact_rows,
+                                    config.cell_capacity, config.rebuild_axis)
+            f = f + list_contact_force(model, p, x, clist)
         f_ind = jnp.zeros(3, u.dtype)
         if config.indenter:
             ctr = indenter.center(step, p.dt, p.indenter_center, p.indenter_velocity)

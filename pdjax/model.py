@@ -32,9 +32,13 @@ class Config:
     clamp: bool = False
     dtype: str = "float64"
     contact_skin: float = 0.5  # lattice spacings
-    contact_capacity: int = 16
+    contact_capacity: int = 16  # partners per contact-list row
     cell_capacity: int = 32
     contact_rows: int = 64  # mobile nodes the contact list can hold
+    contact_fast: int = 0  # fastest nodes searched at every step instead of rebuilding the list (pdjax.neighbor)
+    contact_active: int = 64  # contact-list rows that found a partner (the rest are not kept)
+    contact_fast_active: int = 16  # fast nodes with a partner at one step
+    contact_fast_auto: int = 0  # contact_fast to switch to once list rebuilds dominate (integrator.fast_if_due)
     absolute_positions: bool = False  # float64: positions and stretches rounded as LAMMPS rounds them
     indenter_shape: str = "sphere"  # or "plane"
     indenter_axis: int = 1  # plane: the axis it is perpendicular to

@@ -49,9 +49,12 @@ def make_observer(config: Config) -> Callable[[State, Model, Params], dict]:
         if config.contact:
             d = contact.family_distance(fam, model.spacing)
             e1, w1 = contact.family_energy_virial(geom, fam, d, k.c, k.contact_horizon, vol)
-            c_l, h_l = material.pair_coefficients(model, p, state.contact.owner[:, None], state.contact.idx)
-            e2, w2 = contact.list_energy_virial(x, state.contact, vol, c_l, h_l, model.spacing)
-            e_contact, virial = e1 + e2, virial + w1 + w2
+            e_contact, virial = e_contact + e1, virial + w1
+            lst = state.contact
+            for rows in (lst.rows, lst.fast_rows) if lst.fast.shape[0] else (lst.rows,):
+                c_l, h_l = material.pair_coefficients(model, p, rows.owner[:, None], rows.idx)
+                e2, w2 = contact.list_energy_virial(x, rows, vol, c_l, h_l, model.spacing)
+                e_contact, virial = e_contact + e2, virial + w2
         penetration = zero
         if config.indenter:
             ctr = indenter.center(state.step, p.dt, p.indenter_center, p.indenter_velocity)

@@ -85,6 +85,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "steps": ("count", REQUIRED, "number of steps"),
         "output_every": ("count", 100, "steps between output frames"),
         "dtype": ("choice:float64,float32", "float64", "floating-point precision"),
+        "arithmetic": ("choice:lammps,displacement", None, "bond geometry: lammps (from absolute positions, rounded "
+                       "as LAMMPS rounds them; float64 only) or displacement (from reference bond + displacements); "
+                       "default lammps in float64, displacement in float32"),
     },
     "terms": {
         "bonds": ("bool", True, "PMB bond forces"),
@@ -100,6 +103,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "skin": ("positive", 0.5, "Verlet-list skin in lattice spacings"),
         "capacity": ("count", 16, "initial partners per node in the contact list (grows on overflow)"),
         "cell_capacity": ("count", 32, "initial nodes per row of three cells (grows on overflow)"),
+        "fast": ("count0|auto", "auto", "fastest nodes whose contacts are searched at every step, so that fast "
+                                    "debris does not rebuild the whole list (0: plain Verlet list; auto: 256, at "
+                                    "most 1/16 of the nodes, once rebuilds of a large list come at most steps)"),
     },
     "metrics": {
         "axis": ("choice:x,y,z", "y", "impact axis, along which the plate thickness runs"),
@@ -147,6 +153,12 @@ def _check(path: str, kind: str, value: Any):
     if kind == "count":
         if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
             raise bad("must be a positive integer")
+        return value
+    if kind.startswith("count0"):
+        if kind.endswith("|auto") and value == "auto":
+            return value
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise bad("must be an integer >= 0" + (" or \"auto\"" if kind.endswith("|auto") else ""))
         return value
     if kind.startswith("floats"):
         if not isinstance(value, (list, tuple)) or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
@@ -328,6 +340,12 @@ def scene_from_dict(raw: dict) -> Scene:
     for i, t in enumerate(_table_list(raw, "pair")):
         pairs.append(_section(f"pair[{i}]", t, SCHEMA["pair"]))
     run = _section("run", raw["run"], SCHEMA["run"])
+    if run["arithmetic"] is None:
+        run["arithmetic"] = "lammps" if run["dtype"] == "float64" else "displacement"
+    elif run["arithmetic"] == "lammps" and run["dtype"] == "float32":
+        raise SceneError("scene field 'run.arithmetic' = 'lammps': LAMMPS's arithmetic works on absolute positions, "
+                         "whose float32 rounding (~1e-9 m here) swamps the displacements; use 'displacement' with "
+                         "float32, or run.dtype = 'float64'")
     if run["output_every"] > run["steps"]:
         run["output_every"] = run["steps"]
     contact = _section("contact", raw.get("contact", {}), SCHEMA["contact"])

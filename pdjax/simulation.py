@@ -122,12 +122,17 @@ def config_from_scene(scene: Scene, has_clamps: bool, n_nodes: int, tables: dict
     breakage = t["breakage"] and t["bonds"]
     any_alpha = scene.material["alpha"] != 0.0 if tables is None else bool(np.any(tables["alpha"] != 0.0))
     plane = ind.get("shape") == "plane"
+    rows = min(max(64, n_nodes // 4), n_nodes)  # an impact moves a large part of a plate: grow rarely
+    auto = scene.contact["fast"] == "auto"
+    fast = 0 if auto else min(scene.contact["fast"], n_nodes - 1)
     shape = dict(indenter_shape=ind.get("shape", "sphere"), indenter_axis=AXES[ind["axis"]] if plane else 1,
                  indenter_side=(1 if ind["side"] == "lo" else -1) if plane else -1)
-    return Config(absolute_positions=scene.run["dtype"] == "float64", bonds=t["bonds"], breakage=breakage, s0_history=breakage and any_alpha,
+    return Config(absolute_positions=scene.run["arithmetic"] == "lammps", bonds=t["bonds"], breakage=breakage, s0_history=breakage and any_alpha,
                   contact=t["contact"], indenter=t["indenter"], clamp=has_clamps, dtype=scene.run["dtype"],
                   contact_skin=scene.contact["skin"], contact_capacity=scene.contact["capacity"],
-                  cell_capacity=scene.contact["cell_capacity"], contact_rows=min(max(64, n_nodes // 16), n_nodes),
+                  cell_capacity=scene.contact["cell_capacity"], contact_rows=rows,
+                  contact_fast=fast, contact_active=max(16, rows // 4),
+                  contact_fast_active=max(8, fast // 8), contact_fast_auto=min(256, n_nodes // 16) if auto else 0,
                   damage=scene.damage["model"], **shape)
 
 
@@ -181,6 +186,7 @@ class RunResult:
     state: State = field(repr=False)
     contact_builds: int = 0
     reallocations: int = 0
+    first_step_at: float | None = None  # time.perf_counter() when the first chunk started stepping
 
     @property
     def ms_per_step(self) -> float:
@@ -205,16 +211,8 @@ def frame_metrics(sim: Simulation, position: np.ndarray, damage: np.ndarray) -> 
     return metrics.compute(sim.x0, position, damage, s.lattice["spacing"], s.thickness, s.impact_axis)
 
 
-def _grow(config: Config, need: np.ndarray, n: int) -> Config:
-    """Capacities 1.5x what the overflowing build needed (rows capped at the node count)."""
-    grow = lambda have, want: max(have, int(want * 1.5) + 1)
-    return dataclasses.replace(config, contact_capacity=grow(config.contact_capacity, need[0]),
-                               cell_capacity=grow(config.cell_capacity, need[1]),
-                               contact_rows=min(grow(config.contact_rows, need[2]), n))
-
-
 def _rebuilt_list(sim: Simulation, config: Config, state: State) -> State:
-    lst = integrator.build_contact_list(sim.model, config, state.u)
+    lst = integrator.build_contact_list(sim.model, config, state.u, state.contact.x_ref)
     old = state.contact
     return state._replace(contact=lst._replace(builds=old.builds, need=jnp.maximum(lst.need, old.need)))
 
@@ -241,7 +239,7 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
     state = integrator.initial_state(sim.model, config, p, _v0(sim))
     reallocations = 0
     if config.contact and bool(state.contact.overflow):
-        config = _grow(config, np.asarray(state.contact.need), sim.n_nodes)
+        config = integrator.grown_capacities(config, np.asarray(state.contact.need), sim.n_nodes)
         state = integrator.initial_state(sim.model, config, p, _v0(sim))
         reallocations += 1
     observe = make_observer(config)
@@ -257,6 +255,7 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
     dump_fh = open(dump, "w") if dump is not None else None
     chunks: dict[tuple, Callable] = {}
     compile_s = step_s = 0.0
+    first_step_at = None
 
     def emit(state, obs):
         parts, scalars = _frame(sim, state, obs)
@@ -273,7 +272,7 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
         bar = tqdm(total=steps, unit="step", desc=scene.name, dynamic_ncols=True)
     try:
         parts = emit(state, obs)
-        done = 0
+        done = builds_now = 0
         while done < steps:
             n = min(every, steps - done)
             while True:
@@ -283,20 +282,31 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
                     chunks[key] = integrator.make_chunk(config, n).lower(state, sim.model, p).compile()
                     compile_s += time.perf_counter() - t0
                 t0 = time.perf_counter()
+                first_step_at = t0 if first_step_at is None else first_step_at
                 new = chunks[key](state, sim.model, p)
                 jax.block_until_ready(new.u)
                 step_s += time.perf_counter() - t0
                 if config.contact and bool(new.contact.overflow):
-                    config = _grow(config, np.asarray(new.contact.need), sim.n_nodes)
+                    config = integrator.grown_capacities(config, np.asarray(new.contact.need), sim.n_nodes)
                     state = _rebuilt_list(sim, config, state)
                     observe = make_observer(config)
                     reallocations += 1
                     say(f"contact list full before step {int(new.step)}: reallocated to {config.contact_rows} rows "
-                        f"of {config.contact_capacity} partners, {config.cell_capacity} per cell row; redoing the chunk")
+                        f"({config.contact_active} with partners) of {config.contact_capacity} partners, "
+                        f"{config.cell_capacity} per cell row; redoing the chunk")
                     continue
                 break
             state = new
             done += n
+            builds_before, builds_now = builds_now, int(state.contact.builds) if config.contact else 0
+            switched = integrator.fast_if_due(config, builds_now - builds_before, n, np.asarray(state.contact.need)) \
+                if config.contact else None
+            if switched is not None:
+                config = switched
+                state = _rebuilt_list(sim, config, state)
+                observe = make_observer(config)
+                say(f"contact list rebuilt at {builds_now - builds_before} of the last {n} steps: from step "
+                    f"{int(state.step)} the {config.contact_fast} fastest nodes are searched at every step instead")
             obs = observe(state, sim.model, p)
             parts = emit(state, obs)
             if check:
@@ -321,4 +331,5 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
     builds = int(state.contact.builds) if state.contact is not None else 0
     return RunResult(path=Path(output) if output is not None else None, steps=steps, wall_s=wall,
                      compile_s=compile_s, step_s=step_s, observables={k: np.asarray(v) for k, v in obs.items()},
-                     metrics=m, limits=lim, state=state, contact_builds=builds, reallocations=reallocations)
+                     metrics=m, limits=lim, state=state, contact_builds=builds, reallocations=reallocations,
+                     first_step_at=first_step_at)

@@ -20,12 +20,13 @@ exponentially and passes that within a few steps, while a stable run close to th
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pdjax import material
+from pdjax import cache, material
 from pdjax.model import Model, Params
 from pdjax.terms import pmb
 
@@ -71,11 +72,25 @@ def silling_askari_dt(model: Model, p: Params) -> float:
 
 
 def omega_max(model: Model, p: Params, iterations: int = 150, seed: int = 0) -> float:
-    """Largest angular frequency of the linearised bond network (rad/s), by power iteration."""
+    """Largest angular frequency of the linearised bond network (rad/s), by power iteration.
+
+    The iterations run in one compiled loop, and the result is kept in the on-disk cache
+    (`pdjax.cache`) under a digest of everything it depends on, so a scene run again starts at once."""
+    key = cache.digest("omega_max", iterations, seed, model.x0, model.volume, model.free, model.family.nbr,
+                       model.family.mask, model.family.xi, model.family.vlam, p.density, p.micromodulus)
+    hit = cache.load_value(key)
+    if hit is not None:
+        return hit
+    om = float(_power_iteration(model, p, iterations, seed))
+    cache.store_value(key, om)
+    return om
+
+
+@partial(jax.jit, static_argnames=("iterations", "seed"))
+def _power_iteration(model: Model, p: Params, iterations: int, seed: int):
     fam = model.family
     vol = model.volume
-    mass = p.density * vol
-    scale = model.free / jnp.sqrt(mass)
+    scale = model.free / jnp.sqrt(p.density * vol)
 
     def energy(u):
         geom = pmb.geometry(u, fam)
@@ -84,18 +99,15 @@ def omega_max(model: Model, p: Params, iterations: int = 150, seed: int = 0) -> 
     grad = jax.grad(energy)
     u0 = jnp.zeros_like(model.x0)
 
-    @jax.jit
-    def apply(w):  # (M^-1/2 H M^-1/2) w, restricted to free nodes
-        return scale * jax.jvp(grad, (u0,), (scale * w,))[1]
+    def body(_, carry):  # w <- (M^-1/2 H M^-1/2) w / |w|, restricted to free nodes
+        w, _lam = carry
+        w = w / jnp.linalg.norm(w)
+        hw = scale * jax.jvp(grad, (u0,), (scale * w,))[1]
+        return hw, jnp.vdot(w, hw)
 
     w = jax.random.normal(jax.random.PRNGKey(seed), model.x0.shape, model.x0.dtype) * model.free
-    lam = 0.0
-    for _ in range(iterations):  # host loop: runs once per scene, before the time stepping
-        w = w / jnp.linalg.norm(w)
-        hw = apply(w)
-        lam = float(jnp.vdot(w, hw))
-        w = hw
-    return float(np.sqrt(max(lam, 0.0)))
+    _, lam = jax.lax.fori_loop(0, iterations, body, (w, jnp.zeros((), w.dtype)))
+    return jnp.sqrt(jnp.maximum(lam, 0.0))
 
 
 def step_limits(model: Model, p: Params, with_indenter: bool, iterations: int = 150) -> StepLimits:

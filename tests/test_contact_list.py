@@ -3,12 +3,14 @@ that overflows is reallocated and the chunk redone, without changing the result.
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import pdjax
 from pdjax import integrator, neighbor
+from pdjax.space import norm2
 from pdjax.terms import contact, pmb
 
 A = 0.0005
@@ -62,21 +64,23 @@ def test_family_plus_list_equals_brute_force(sim, seed):
     u = scrambled(sim, seed)
     x = sim.x0 + u
     model = sim.model
-    cfg = dataclasses.replace(sim.config, contact_rows=sim.n_nodes, contact_capacity=64, cell_capacity=96)
+    cfg = dataclasses.replace(sim.config, contact_rows=sim.n_nodes, contact_capacity=64, cell_capacity=96,
+                              contact_active=sim.n_nodes, contact_fast=32, contact_fast_active=32)
     fam = model.family
     ut = jnp.asarray(u.T)
     geom = pmb.geometry(ut, fam)
     f = contact.family_force(geom, fam, contact.family_distance(fam, A), C, HORIZON)
-    lst = integrator.build_contact_list(model, cfg, ut)
-    assert not bool(lst.overflow)
-    f = f + contact.list_force(jnp.asarray(x.T), lst, model.volume, C, HORIZON, A)
+    lst = integrator.build_contact_list(model, cfg, ut, model.x0)  # the fast nodes: those thrown farthest
+    assert not bool(lst.overflow) and int(lst.need[4]) > 0  # the fast nodes have contacts of their own
+    f = f + integrator.list_contact_force(model, sim.params, jnp.asarray(x.T), lst)
     ref = brute_force_contact(sim.x0, x, np.asarray(model.volume))
     assert np.abs(ref).max() > 0 and int(lst.need[2]) > 0  # contacts exist, mobile nodes own rows
     np.testing.assert_allclose(np.asarray(f).T, ref, rtol=1e-10, atol=1e-12 * np.abs(ref).max())
     # the list lists each pair once and only pairs outside the bond family
-    pairs = {(int(i), int(j)) for i, row, ok in zip(np.asarray(lst.owner), np.asarray(lst.idx), np.asarray(lst.valid))
-             for j in row[ok]}
-    assert all((j, i) not in pairs for i, j in pairs)
+    listed = [(int(i), int(j)) for rows in (lst.rows, lst.fast_rows)
+              for i, row, ok in zip(np.asarray(rows.owner), np.asarray(rows.idx), np.asarray(rows.valid)) for j in row[ok]]
+    pairs = set(listed)
+    assert len(pairs) == len(listed) and all((j, i) not in pairs for i, j in pairs)
     assert all(np.linalg.norm(sim.x0[i] - sim.x0[j]) > HORIZON for i, j in pairs)
 
 
@@ -84,10 +88,10 @@ def test_overflow_is_detected(sim):
     u = jnp.asarray(scrambled(sim, 0).T)
     model = sim.model
     reach, _, mobile = integrator.contact_reach(model, sim.config)
-    tiny = neighbor.build(model.x0 + u, model.x0, reach, model.horizon, mobile, 4, 1, 1)
+    tiny = neighbor.build(model.x0 + u, model.x0, reach, model.horizon, mobile, 8, 1, 1, 8, model.x0, 2, 2)
     assert bool(tiny.overflow)
     need = np.asarray(tiny.need)
-    assert need[0] > 1 and need[1] > 1 and need[2] > 4
+    assert need[0] > 1 and need[1] > 1 and need[2] > 8 and need[3] > 2 and need[4] > 2
 
 
 def test_reallocation_redoes_the_chunk():
@@ -102,3 +106,50 @@ def test_reallocation_redoes_the_chunk():
     assert small.reallocations > 0 and any("reallocated" in m for m in logs)
     assert int(big.state.contact.need[2]) > 0  # some nodes became mobile, so the list was used
     np.testing.assert_allclose(np.asarray(small.state.u), np.asarray(big.state.u), rtol=0, atol=1e-12 * A)
+
+
+def test_debris_run_never_misses_a_pair():
+    """At every step of a run that shatters a block into fast debris, the Verlet list plus the fast
+    nodes' search give the force of a brute-force sum over all never-bonded pairs in range."""
+    over = {"indenter.radius": 0.0015, "indenter.stiffness": 1e20, "indenter.center": [0.002, 0.00351, 0.002],
+            "indenter.velocity": [0.0, -800.0, 0.0], "run.dt": 5e-8, "run.steps": 120, "contact.fast": 24,
+            "contact.capacity": 64, "contact.cell_capacity": 96}
+    sc = scene(**over)
+    # a shear of +-1000 m/s across the block tears it: its layers slide over each other, so nodes meet
+    # nodes they were never bonded to, and torn-off fragments fly
+    sc = dataclasses.replace(sc, velocities=({"kind": "ramp", "component": "x", "vlo": 1000.0, "vhi": -1000.0,
+                                              "axis": "y", "lo": 0.0, "hi": 0.002, "sum": False},))
+    sim = pdjax.setup(sc)
+    model, p = sim.model, sim.params
+    cfg = dataclasses.replace(sim.config, contact_rows=sim.n_nodes, contact_active=sim.n_nodes, contact_fast_active=24)
+    step = integrator.make_step(cfg)
+    x0 = model.x0
+    d0 = jnp.sqrt(norm2(x0[:, :, None] - x0[:, None, :]))
+    never = (d0 > model.horizon)  # pairs outside the bond family (the diagonal is 0)
+    rc = contact.RANGE * A
+
+    def brute(x):
+        dx = x[:, None, :] - x[:, :, None]  # x_j - x_i
+        r = jnp.sqrt(jnp.where(never, norm2(dx), 1.0))
+        hit = never & (r < rc)
+        w = jnp.where(hit, 15.0 * C * (r - rc) / (HORIZON * r), 0.0) * model.volume[None, :]
+        return jnp.sum(w[None] * dx, axis=-1), jnp.sum(hit) // 2
+
+    @jax.jit
+    def run(state):
+        def body(s, _):
+            s = step(s, model, p)
+            x = x0 + s.u
+            f_list = integrator.list_contact_force(model, p, x, s.contact)
+            f_ref, pairs = brute(x)
+            err = jnp.max(jnp.abs(f_list - f_ref)) / jnp.maximum(jnp.max(jnp.abs(f_ref)), 1e-300)
+            return s, (err, pairs, jnp.sum(s.contact.fast_valid))
+        return jax.lax.scan(body, state, None, length=120)
+
+    state = integrator.initial_state(model, cfg, p, jnp.asarray(sim.v0.T))
+    final, (err, pairs, fast_pairs) = run(state)
+    err, pairs, fast_pairs = map(np.asarray, (err, pairs, fast_pairs))
+    assert not bool(final.contact.overflow)
+    assert (pairs > 0).sum() > 30 and fast_pairs.max() > 0  # contacts at many steps, some of fast nodes
+    assert int(final.contact.builds) < 120  # the fast nodes' search spared rebuilds
+    assert err[pairs > 0].max() < 1e-10 and np.all(err[pairs == 0] == 0)

@@ -107,7 +107,7 @@ def test_sharp_forward_is_the_integrator_run(sim):
     fwd = make_forward(sim, damage="sharp", steps=40, chunk=9).sized_for([{}])
     out = fwd({})
     cfg = fwd.config
-    assert cfg.damage == "sharp" and not cfg.absolute_positions
+    assert cfg.damage == "sharp" and cfg.absolute_positions == (sim.scene.run["arithmetic"] == "lammps")
     st = integrator.make_chunk(cfg, 40)(integrator.initial_state(sim.model, cfg, sim.params), sim.model, sim.params)
     np.testing.assert_allclose(np.asarray(out.u), np.asarray(st.u), rtol=0, atol=1e-15)
     live = np.asarray(st.intact)
@@ -116,7 +116,7 @@ def test_sharp_forward_is_the_integrator_run(sim):
 
 def test_overflow_is_reported(sim):
     small = make_forward(sim, steps=80, chunk=10)
-    small = small.replace(config=dataclasses.replace(small.config, contact_rows=8, contact_capacity=4))
+    small = small.replace(config=dataclasses.replace(small.config, contact_rows=8, contact_capacity=1, cell_capacity=1))
     out = small({})
     assert bool(out.overflow)
     with pytest.raises(ForwardError, match="sized_for"):

@@ -52,9 +52,14 @@ def geometry_absolute(x: jnp.ndarray, family: Family) -> BondGeometry:
 
 
 def stretch_absolute(geom: BondGeometry, family: Family) -> jnp.ndarray:
-    """s = (r - r0)/r0 as LAMMPS computes it, r - r0 set to 0 below 2.2204e-16."""
+    """s = (r - r0)/r0 as LAMMPS computes it, r - r0 set to 0 below 2.2204e-16.
+
+    The dead band changes values by less than 2.2e-16 m but would make the derivative 0 at the wave
+    front, where a bond first moves; it is differentiated as the identity (the value is exactly
+    LAMMPS's: dr + (0 - dr) is 0 and dr + (dr - dr) is dr in floating point)."""
     dr = geom.r - family.r0_abs
-    return jnp.where(jnp.abs(dr) < NEAR_ZERO, 0.0, dr) / family.r0_abs
+    band = jnp.where(jnp.abs(dr) < NEAR_ZERO, 0.0, dr)
+    return (dr + jax.lax.stop_gradient(band - dr)) / family.r0_abs
 
 
 def stretch(geom: BondGeometry, family: Family) -> jnp.ndarray:

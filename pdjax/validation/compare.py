@@ -191,10 +191,8 @@ def box_volume(x: NDArray[np.float64], pad: float = 1e-4) -> float:
 
 
 def _grown(config: Any, need: NDArray, n: int) -> Any:
-    grow = lambda have, want: max(have, int(want * 1.5) + 1)  # noqa: E731
-    return dataclasses.replace(config, contact_capacity=grow(config.contact_capacity, int(need[0])),
-                               cell_capacity=grow(config.cell_capacity, int(need[1])),
-                               contact_rows=min(grow(config.contact_rows, int(need[2])), n))
+    from pdjax import integrator
+    return integrator.grown_capacities(config, need, n)
 
 
 _CHUNKS: dict[tuple, Any] = {}  # compiled chunks and observers, shared by the runs of one process

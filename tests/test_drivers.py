@@ -1,0 +1,52 @@
+"""One run core: `pdjax run` (`pdjax.simulation.run`), the pure forward (`pdjax.forward.make_forward`)
+and the LAMMPS comparison driver (`pdjax.validation.compare.run_pdjax`) step the same scene with the
+same `pdjax.integrator.make_step`, so they give the same trajectory for the same scene and arithmetic.
+
+The scene is the LAMMPS cross-check plate (tests/data/in.plate-alpha0: sphere at 300 m/s, perforating
+by step ~100), run for 150 steps in float64, once with LAMMPS's arithmetic (the float64 default) and
+once with the displacement form.
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import pdjax
+from pdjax.forward import make_forward
+from pdjax.lammps_input import load_lammps_script
+from pdjax.validation import compare
+
+SCRIPT = Path(__file__).parent / "data" / "in.plate-alpha0"
+STEPS = 150
+
+
+@pytest.mark.parametrize("arithmetic", ["lammps", "displacement"])
+def test_every_driver_gives_the_same_trajectory(arithmetic):
+    over = [f"run.arithmetic={arithmetic}", f"run.steps={STEPS}", "run.output_every=50"]
+    sim = pdjax.setup(load_lammps_script(SCRIPT, over))
+    assert sim.config.absolute_positions == (arithmetic == "lammps")
+    res = pdjax.run(sim, output=None, progress=False, log=None)
+    u_run = np.asarray(res.state.u).T
+    assert int(res.observables["broken_bonds"]) > 1000  # the plate perforates: breakage and contact at work
+
+    fwd = make_forward(sim, damage="sharp", steps=STEPS).sized_for([{}])
+    assert fwd.config.absolute_positions == sim.config.absolute_positions
+    out = fwd.check(fwd({}))
+    u_fwd = np.asarray(out.u).T
+
+    traj = compare.run_pdjax(SCRIPT, STEPS, 50, over)
+    u_cmp = traj.u[-1]
+
+    scale = np.abs(u_run).max()
+    for other in (u_fwd, u_cmp):
+        np.testing.assert_allclose(other, u_run, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_array_equal(np.asarray(out.damage), np.asarray(res.observables["damage"]))
+    np.testing.assert_array_equal(traj.damage[-1], np.asarray(res.observables["damage"]))
+
+
+def test_float32_cannot_take_lammps_arithmetic():
+    with pytest.raises(pdjax.SceneError, match="run.arithmetic"):
+        pdjax.load_scene("plate-impact", ["run.dtype=float32", "run.arithmetic=lammps"])
+    assert pdjax.load_scene("plate-impact", ["run.dtype=float32"]).run["arithmetic"] == "displacement"
+    assert pdjax.load_scene("plate-impact").run["arithmetic"] == "lammps"
