@@ -30,6 +30,7 @@ def contact_reach(model: Model, config: Config) -> tuple[float, float, float]:
     return rc + skin, skin, neighbor.mobile_threshold(model.horizon, rc, skin)
 
 
+@partial(jax.jit, static_argnames="config")  # drivers call it between chunks: eagerly it compiles op by op
 def build_contact_list(model: Model, config: Config, u, x_prev=None) -> neighbor.ContactList:
     """A fresh contact list at displacements u; its fast nodes moved most since ``x_prev`` (positions)."""
     reach, _, mobile = contact_reach(model, config)
