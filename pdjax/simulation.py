@@ -122,7 +122,7 @@ def config_from_scene(scene: Scene, has_clamps: bool, n_nodes: int, tables: dict
     breakage = t["breakage"] and t["bonds"]
     any_alpha = scene.material["alpha"] != 0.0 if tables is None else bool(np.any(tables["alpha"] != 0.0))
     plane = ind.get("shape") == "plane"
-    rows = min(max(64, n_nodes // 4), n_nodes)  # an impact moves a large part of a plate: grow rarely
+    rows = min(max(64, n_nodes // 16), n_nodes)
     auto = scene.contact["fast"] == "auto"
     fast = 0 if auto else min(scene.contact["fast"], n_nodes - 1)
     shape = dict(indenter_shape=ind.get("shape", "sphere"), indenter_axis=AXES[ind["axis"]] if plane else 1,
