@@ -68,7 +68,7 @@ def list_contact_force(model: Model, p: Params, x, clist: neighbor.ContactList):
     """Contact force density [3, N] of the pairs outside the bond family: the Verlet list's and the
     fast nodes'."""
     f = 0.0
-    for rows in (clist.rows, clist.fast_rows) if clist.fast.shape[0] else (clist.rows,):
+    for rows in clist.parts:
         c_l, h_l = material.pair_coefficients(model, p, rows.owner[:, None], rows.idx)
         f = f + contact.list_force(x, rows, model.volume, c_l, h_l, model.spacing)
     return f

@@ -87,6 +87,11 @@ class ContactList(NamedTuple):
         """The pairs of the fast nodes at the current step."""
         return Rows(self.fast_owner, self.fast_idx, self.fast_valid)
 
+    @property
+    def parts(self) -> tuple[Rows, ...]:
+        """Every pair, each in exactly one part: the list's rows, then the fast nodes' (if any)."""
+        return (self.rows, self.fast_rows) if self.fast.shape[0] else (self.rows,)
+
 
 _ROWS = jnp.array([(dy, dz) for dy in (-1, 0, 1) for dz in (-1, 0, 1)], dtype=jnp.int64)
 _NO_CELL = jnp.iinfo(jnp.int64).max  # key of a fast node: sorts last, no cell row reaches it
@@ -139,8 +144,7 @@ def build(x: jnp.ndarray, x0: jnp.ndarray, reach: float, exclude: float, mobile:
     owner = jnp.nonzero(is_mobile, size=rows, fill_value=0)[0].astype(jnp.int32)
     row_ok = jnp.arange(rows) < n_mobile
     cell = jnp.floor(x / reach).astype(jnp.int64)
-    big = jnp.iinfo(jnp.int64).max
-    origin = jnp.min(jnp.where(is_fast[None], big, cell), axis=1) - 1
+    origin = jnp.min(jnp.where(is_fast[None], _NO_CELL, cell), axis=1) - 1
     cell = cell - origin[:, None]
     dim = jnp.max(jnp.where(is_fast[None], 0, cell), axis=1) + 2
     key = jnp.where(is_fast, _NO_CELL, cell[0] + dim[0] * (cell[1] + dim[1] * cell[2]))

@@ -50,8 +50,7 @@ def make_observer(config: Config) -> Callable[[State, Model, Params], dict]:
             d = contact.family_distance(fam, model.spacing)
             e1, w1 = contact.family_energy_virial(geom, fam, d, k.c, k.contact_horizon, vol)
             e_contact, virial = e_contact + e1, virial + w1
-            lst = state.contact
-            for rows in (lst.rows, lst.fast_rows) if lst.fast.shape[0] else (lst.rows,):
+            for rows in state.contact.parts:
                 c_l, h_l = material.pair_coefficients(model, p, rows.owner[:, None], rows.idx)
                 e2, w2 = contact.list_energy_virial(x, rows, vol, c_l, h_l, model.spacing)
                 e_contact, virial = e_contact + e2, virial + w2

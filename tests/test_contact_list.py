@@ -77,7 +77,7 @@ def test_family_plus_list_equals_brute_force(sim, seed):
     assert np.abs(ref).max() > 0 and int(lst.need[2]) > 0  # contacts exist, mobile nodes own rows
     np.testing.assert_allclose(np.asarray(f).T, ref, rtol=1e-10, atol=1e-12 * np.abs(ref).max())
     # the list lists each pair once and only pairs outside the bond family
-    listed = [(int(i), int(j)) for rows in (lst.rows, lst.fast_rows)
+    listed = [(int(i), int(j)) for rows in lst.parts
               for i, row, ok in zip(np.asarray(rows.owner), np.asarray(rows.idx), np.asarray(rows.valid)) for j in row[ok]]
     pairs = set(listed)
     assert len(pairs) == len(listed) and all((j, i) not in pairs for i, j in pairs)
