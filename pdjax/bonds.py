@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from pdjax.space import norm2
@@ -133,26 +132,26 @@ def lattice_table(x0: np.ndarray, cutoff: float, spacing: float) -> tuple[np.nda
     return nbr, mask, offs
 
 
-@jax.jit
+# Set-up runs in NumPy: the same IEEE arithmetic as XLA for these elementwise formulas, and no
+# compilation (eager JAX compiled 21 small programs here, a second of every launch).
 def _exact_mask(x0, nbr, mask, horizon):
     """The bond test r0^2 <= horizon^2 on the float positions themselves."""
-    d = jnp.stack([x0[nbr, k] - x0[:, k][:, None] for k in range(3)])
+    d = np.stack([x0[nbr, k] - x0[:, k][:, None] for k in range(3)])
     return mask & (norm2(d) <= horizon * horizon)
 
 
-@jax.jit
 def _reference_length(x0, nbr):
     """r0 of every slot from the positions, in LAMMPS's arithmetic (1 in padding)."""
     d = [x0[nbr, k] - x0[:, k][:, None] for k in range(3)]
     r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
-    return jnp.where(r2 > 0, jnp.sqrt(r2), 1.0)
+    return np.sqrt(np.where(r2 > 0, r2, 1.0))
 
 
 def _slot_data(xi, vol, horizon, spacing) -> dict:
     """r0, lam, ... of every slot; ``horizon`` a scalar or, with node types, each slot's pair horizon."""
-    r0 = jnp.sqrt(norm2(xi))  # padding slots have a nonzero dummy or lattice length
+    r0 = np.sqrt(norm2(xi))  # padding slots have a nonzero dummy or lattice length
     half = 0.5 * spacing
-    lam = jnp.where(jnp.abs(r0 - horizon) <= half, (horizon + half - r0) / spacing, 1.0)
+    lam = np.where(np.abs(r0 - horizon) <= half, (horizon + half - r0) / spacing, 1.0)
     return dict(xi=xi, r0=r0, lam=lam, vol=vol, vlam=vol * lam, inv_r0=1.0 / r0)
 
 
@@ -172,7 +171,7 @@ def build_family(x0: np.ndarray, volume: np.ndarray, horizon: float, spacing: fl
     r0 <= its pair's horizon; lam uses that horizon, as LAMMPS's cut[itype][jtype].
     """
     n = len(x0)
-    x0j = jnp.asarray(x0, jnp.float64)
+    x0 = np.asarray(x0, np.float64)
     volume = np.asarray(volume, np.float64)
     found = lattice_table(x0, horizon, spacing)
     if found is None:
@@ -186,29 +185,29 @@ def build_family(x0: np.ndarray, volume: np.ndarray, horizon: float, spacing: fl
         nbr[i, slot] = j
         mask = np.zeros((n, m), dtype=bool)
         mask[i, slot] = True
-        nbr, mask = jnp.asarray(nbr, jnp.int32), jnp.asarray(mask)
-        mask = _exact_mask(x0j, nbr, mask, float(horizon))
-        xi = jnp.stack([x0j[nbr, d] - x0j[:, d][:, None] for d in range(3)])
+        mask = _exact_mask(x0, nbr, mask, float(horizon))
+        xi = np.stack([x0[nbr, d] - x0[:, d][:, None] for d in range(3)])
         # padding: a dummy 1 m bond along x, so lengths stay finite and the step needs no mask
-        xi = jnp.where(mask, xi, jnp.array([1.0, 0.0, 0.0])[:, None, None])
-        vol = jnp.asarray(volume)[nbr]
+        xi = np.where(mask, xi, np.array([1.0, 0.0, 0.0])[:, None, None])
+        vol = volume[nbr]
     else:
         nbr, mask, offsets = found
-        nbr = jnp.asarray(nbr, jnp.int32)
-        mask = _exact_mask(x0j, nbr, jnp.asarray(mask), float(horizon))
-        xi = jnp.asarray((offsets * spacing).T[:, None, :], jnp.float64)  # [3, 1, M]
-        if np.all(volume == volume[0]):
-            vol = jnp.full((1, nbr.shape[1]), volume[0], jnp.float64)
-        else:
-            vol = jnp.asarray(volume)[nbr]
-    r0_abs = _reference_length(x0j, nbr)
+        mask = _exact_mask(x0, nbr, mask, float(horizon))
+        xi = np.asarray((offsets * spacing).T[:, None, :], np.float64)  # [3, 1, M]
+        vol = np.full((1, nbr.shape[1]), volume[0]) if np.all(volume == volume[0]) else volume[nbr]
+    nbr = nbr.astype(np.int32)
+    r0_abs = _reference_length(x0, nbr)
     if types is None:
-        return Family(nbr=nbr, mask=mask, r0_abs=r0_abs, **_slot_data(xi, vol, horizon, spacing))
+        return _on_device(Family(nbr=nbr, mask=mask, r0_abs=r0_abs, **_slot_data(xi, vol, horizon, spacing)))
     t1 = horizon_table.shape[0]
-    t = jnp.asarray(types, jnp.int32)
+    t = np.asarray(types, np.int32)
     pair = t[:, None] * t1 + t[nbr]
-    h = jnp.asarray(np.asarray(horizon_table, np.float64).ravel())[pair]
-    bond = _exact_mask(x0j, nbr, mask, h)
+    h = np.asarray(horizon_table, np.float64).ravel()[pair]
+    bond = _exact_mask(x0, nbr, mask, h)
     data = _slot_data(xi, vol, h, spacing)
-    data["vlam"] = jnp.broadcast_to(data["vlam"], bond.shape)
-    return Family(nbr=nbr, mask=bond, pair=pair, r0_abs=r0_abs, **data)
+    data["vlam"] = np.broadcast_to(data["vlam"], bond.shape)
+    return _on_device(Family(nbr=nbr, mask=bond, pair=pair, r0_abs=r0_abs, **data))
+
+
+def _on_device(family: Family) -> Family:
+    return Family(*(None if a is None else jnp.asarray(a) for a in family))

@@ -50,6 +50,7 @@ import numpy as np
 
 from pdjax import integrator, smooth_metrics
 from pdjax.model import Config, Model, Params, State
+from pdjax.runner import Runner
 from pdjax.terms import breakage
 
 PARAMETERS = Params._fields + ("speed",)
@@ -220,31 +221,33 @@ class Forward:
         kw.update(changes)
         return _build(self.model, self.params, self.direction, self.v0, self._geometry, **kw)
 
-    def sized_for(self, thetas: Sequence[Mapping[str, Any]], margin: float = 1.5, attempts: int = 4) -> "Forward":
-        """A copy whose contact-list capacities hold the runs at every ``theta`` (forward runs, one
-        vmapped call per attempt), with ``margin`` times what they needed; with the scene's
-        ``contact.fast = "auto"``, the fast nodes' search is switched on when those runs rebuilt the
-        list at most steps (`pdjax.integrator.fast_if_due`)."""
+    def sized_for(self, thetas: Sequence[Mapping[str, Any]], margin: float = 1.5) -> "Forward":
+        """A copy whose contact-list capacities hold the runs at every ``theta``, with ``margin`` times
+        what they needed.  Each theta runs once through the run core of `pdjax run`
+        (`pdjax.runner.Runner`, chunks of the same step), which reallocates a full list by redoing
+        only the chunk that overflowed, so sizing costs about one run per theta.  With the scene's
+        ``contact.fast = "auto"``, a run whose list rebuilds dominate switches the fast nodes' search
+        on there (`pdjax.integrator.fast_if_due`), and the forward then searches them from step 0:
+        before the switch every mobile node had a list row, so the rows, cells and partners measured
+        then bound those of the fast search, and the fast nodes, not yet debris, had few partners."""
         if not self.config.contact:
             return self
-        thetas = list(thetas) or [{}]
-        keys = sorted(set().union(*thetas))
-        batch = {k: jnp.stack([jnp.asarray(t[k]) if k in t else self.value(k) for t in thetas]) for k in keys}
-        fwd = self
-        for _ in range(attempts):
-            out = fwd.map(batch)
-            need = np.asarray(out.contact_need).max(axis=0)
-            c = fwd.config
-            cfg = integrator.grown_capacities(c, need, self.model.n, margin)
-            builds = int(np.asarray(out.contact_builds).max())
-            cfg = integrator.fast_if_due(cfg, builds, self.steps, need) or cfg
-            overflowed = bool(np.any(np.asarray(out.overflow)))
-            if cfg == c and not overflowed:
-                return fwd
-            fwd = fwd.replace(config=cfg)
-            if not overflowed and cfg.contact_fast == c.contact_fast:  # a new search is sized by another run
-                return fwd
-        raise ForwardError(f"the contact list still overflows after {attempts} reallocations (need {need.tolist()})")
+        cfg = self.config
+        needs = []
+        for theta in list(thetas) or [{}]:
+            runner = Runner(self.model, cfg, self.full_params(theta), self.v0)
+            state = runner.start()
+            done = 0
+            while done < self.steps:
+                n = min(SIZING_CHUNK, self.steps - done)
+                state = runner.advance(state, n)
+                done += n
+            cfg = runner.config
+            needs.append(np.asarray(state.contact.need))
+        return self.replace(config=integrator.grown_capacities(cfg, np.max(needs, axis=0), self.model.n, margin))
+
+
+SIZING_CHUNK = 50  # steps per chunk of the sizing runs (those of pdjax run's default output_every)
 
 
 def hole_steps(scene, speed: float | None = None, margin: float = 1.25) -> int:

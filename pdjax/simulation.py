@@ -1,29 +1,27 @@
 """From a scene to a finished run: set-up, the chunk loop, output.
 
 `setup(scene)` discretises the scene (lattice -> bond family -> model, parameters, static config).
-`run(sim)` advances it in chunks of ``run.output_every`` steps, each chunk one jit-compiled lax.scan;
-between chunks the thin Python loop only writes output, updates the progress bar, checks stability and,
-when the contact list overflowed, reallocates it and redoes the chunk.
+`run(sim)` advances it in chunks of ``run.output_every`` steps through the run core
+(`pdjax.runner.Runner`: each chunk one jit-compiled lax.scan, the contact list reallocated between
+chunks); around it, this loop only writes output, updates the progress bar and checks stability.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pdjax import integrator, lattice, metrics
+from pdjax import lattice, metrics
 from pdjax.bonds import Family, build_family
 from pdjax.model import Config, Model, Params, State
-from pdjax.observers import make_observer
 from pdjax.output import dump as dump_io
 from pdjax.output.h5md import H5MDWriter
+from pdjax.runner import Runner
 from pdjax.lattice import AXES
 from pdjax.scene import Scene, SceneError
 from pdjax.stability import StepLimits, UnstableRunError, check_energy, energy_floor, step_limits
@@ -211,12 +209,6 @@ def frame_metrics(sim: Simulation, position: np.ndarray, damage: np.ndarray) -> 
     return metrics.compute(sim.x0, position, damage, s.lattice["spacing"], s.thickness, s.impact_axis)
 
 
-def _rebuilt_list(sim: Simulation, config: Config, state: State) -> State:
-    lst = integrator.build_contact_list(sim.model, config, state.u, state.contact.x_ref)
-    old = state.contact
-    return state._replace(contact=lst._replace(builds=old.builds, need=jnp.maximum(lst.need, old.need)))
-
-
 def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path | None = None,
         progress: bool = True, check_stability: bool | None = None, limits: bool = True,
         log: Callable[[str], None] | None = print) -> RunResult:
@@ -236,14 +228,9 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
         for w in lim.warnings(dt, sim.model.spacing):
             say("WARNING: " + w)
     t_start = time.perf_counter()
-    state = integrator.initial_state(sim.model, config, p, _v0(sim))
-    reallocations = 0
-    if config.contact and bool(state.contact.overflow):
-        config = integrator.grown_capacities(config, np.asarray(state.contact.need), sim.n_nodes)
-        state = integrator.initial_state(sim.model, config, p, _v0(sim))
-        reallocations += 1
-    observe = make_observer(config)
-    obs = observe(state, sim.model, p)
+    runner = Runner(sim.model, config, p, _v0(sim), n_nodes=sim.n_nodes, log=say)
+    state = runner.start()
+    obs = runner.observe(state)
     e0 = float(obs["total_energy"])
     floor = energy_floor(sim.model, p)
     writer = None
@@ -253,9 +240,6 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
                                    "axis": scene.impact_axis, "dtype": config.dtype, "dt": dt,
                                    "nodes": sim.n_nodes, "bond_ends": sim.n_bond_ends})
     dump_fh = open(dump, "w") if dump is not None else None
-    chunks: dict[tuple, Callable] = {}
-    compile_s = step_s = 0.0
-    first_step_at = None
 
     def emit(state, obs):
         parts, scalars = _frame(sim, state, obs)
@@ -272,42 +256,12 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
         bar = tqdm(total=steps, unit="step", desc=scene.name, dynamic_ncols=True)
     try:
         parts = emit(state, obs)
-        done = builds_now = 0
+        done = 0
         while done < steps:
             n = min(every, steps - done)
-            while True:
-                key = (n, config)
-                if key not in chunks:  # compile ahead of time, so compile time is measured apart
-                    t0 = time.perf_counter()
-                    chunks[key] = integrator.make_chunk(config, n).lower(state, sim.model, p).compile()
-                    compile_s += time.perf_counter() - t0
-                t0 = time.perf_counter()
-                first_step_at = t0 if first_step_at is None else first_step_at
-                new = chunks[key](state, sim.model, p)
-                jax.block_until_ready(new.u)
-                step_s += time.perf_counter() - t0
-                if config.contact and bool(new.contact.overflow):
-                    config = integrator.grown_capacities(config, np.asarray(new.contact.need), sim.n_nodes)
-                    state = _rebuilt_list(sim, config, state)
-                    observe = make_observer(config)
-                    reallocations += 1
-                    say(f"contact list full before step {int(new.step)}: reallocated to {config.contact_rows} rows "
-                        f"({config.contact_active} with partners) of {config.contact_capacity} partners, "
-                        f"{config.cell_capacity} per cell row; redoing the chunk")
-                    continue
-                break
-            state = new
+            state = runner.advance(state, n)
             done += n
-            builds_before, builds_now = builds_now, int(state.contact.builds) if config.contact else 0
-            switched = integrator.fast_if_due(config, builds_now - builds_before, n, np.asarray(state.contact.need)) \
-                if config.contact else None
-            if switched is not None:
-                config = switched
-                state = _rebuilt_list(sim, config, state)
-                observe = make_observer(config)
-                say(f"contact list rebuilt at {builds_now - builds_before} of the last {n} steps: from step "
-                    f"{int(state.step)} the {config.contact_fast} fastest nodes are searched at every step instead")
-            obs = observe(state, sim.model, p)
+            obs = runner.observe(state)
             parts = emit(state, obs)
             if check:
                 check_energy(obs, e0, int(state.step), dt, lim.sharp if lim else None, floor=floor)
@@ -330,6 +284,6 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
     m = frame_metrics(sim, parts["position"], parts["damage"])
     builds = int(state.contact.builds) if state.contact is not None else 0
     return RunResult(path=Path(output) if output is not None else None, steps=steps, wall_s=wall,
-                     compile_s=compile_s, step_s=step_s, observables={k: np.asarray(v) for k, v in obs.items()},
-                     metrics=m, limits=lim, state=state, contact_builds=builds, reallocations=reallocations,
-                     first_step_at=first_step_at)
+                     compile_s=runner.compile_s, step_s=runner.step_s,
+                     observables={k: np.asarray(v) for k, v in obs.items()}, metrics=m, limits=lim, state=state,
+                     contact_builds=builds, reallocations=runner.reallocations, first_step_at=runner.first_step_at)

@@ -89,20 +89,25 @@ def omega_max(model: Model, p: Params, iterations: int = 150, seed: int = 0) -> 
 @partial(jax.jit, static_argnames=("iterations", "seed"))
 def _power_iteration(model: Model, p: Params, iterations: int, seed: int):
     fam = model.family
-    vol = model.volume
-    scale = model.free / jnp.sqrt(p.density * vol)
+    # At the reference state every stretch is 0, so the Hessian is the bond stiffness alone:
+    # force density F_i = sum_j k_ij (xi . (w_j - w_i)) xi with k = c V_j lam / r0^3.  Written out it
+    # is three gathers per iteration; autodiff of the energy (jvp of grad) needs a scatter and was
+    # 20x slower.  H = -V dF/du, so M^-1/2 H M^-1/2 w = -sqrt(V)/rho * F(w / sqrt(V)).
+    k = material.bond_coefficients(model, p).c * fam.vlam * fam.inv_r0**3 * fam.mask
+    xi = fam.xi
+    root_v = jnp.sqrt(model.volume)
+    into = model.free / root_v
+    out = -model.free * root_v / p.density
 
-    def energy(u):
-        geom = pmb.geometry(u, fam)
-        return pmb.energy(pmb.stretch(geom, fam), fam, fam.mask, vol, material.bond_coefficients(model, p).c)
-
-    grad = jax.grad(energy)
-    u0 = jnp.zeros_like(model.x0)
+    def apply(w):
+        v = w * into
+        t = sum(xi[d] * (v[d][fam.nbr] - v[d][:, None]) for d in range(3)) * k
+        return out * jnp.stack([jnp.sum(t * xi[d], axis=-1) for d in range(3)])
 
     def body(_, carry):  # w <- (M^-1/2 H M^-1/2) w / |w|, restricted to free nodes
         w, _lam = carry
         w = w / jnp.linalg.norm(w)
-        hw = scale * jax.jvp(grad, (u0,), (scale * w,))[1]
+        hw = apply(w)
         return hw, jnp.vdot(w, hw)
 
     w = jax.random.normal(jax.random.PRNGKey(seed), model.x0.shape, model.x0.dtype) * model.free

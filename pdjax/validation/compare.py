@@ -190,40 +190,19 @@ def box_volume(x: NDArray[np.float64], pad: float = 1e-4) -> float:
     return float(np.prod(ext * (1.0 + 2.0 * pad)))
 
 
-def _grown(config: Any, need: NDArray, n: int) -> Any:
-    from pdjax import integrator
-    return integrator.grown_capacities(config, need, n)
-
-
-_CHUNKS: dict[tuple, Any] = {}  # compiled chunks and observers, shared by the runs of one process
-
-
-def _compiled(kind: str, config: Any, n: int = 0) -> Any:
-    """``make_chunk(config, n)`` / ``make_observer(config)``, cached per config and per bond-stretch
-    function."""
-    from pdjax import integrator  # noqa: PLC0415
-    from pdjax.observers import make_observer  # noqa: PLC0415
-    from pdjax.terms import pmb  # noqa: PLC0415
-
-    key = (kind, config, n, pmb.stretch)
-    if key not in _CHUNKS:
-        _CHUNKS[key] = integrator.make_chunk(config, n) if kind == "chunk" else make_observer(config)
-    return _CHUNKS[key]
-
-
 def run_pdjax(script: str | Path, steps: int, sample_every: int, overrides: list[str] | dict | None = None,
               code: str = "pdjax", fine: tuple[int, int] | None = None) -> Trajectory:
     """Run a LAMMPS input script in pdjax for ``steps`` steps, sampled every ``sample_every`` steps
     (and at every step ``lo < s <= hi`` of ``fine = (lo, hi)``, to locate the first break).
 
-    The script's own ``run N`` is replaced by ``steps``.  If the contact list overflows, the run
-    restarts from step 0 with larger capacities (the result is that of a run with enough capacity).
+    The script's own ``run N`` is replaced by ``steps``.  The steps go through the run core of
+    `pdjax run` (`pdjax.runner.Runner`), so the trajectory is that of ``pdjax run`` on the same scene.
     """
     import jax  # noqa: PLC0415 - keep ``import pdjax.validation.compare`` light
 
     import pdjax  # noqa: PLC0415
-    from pdjax import integrator  # noqa: PLC0415
     from pdjax.lammps_input import load_lammps_script  # noqa: PLC0415
+    from pdjax.runner import Runner  # noqa: PLC0415
 
     t0 = time.perf_counter()
     sim = pdjax.setup(load_lammps_script(script, overrides))
@@ -234,30 +213,20 @@ def run_pdjax(script: str | Path, steps: int, sample_every: int, overrides: list
     if fine is not None:
         targets |= set(range(max(fine[0] + 1, 0), min(fine[1], steps) + 1))
     targets = sorted(targets)
-    while True:
-        state = integrator.initial_state(model, config, params, v0)
-        observe = _compiled("observer", config)
-        rec: dict[str, list] = {k: [] for k in ("u", "v", "damage", "ke", "press", "volume")}
-        overflow = state.contact.need if config.contact and bool(state.contact.overflow) else None
-        if overflow is None:
-            for a, b in zip([None, *targets[:-1]], targets):
-                if a is not None:
-                    state = _compiled("chunk", config, b - a)(state, model, params)
-                    jax.block_until_ready(state.u)
-                    if config.contact and bool(state.contact.overflow):
-                        overflow = state.contact.need
-                        break
-                obs = observe(state, model, params)
-                u = np.asarray(state.u, np.float64).T
-                rec["u"].append(u)
-                rec["v"].append(np.asarray(state.v, np.float64).T)
-                rec["damage"].append(np.asarray(obs["damage"], np.float64))
-                rec["ke"].append(float(obs["ke_density"]))
-                rec["press"].append(float(obs["pressure"]))
-                rec["volume"].append(box_volume(sim.x0 + u))
-        if overflow is None:
-            break
-        config = _grown(config, np.asarray(overflow), sim.n_nodes)
+    runner = Runner(model, config, params, v0, n_nodes=sim.n_nodes)
+    state = runner.start()
+    rec: dict[str, list] = {k: [] for k in ("u", "v", "damage", "ke", "press", "volume")}
+    for a, b in zip([None, *targets[:-1]], targets):
+        if a is not None:
+            state = runner.advance(state, b - a)
+        obs = runner.observe(state)
+        u = np.asarray(state.u, np.float64).T
+        rec["u"].append(u)
+        rec["v"].append(np.asarray(state.v, np.float64).T)
+        rec["damage"].append(np.asarray(obs["damage"], np.float64))
+        rec["ke"].append(float(obs["ke_density"]))
+        rec["press"].append(float(obs["pressure"]))
+        rec["volume"].append(box_volume(sim.x0 + u))
     return Trajectory(
         code=code, steps=np.asarray(targets, np.int64), x0=np.asarray(sim.x0, np.float64),
         u=np.stack(rec["u"]), v=np.stack(rec["v"]), damage=np.stack(rec["damage"]), ke=np.asarray(rec["ke"]),

@@ -1,0 +1,112 @@
+"""The host loop around compiled chunks of steps: the one run core of `pdjax run`, the LAMMPS
+comparison and the contact sizing of the pure forward.
+
+A `Runner` starts a state and advances it chunk by chunk.  Between chunks it does the only things
+that cannot be compiled: a contact list that overflowed is reallocated by the one growth rule
+(`integrator.grown_capacities`) and the chunk redone from its start, and with ``contact.fast = "auto"``
+the fast nodes' search is switched on once list rebuilds dominate (`integrator.fast_if_due`).  Drivers
+do output, progress and checks around `Runner.advance`; the trajectory is the same in every driver
+(tests/test_drivers.py).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pdjax import integrator
+from pdjax.model import Config, Model, Params, State
+from pdjax.observers import make_observer
+from pdjax.terms import pmb
+
+_PROGRAMS: dict[tuple, Callable] = {}  # jitted chunks and observers of this process
+
+
+def _program(kind: str, config: Config, n: int = 0) -> Callable:
+    # keyed by the stretch function too: tests swap it to compare arithmetics
+    key = (kind, config, n, pmb.stretch)
+    if key not in _PROGRAMS:
+        _PROGRAMS[key] = integrator.make_chunk(config, n) if kind == "chunk" else make_observer(config)
+    return _PROGRAMS[key]
+
+
+class Runner:
+    """Advances states of one model through compiled chunks, reallocating the contact list as needed.
+
+    ``config`` is the current configuration (it grows when the list overflows, and switches the
+    fast nodes' search on); ``compile_s``, ``step_s``, ``first_step_at`` (a `time.perf_counter`
+    time), ``reallocations`` and ``switched_at`` (the step from which the fast nodes were searched,
+    or None) describe what happened.  ``log`` receives a line for each reallocation and switch."""
+
+    def __init__(self, model: Model, config: Config, params: Params, v0=None, *, n_nodes: int | None = None,
+                 log: Callable[[str], None] | None = None):
+        self.model, self.config, self.params, self.v0 = model, config, params, v0
+        self.n_nodes = model.n if n_nodes is None else n_nodes
+        self.log = log or (lambda _msg: None)
+        self.compile_s = self.step_s = 0.0
+        self.first_step_at: float | None = None
+        self.reallocations = 0
+        self.switched_at: int | None = None
+        self._compiled: dict[tuple, Any] = {}
+
+    def start(self) -> State:
+        """The state at step 0 (LAMMPS's set-up force call), with a contact list large enough for it."""
+        state = integrator.initial_state(self.model, self.config, self.params, self.v0)
+        if self.config.contact and bool(state.contact.overflow):
+            self.config = integrator.grown_capacities(self.config, np.asarray(state.contact.need), self.n_nodes)
+            self.reallocations += 1
+            state = integrator.initial_state(self.model, self.config, self.params, self.v0)
+        return state
+
+    def advance(self, state: State, n: int) -> State:
+        """``state`` advanced by ``n`` steps: one compiled chunk, redone with a larger contact list
+        when it overflowed."""
+        while True:
+            chunk = self._chunk(n, state)
+            t0 = time.perf_counter()
+            new = jax.block_until_ready(chunk(state, self.model, self.params))
+            self.step_s += time.perf_counter() - t0
+            if not (self.config.contact and bool(new.contact.overflow)):
+                break
+            self.config = integrator.grown_capacities(self.config, np.asarray(new.contact.need), self.n_nodes)
+            state = self._rebuilt(state)
+            self.reallocations += 1
+            c = self.config
+            self.log(f"contact list full before step {int(new.step)}: reallocated to {c.contact_rows} rows "
+                     f"({c.contact_active} with partners) of {c.contact_capacity} partners, "
+                     f"{c.cell_capacity} per cell row; redoing the chunk")
+        if self.config.contact:
+            builds = int(new.contact.builds) - int(state.contact.builds)
+            switched = integrator.fast_if_due(self.config, builds, n, np.asarray(new.contact.need))
+            if switched is not None:
+                self.config = switched
+                self.switched_at = int(new.step)
+                new = self._rebuilt(new)
+                self.log(f"contact list rebuilt at {builds} of the last {n} steps: from step {int(new.step)} "
+                         f"the {switched.contact_fast} fastest nodes are searched at every step instead")
+        return new
+
+    def observe(self, state: State) -> dict:
+        """The observables of ``state`` (`pdjax.observers`), under the current configuration."""
+        return _program("observer", self.config)(state, self.model, self.params)
+
+    def _chunk(self, n: int, state: State) -> Callable:
+        key = (n, self.config)
+        if key not in self._compiled:  # compiled ahead of the call, so that compile time is apart
+            t0 = time.perf_counter()
+            self._compiled[key] = _program("chunk", self.config, n).lower(state, self.model, self.params).compile()
+            self.compile_s += time.perf_counter() - t0
+        if self.first_step_at is None:
+            self.first_step_at = time.perf_counter()
+        return self._compiled[key]
+
+    def _rebuilt(self, state: State) -> State:
+        """``state`` with a list of the current capacities built at its positions (the build count and
+        the largest needs so far carried over)."""
+        lst = integrator.build_contact_list(self.model, self.config, state.u, state.contact.x_ref)
+        old = state.contact
+        return state._replace(contact=lst._replace(builds=old.builds, need=jnp.maximum(lst.need, old.need)))
