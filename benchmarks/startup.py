@@ -4,7 +4,8 @@
 
 Runs ``pdjax run SCENE --set run.steps=1`` three times as separate processes, each with the same
 fresh cache directory (``PDJAX_CACHE_DIR``): the first is a first-ever launch, the next two find the
-compiled programs and the time-step limit on disk.  Prints the launch-to-first-step time each reports
+time-step limit on disk, and the compiled programs too in the second set of launches, which turns
+XLA's persistent compilation cache on (``PDJAX_XLA_CACHE=on``, off by default: see `pdjax.cache`).  Prints the launch-to-first-step time each reports
 and the whole process's wall time, and, in-process, the phases of one cold start (imports, set-up,
 time-step limit, initial state, compilation of a chunk).
 """
@@ -21,8 +22,8 @@ import time
 from pathlib import Path
 
 
-def launches(scene: str, sets: list[str], cache: Path, n: int = 3) -> list[tuple[float, float]]:
-    env = dict(os.environ, PDJAX_CACHE_DIR=str(cache))
+def launches(scene: str, sets: list[str], cache: Path, n: int = 3, xla: str = "off") -> list[tuple[float, float]]:
+    env = dict(os.environ, PDJAX_CACHE_DIR=str(cache), PDJAX_XLA_CACHE=xla)
     out = []
     for _ in range(n):
         with tempfile.TemporaryDirectory() as tmp:
@@ -71,9 +72,10 @@ def main() -> int:
         if r.returncode != 0:
             raise RuntimeError(r.stderr[-2000:])
         print("cold start, in-process:", r.stdout.split("PHASES ", 1)[1].strip(), "(s)")
-        for k, (first, wall) in enumerate(launches(args.scene, args.sets, Path(cache) / "runs")):
-            print(f"launch {k + 1} ({'cold' if k == 0 else 'warm'} cache): first step {first:.1f} s after launch, "
-                  f"process {wall:.1f} s")
+        for xla in ("off", "on"):  # the default, and with XLA's persistent compilation cache (pdjax.cache)
+            for k, (first, wall) in enumerate(launches(args.scene, args.sets, Path(cache) / f"runs-{xla}", xla=xla)):
+                print(f"PDJAX_XLA_CACHE={xla}, launch {k + 1} ({'cold' if k == 0 else 'warm'} caches): first step "
+                      f"{first:.1f} s after launch, process {wall:.1f} s")
     return 0
 
 

@@ -1,9 +1,12 @@
-"""On-disk caches that make a second launch of the same scene start at once.
+"""On-disk caches that make a second launch of the same scene start sooner.
 
-- XLA's persistent compilation cache: a compiled chunk is stored under a digest of its program, so a
-  run of a scene compiled before skips compilation (most of the start-up time of `pdjax run`).
 - Small values computed once per scene (the sharp time-step limit's power iteration), stored as JSON
-  under a digest of every array they depend on.
+  under a digest of every array they depend on.  On by default.
+- XLA's persistent compilation cache: a compiled chunk is stored under a digest of its program, so a
+  run of a scene compiled before skips compilation (most of the start-up time of `pdjax run`).  Off
+  unless ``PDJAX_XLA_CACHE=on``: with jaxlib 0.10.2 on the CPU, two full test runs here each died
+  in it, one in a segmentation fault while serialising an executable, one in an abort while
+  reading one back.  That is about one crash per thousand cache operations, too often for a default.
 
 Both live in ``$PDJAX_CACHE_DIR`` (default ``~/.cache/pdjax``); ``PDJAX_CACHE_DIR=off`` turns them off.
 A cache that cannot be written (read-only home, full disk) is skipped silently: it only saves time.
@@ -30,11 +33,13 @@ def directory() -> Path | None:
 
 
 def enable_compilation_cache() -> None:
-    """Point JAX's persistent compilation cache at ``directory()/xla`` (unless the user set one)."""
+    """Point JAX's persistent compilation cache at ``directory()/xla`` when ``PDJAX_XLA_CACHE=on``
+    (unless the user set a cache directory for JAX)."""
     import jax
 
     root = directory()
-    if root is None or jax.config.jax_compilation_cache_dir:
+    wanted = os.environ.get("PDJAX_XLA_CACHE", "off").strip().lower() not in _OFF
+    if root is None or not wanted or jax.config.jax_compilation_cache_dir:
         return
     try:
         (root / "xla").mkdir(parents=True, exist_ok=True)

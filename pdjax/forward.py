@@ -20,7 +20,7 @@ displacement form's derivative.  What differs from `pdjax.simulation.run`, and w
   checkpointed again, so memory grows with steps / chunk + chunk states, not with the step count;
 - there is no Python between chunks, so a contact list that fills up cannot be reallocated during
   the run: `Outcome.overflow` says so, `Forward.check` raises, and `Forward.sized_for` sizes the
-  capacities beforehand from forward runs at the parameters that will be used;
+  capacities beforehand, from one run per parameter set through `pdjax run`'s run core;
 - no stability guard either: `Outcome.finite` is False when the state blew up (`Forward.check`).
 
 How long a gradient stays useful.  Fracture is unstable: a bond in its breaking band sheds load onto

@@ -1,3 +1,12 @@
+import os
+
+# Tests must not depend on what earlier runs left on disk: the time-step limit's cache goes to a fresh
+# directory per session unless the caller names one (XLA's compilation cache is off by default).
+if "PDJAX_CACHE_DIR" not in os.environ:
+    import tempfile
+
+    os.environ["PDJAX_CACHE_DIR"] = tempfile.mkdtemp(prefix="pdjax-test-cache-")
+
 import jax
 
 jax.config.update("jax_enable_x64", True)

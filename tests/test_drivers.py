@@ -50,3 +50,31 @@ def test_float32_cannot_take_lammps_arithmetic():
         pdjax.load_scene("plate-impact", ["run.dtype=float32", "run.arithmetic=lammps"])
     assert pdjax.load_scene("plate-impact", ["run.dtype=float32"]).run["arithmetic"] == "displacement"
     assert pdjax.load_scene("plate-impact").run["arithmetic"] == "lammps"
+
+
+def test_reallocation_redoes_only_the_chunk_and_keeps_the_trajectory():
+    """A run core started with a contact list far too small (one row of one partner) grows it and redoes
+    the chunks that overflowed; it must end where a run with room from the start ends."""
+    import dataclasses
+
+    from pdjax.runner import Runner
+
+    sim = pdjax.setup(load_scene_150())
+    roomy = Runner(sim.model, sim.config, sim.params)
+    tiny = Runner(sim.model, dataclasses.replace(sim.config, contact_rows=1, contact_active=1, contact_capacity=1,
+                                                 cell_capacity=1), sim.params)
+    states = []
+    for r in (roomy, tiny):
+        st = r.start()
+        for _ in range(3):
+            st = r.advance(st, 50)
+        states.append(st)
+    assert tiny.reallocations >= 2 and roomy.reallocations <= tiny.reallocations
+    assert int(states[1].step) == STEPS
+    scale = np.abs(np.asarray(states[0].u)).max()
+    np.testing.assert_allclose(np.asarray(states[1].u), np.asarray(states[0].u), rtol=0, atol=1e-12 * scale)
+    np.testing.assert_array_equal(np.asarray(states[1].intact), np.asarray(states[0].intact))
+
+
+def load_scene_150():
+    return load_lammps_script(SCRIPT, [f"run.steps={STEPS}"])

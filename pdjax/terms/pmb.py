@@ -34,8 +34,10 @@ def geometry(u: jnp.ndarray, family: Family) -> BondGeometry:
     """
     dx = jnp.stack([family.xi[d] + u[d][family.nbr] - u[d][:, None] for d in range(3)])
     r2 = norm2(dx)  # padding slots hold a dummy 1 m bond (see Family), never zero
-    inv_r = jax.lax.rsqrt(r2)
-    return BondGeometry(dx=dx, r=r2 * inv_r, inv_r=inv_r)
+    # sqrt and a division, not lax.rsqrt: XLA:CPU left float32 rsqrt unfused and scalar, 2.7 of a
+    # 5.6 ms step on lammps-example (float64 expands it; measured with jax.profiler)
+    r = jnp.sqrt(r2)
+    return BondGeometry(dx=dx, r=r, inv_r=1.0 / r)
 
 
 def geometry_absolute(x: jnp.ndarray, family: Family) -> BondGeometry:
