@@ -4,8 +4,8 @@
 
 Runs ``pdjax run SCENE --set run.steps=1`` three times as separate processes, each with the same
 fresh cache directory (``PDJAX_CACHE_DIR``): the first is a first-ever launch, the next two find the
-time-step limit on disk, and the compiled programs too in the second set of launches, which turns
-XLA's persistent compilation cache on (``PDJAX_XLA_CACHE=on``, off by default: see `pdjax.cache`).  Prints the launch-to-first-step time each reports
+time-step limit on disk, and the compiled programs too in the set of launches with XLA's persistent
+compilation cache on (``PDJAX_XLA_CACHE=on``, the default; see `pdjax.cache`).  Prints the launch-to-first-step time each reports
 and the whole process's wall time, and, in-process, the phases of one cold start (imports, set-up,
 time-step limit, initial state, compilation of a chunk).
 """
@@ -72,7 +72,7 @@ def main() -> int:
         if r.returncode != 0:
             raise RuntimeError(r.stderr[-2000:])
         print("cold start, in-process:", r.stdout.split("PHASES ", 1)[1].strip(), "(s)")
-        for xla in ("off", "on"):  # the default, and with XLA's persistent compilation cache (pdjax.cache)
+        for xla in ("on", "off"):  # the default, and without XLA's persistent compilation cache (pdjax.cache)
             for k, (first, wall) in enumerate(launches(args.scene, args.sets, Path(cache) / f"runs-{xla}", xla=xla)):
                 print(f"PDJAX_XLA_CACHE={xla}, launch {k + 1} ({'cold' if k == 0 else 'warm'} caches): first step "
                       f"{first:.1f} s after launch, process {wall:.1f} s")

@@ -3,10 +3,9 @@
 - Small values computed once per scene (the sharp time-step limit's power iteration), stored as JSON
   under a digest of every array they depend on.  On by default.
 - XLA's persistent compilation cache: a compiled chunk is stored under a digest of its program, so a
-  run of a scene compiled before skips compilation (most of the start-up time of `pdjax run`).  Off
-  unless ``PDJAX_XLA_CACHE=on``: with jaxlib 0.10.2 on the CPU, two full test runs here each died
-  in it, one in a segmentation fault while serialising an executable, one in an abort while
-  reading one back.  That is about one crash per thousand cache operations, too often for a default.
+  run of a scene compiled before skips compilation (most of the start-up time of `pdjax run`).
+  ``PDJAX_XLA_CACHE=off`` turns it off alone.  Keep one ml_dtypes version per cache: entries written
+  under another one have crashed JAX (docs/performance.md, start-up).
 
 Both live in ``$PDJAX_CACHE_DIR`` (default ``~/.cache/pdjax``); ``PDJAX_CACHE_DIR=off`` turns them off.
 A cache that cannot be written (read-only home, full disk) is skipped silently: it only saves time.
@@ -33,12 +32,12 @@ def directory() -> Path | None:
 
 
 def enable_compilation_cache() -> None:
-    """Point JAX's persistent compilation cache at ``directory()/xla`` when ``PDJAX_XLA_CACHE=on``
-    (unless the user set a cache directory for JAX)."""
+    """Point JAX's persistent compilation cache at ``directory()/xla`` unless ``PDJAX_XLA_CACHE=off``
+    (or the user set a cache directory for JAX)."""
     import jax
 
     root = directory()
-    wanted = os.environ.get("PDJAX_XLA_CACHE", "off").strip().lower() not in _OFF
+    wanted = os.environ.get("PDJAX_XLA_CACHE", "on").strip().lower() not in _OFF
     if root is None or not wanted or jax.config.jax_compilation_cache_dir:
         return
     try:

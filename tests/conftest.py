@@ -1,7 +1,7 @@
 import os
 
-# Tests must not depend on what earlier runs left on disk: the time-step limit's cache goes to a fresh
-# directory per session unless the caller names one (XLA's compilation cache is off by default).
+# Tests must not depend on what earlier runs left on disk: the caches (time-step limits, compiled
+# programs) go to a fresh directory per session unless the caller names one.
 if "PDJAX_CACHE_DIR" not in os.environ:
     import tempfile
 
