@@ -62,7 +62,7 @@ def main() -> int:
     print(f"pdjax run, contact.fast {fast:<4d}:     {same_ms:7.2f} ms/step, {same_builds} builds, "
           f"radius {1e3 * same_r:.3f} mm")
     print(f"forward (sized, fast {fast}):       {fwd_ms:7.2f} ms/step, radius {1e3 * r_fwd:.3f} mm "
-          f"(sharp radius of the smooth metric)")
+          f"(the forward's smooth metric)")
     print(f"forward / run, same search:       {fwd_ms / same_ms:7.3f}")
     print(f"sizing {sizing_s:.1f} s; forward: first call (compile + run) {first_s:.1f} s, second call {fwd_s:.1f} s; "
           f"sizing / first call {sizing_s / first_s:.2f}")

@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 
-def launches(scene: str, sets: list[str], cache: Path, n: int = 3, xla: str = "off") -> list[tuple[float, float]]:
+def launches(scene: str, sets: list[str], cache: Path, n: int = 3, xla: str = "on") -> list[tuple[float, float]]:
     env = dict(os.environ, PDJAX_CACHE_DIR=str(cache), PDJAX_XLA_CACHE=xla)
     out = []
     for _ in range(n):

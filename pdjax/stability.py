@@ -28,7 +28,6 @@ import numpy as np
 
 from pdjax import cache, material
 from pdjax.model import Model, Params
-from pdjax.terms import pmb
 
 
 class UnstableRunError(RuntimeError):
@@ -94,15 +93,14 @@ def _power_iteration(model: Model, p: Params, iterations: int, seed: int):
     # is three gathers per iteration; autodiff of the energy (jvp of grad) needs a scatter and was
     # 20x slower.  H = -V dF/du, so M^-1/2 H M^-1/2 w = -sqrt(V)/rho * F(w / sqrt(V)).
     k = material.bond_coefficients(model, p).c * fam.vlam * fam.inv_r0**3 * fam.mask
-    xi = fam.xi
     root_v = jnp.sqrt(model.volume)
     into = model.free / root_v
     out = -model.free * root_v / p.density
 
     def apply(w):
         v = w * into
-        t = sum(xi[d] * (v[d][fam.nbr] - v[d][:, None]) for d in range(3)) * k
-        return out * jnp.stack([jnp.sum(t * xi[d], axis=-1) for d in range(3)])
+        t = sum(fam.xi[d] * (v[d][fam.nbr] - v[d][:, None]) for d in range(3)) * k
+        return out * jnp.stack([jnp.sum(t * fam.xi[d], axis=-1) for d in range(3)])
 
     def body(_, carry):  # w <- (M^-1/2 H M^-1/2) w / |w|, restricted to free nodes
         w, _lam = carry

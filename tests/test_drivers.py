@@ -59,7 +59,7 @@ def test_reallocation_redoes_only_the_chunk_and_keeps_the_trajectory():
 
     from pdjax.runner import Runner
 
-    sim = pdjax.setup(load_scene_150())
+    sim = pdjax.setup(load_lammps_script(SCRIPT, [f"run.steps={STEPS}"]))
     roomy = Runner(sim.model, sim.config, sim.params)
     tiny = Runner(sim.model, dataclasses.replace(sim.config, contact_rows=1, contact_active=1, contact_capacity=1,
                                                  cell_capacity=1), sim.params)
@@ -75,6 +75,3 @@ def test_reallocation_redoes_only_the_chunk_and_keeps_the_trajectory():
     np.testing.assert_allclose(np.asarray(states[1].u), np.asarray(states[0].u), rtol=0, atol=1e-12 * scale)
     np.testing.assert_array_equal(np.asarray(states[1].intact), np.asarray(states[0].intact))
 
-
-def load_scene_150():
-    return load_lammps_script(SCRIPT, [f"run.steps={STEPS}"])
