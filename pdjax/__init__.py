@@ -6,7 +6,8 @@ Pipeline: scene (`pdjax.scene`) -> lattice and bonds (`pdjax.lattice`, `pdjax.bo
 
 float64 is enabled on import (validation against LAMMPS needs it); a scene's ``run.dtype = "float32"``
 still runs every array in float32.  Compiled programs and per-scene set-up values are cached on
-disk (`pdjax.cache`; ``PDJAX_CACHE_DIR=off`` disables it).
+disk (`pdjax.cache`; ``PDJAX_CACHE_DIR=off`` disables it), and compiled programs in memory
+(`clear_caches` frees them).
 """
 
 import jax as _jax
@@ -23,5 +24,22 @@ from pdjax.scene import Scene, SceneError, load_scene  # noqa: E402
 from pdjax.simulation import RunResult, Simulation, run, setup  # noqa: E402
 from pdjax.stability import UnstableRunError  # noqa: E402
 
-__all__ = ["Scene", "SceneError", "load_scene", "Simulation", "RunResult", "setup", "run", "UnstableRunError",
-           "__version__"]
+
+
+def clear_caches() -> None:
+    """Free every compiled program this process holds, pdjax's and JAX's.
+
+    A long session (a notebook, many calibrations) that builds many different scenes keeps their
+    programs; each holds XLA:CPU code mappings, and a process that reaches the kernel's limit
+    (``vm.max_map_count``, often 65530) crashes inside XLA.  Call this between unrelated studies."""
+    import gc
+
+    from pdjax import runner
+
+    runner.clear_programs()
+    _jax.clear_caches()
+    gc.collect()
+
+
+__all__ = ["clear_caches", "Scene", "SceneError", "load_scene", "Simulation", "RunResult", "setup", "run",
+           "UnstableRunError", "__version__"]

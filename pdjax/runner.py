@@ -12,6 +12,7 @@ do output, progress and checks around `Runner.advance`; the trajectory is the sa
 from __future__ import annotations
 
 import time
+from collections import OrderedDict
 from typing import Any, Callable
 
 import jax
@@ -23,15 +24,50 @@ from pdjax.model import Config, Model, Params, State
 from pdjax.observers import make_observer
 from pdjax.terms import pmb
 
-_PROGRAMS: dict[tuple, Callable] = {}  # jitted chunks and observers of this process
+# Jitted chunks and observers of this process, and their ahead-of-time compiled chunks by argument
+# signature: a notebook, a calibration or a test session that runs the same scene again compiles
+# nothing.  Bounded, since each compiled program holds XLA:CPU code mappings (about a thousand for
+# one run of plate-impact), and a process that reaches the kernel's vm.max_map_count (65530) dies
+# inside XLA with a segmentation fault or an abort (seen late in full test runs).
+_PROGRAMS: OrderedDict[tuple, Callable] = OrderedDict()
+_COMPILED: OrderedDict[tuple, Any] = OrderedDict()
+_KEEP = 16
+
+
+def _remember(cache: OrderedDict, key: tuple, make: Callable[[], Any]):
+    if key in cache:
+        cache.move_to_end(key)
+    else:
+        cache[key] = make()
+        while len(cache) > _KEEP:
+            cache.popitem(last=False)
+    return cache[key]
 
 
 def _program(kind: str, config: Config, n: int = 0) -> Callable:
     # keyed by the stretch function too: tests swap it to compare arithmetics
-    key = (kind, config, n, pmb.stretch)
-    if key not in _PROGRAMS:
-        _PROGRAMS[key] = integrator.make_chunk(config, n) if kind == "chunk" else make_observer(config)
-    return _PROGRAMS[key]
+    return _remember(_PROGRAMS, (kind, config, n, pmb.stretch),
+                     lambda: integrator.make_chunk(config, n) if kind == "chunk" else make_observer(config))
+
+
+def _signature(*args) -> tuple:
+    leaves, tree = jax.tree.flatten(args)
+    return tree, tuple((np.shape(a), jnp.result_type(a), getattr(a, "weak_type", False), getattr(a, "sharding", None))
+                       for a in leaves)
+
+
+def _compiled_chunk(config: Config, n: int, state: State, model: Model, params: Params):
+    """The chunk of ``n`` steps compiled for these arguments' shapes and dtypes, once per process:
+    ahead-of-time compilation has no in-memory cache of its own, and XLA's persistent one is off by
+    default (`pdjax.cache`), so every new Runner of the same scene compiled its chunks again."""
+    return _remember(_COMPILED, (config, n, pmb.stretch, _signature(state, model, params)),
+                     lambda: _program("chunk", config, n).lower(state, model, params).compile())
+
+
+def clear_programs() -> None:
+    """Forget this module's compiled programs (`pdjax.clear_caches` also clears JAX's)."""
+    _PROGRAMS.clear()
+    _COMPILED.clear()
 
 
 class Runner:
@@ -98,7 +134,7 @@ class Runner:
         key = (n, self.config)
         if key not in self._compiled:  # compiled ahead of the call, so that compile time is apart
             t0 = time.perf_counter()
-            self._compiled[key] = _program("chunk", self.config, n).lower(state, self.model, self.params).compile()
+            self._compiled[key] = _compiled_chunk(self.config, n, state, self.model, self.params)
             self.compile_s += time.perf_counter() - t0
         if self.first_step_at is None:
             self.first_step_at = time.perf_counter()

@@ -10,3 +10,16 @@ if "PDJAX_CACHE_DIR" not in os.environ:
 import jax
 
 jax.config.update("jax_enable_x64", True)
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _free_compiled_programs():
+    """Each test module's compiled programs are freed after it: a full run compiles thousands, and a
+    process holding them all reaches vm.max_map_count and crashes inside XLA (see pdjax.clear_caches)."""
+    yield
+    import pdjax
+
+    pdjax.clear_caches()

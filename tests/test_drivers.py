@@ -75,3 +75,30 @@ def test_reallocation_redoes_only_the_chunk_and_keeps_the_trajectory():
     np.testing.assert_allclose(np.asarray(states[1].u), np.asarray(states[0].u), rtol=0, atol=1e-12 * scale)
     np.testing.assert_array_equal(np.asarray(states[1].intact), np.asarray(states[0].intact))
 
+
+
+def _code_mappings() -> int:
+    return sum(1 for _ in open("/proc/self/maps"))
+
+
+@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="counts the process's memory mappings (Linux)")
+def test_a_second_run_of_a_scene_compiles_nothing_and_clear_caches_frees_the_programs():
+    """Each compiled program holds XLA:CPU code mappings; a process that piles them up reaches
+    vm.max_map_count and crashes inside XLA.  A second run of the same scene (a fresh set-up) reuses
+    every program, and `pdjax.clear_caches` gives their mappings back."""
+    from pdjax import runner
+
+    over = ["target.radius=0.004", "clamp.0.radius=0.003", "run.steps=40", "run.output_every=20"]
+    pdjax.clear_caches()
+    before = _code_mappings()
+    first = pdjax.run(pdjax.setup(pdjax.load_scene("plate-impact", over)), output=None, progress=False, log=None)
+    grown = _code_mappings() - before
+    held = len(runner._COMPILED)
+    second = pdjax.run(pdjax.setup(pdjax.load_scene("plate-impact", over)), output=None, progress=False, log=None)
+    assert len(runner._COMPILED) == held >= 1
+    assert _code_mappings() - before - grown < 0.1 * grown, (grown, _code_mappings() - before)
+    np.testing.assert_array_equal(np.asarray(second.state.u), np.asarray(first.state.u))
+    del first, second
+    pdjax.clear_caches()
+    assert len(runner._COMPILED) == 0
+    assert _code_mappings() - before < 0.7 * grown, (grown, _code_mappings() - before)
