@@ -25,7 +25,6 @@ from pdjax.simulation import RunResult, Simulation, run, setup  # noqa: E402
 from pdjax.stability import UnstableRunError  # noqa: E402
 
 
-
 def clear_caches() -> None:
     """Free every compiled program this process holds, pdjax's and JAX's.
 

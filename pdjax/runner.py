@@ -26,8 +26,8 @@ from pdjax.terms import pmb
 
 # Jitted chunks and observers of this process, and their ahead-of-time compiled chunks by argument
 # signature: a notebook, a calibration or a test session that runs the same scene again compiles
-# nothing.  Bounded, since each compiled program holds XLA:CPU code mappings (about a thousand for
-# one run of plate-impact), and a process that reaches the kernel's vm.max_map_count (65530) dies
+# nothing.  Bounded, since each compiled program holds XLA:CPU code mappings (a new chunk length of
+# the reduced plate adds about 370), and a process that reaches the kernel's vm.max_map_count (65530) dies
 # inside XLA with a segmentation fault or an abort (seen late in full test runs).
 _PROGRAMS: OrderedDict[tuple, Callable] = OrderedDict()
 _COMPILED: OrderedDict[tuple, Any] = OrderedDict()
@@ -58,8 +58,8 @@ def _signature(*args) -> tuple:
 
 def _compiled_chunk(config: Config, n: int, state: State, model: Model, params: Params):
     """The chunk of ``n`` steps compiled for these arguments' shapes and dtypes, once per process:
-    ahead-of-time compilation has no in-memory cache of its own, and XLA's persistent one is off by
-    default (`pdjax.cache`), so every new Runner of the same scene compiled its chunks again."""
+    ahead-of-time compilation has no in-memory cache of its own, so without this every new Runner
+    of the same scene compiled its chunks again (or read them back from XLA's disk cache)."""
     return _remember(_COMPILED, (config, n, pmb.stretch, _signature(state, model, params)),
                      lambda: _program("chunk", config, n).lower(state, model, params).compile())
 
@@ -87,7 +87,6 @@ class Runner:
         self.first_step_at: float | None = None
         self.reallocations = 0
         self.switched_at: int | None = None
-        self._compiled: dict[tuple, Any] = {}
 
     def start(self) -> State:
         """The state at step 0 (LAMMPS's set-up force call), with a contact list large enough for it."""
@@ -131,14 +130,12 @@ class Runner:
         return _program("observer", self.config)(state, self.model, self.params)
 
     def _chunk(self, n: int, state: State) -> Callable:
-        key = (n, self.config)
-        if key not in self._compiled:  # compiled ahead of the call, so that compile time is apart
-            t0 = time.perf_counter()
-            self._compiled[key] = _compiled_chunk(self.config, n, state, self.model, self.params)
-            self.compile_s += time.perf_counter() - t0
+        t0 = time.perf_counter()  # compiled ahead of the call, so that compile time is apart
+        chunk = _compiled_chunk(self.config, n, state, self.model, self.params)
+        self.compile_s += time.perf_counter() - t0
         if self.first_step_at is None:
             self.first_step_at = time.perf_counter()
-        return self._compiled[key]
+        return chunk
 
     def _rebuilt(self, state: State) -> State:
         """``state`` with a list of the current capacities built at its positions (the build count and

@@ -1,5 +1,7 @@
 import os
 
+import pytest
+
 # Tests must not depend on what earlier runs left on disk: the caches (time-step limits, compiled
 # programs) go to a fresh directory per session unless the caller names one.
 if "PDJAX_CACHE_DIR" not in os.environ:
@@ -10,9 +12,6 @@ if "PDJAX_CACHE_DIR" not in os.environ:
 import jax
 
 jax.config.update("jax_enable_x64", True)
-
-
-import pytest  # noqa: E402
 
 
 @pytest.fixture(autouse=True, scope="module")

@@ -76,7 +76,6 @@ def test_reallocation_redoes_only_the_chunk_and_keeps_the_trajectory():
     np.testing.assert_array_equal(np.asarray(states[1].intact), np.asarray(states[0].intact))
 
 
-
 def _code_mappings() -> int:
     return sum(1 for _ in open("/proc/self/maps"))
 
