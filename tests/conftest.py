@@ -8,6 +8,10 @@ if "PDJAX_CACHE_DIR" not in os.environ:
     import tempfile
 
     os.environ["PDJAX_CACHE_DIR"] = tempfile.mkdtemp(prefix="pdjax-test-cache-")
+# pytest -n: each worker its own cache, since JAX writes a compiled program without a lock and
+# another process could read it half written
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    os.environ["PDJAX_CACHE_DIR"] = os.path.join(os.environ["PDJAX_CACHE_DIR"], os.environ["PYTEST_XDIST_WORKER"])
 
 import jax
 
