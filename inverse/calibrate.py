@@ -194,11 +194,12 @@ class Objective:
         zflat, _ = ravel_pytree({n: jnp.asarray(z[n], jnp.float64) for n in self.names})
         return self._evaluate(zflat, self.forward, self._batch, self._unravel, self.reference, bool(jacobian))
 
-    def resize(self, theta: Mapping[str, float]):
-        """Reallocate the contact lists for the targets at ``theta`` (recompiles)."""
-        self.forward = self.forward.sized_for(self.thetas(theta))
+    def resize(self, theta: Mapping[str, float], again: bool = False):
+        """Reallocate the contact lists for the targets at ``theta`` (recompiles); a forward sized for
+        them already is kept, unless ``again`` (its run overflowed all the same)."""
+        self.forward = self.forward.sized_for(self.thetas(theta), again=again)
         if self.reference is not None:
-            self.reference = self.reference.sized_for(self.thetas(theta))
+            self.reference = self.reference.sized_for(self.thetas(theta), again=again)
 
 
 def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, float],
@@ -270,7 +271,7 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
         fresh = best is None or (jacobian_every > 0 and it % jacobian_every == 0)
         ev = obj.evaluate(z, jacobian=fresh)
         if size_contact and bool(ev.overflow):
-            obj.resize(theta)
+            obj.resize(theta, again=True)
             ev = obj.evaluate(z, jacobian=fresh)
         notes = [] if fresh in compiled else ["wall time includes compilation"]
         compiled.add(fresh)
@@ -338,7 +339,9 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     return Result(names=names, params=theta, stderr=stderr, covariance=cov, loss=loss,
                   predictions=[float(p) for p in pred], rows=obj.rows, history=history, converged=converged,
                   reason=reason, wall_s=time.perf_counter() - t_start, targets=list(targets),
-                  settings={"steps": obj.forward.steps, "damage": obj.forward.config.damage,
+                  settings={"steps": obj.forward.steps,
+                            "residual_steps": (obj.forward if obj.reference is None else obj.reference).steps,
+                            "damage": obj.forward.config.damage,
                             "residuals": "smooth" if reference is None else reference.config.damage,
                             "gradient": obj.forward.config.damage_gradient, "jacobian": jacobian,
                             "jacobian_every": jacobian_every, "roughness": roughness,

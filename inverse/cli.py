@@ -11,7 +11,7 @@ def run_calibration(path: str, overrides: list[str], max_iter: int | None = None
     import pdjax
     from inverse.calibrate import CalibrationError, calibrate
     from inverse.report import plot_history, summary
-    from inverse.spec import SpecError, default_steps, load_spec
+    from inverse.spec import SpecError, default_steps, load_spec, residual_horizon
     from pdjax import smooth_metrics
     from pdjax.forward import ForwardError, make_forward
     from pdjax.scene import SceneError
@@ -24,20 +24,36 @@ def run_calibration(path: str, overrides: list[str], max_iter: int | None = None
         fwd = make_forward(sim, steps=steps, damage="smooth", alpha=alpha, gradient=spec.gradient)
         ref = None
         if spec.residuals == "sharp":
-            ref = make_forward(sim, steps=steps, damage="sharp", alpha=alpha,
+            cap, earliest = residual_horizon(spec)
+            ref = make_forward(sim, steps=cap, damage="sharp", alpha=alpha,
                                temperatures=smooth_metrics.Temperatures(0.0, 0.0, 0.0))
     except (SpecError, SceneError, ValueError, KeyError) as e:
         print(f"pdjax: error: {e.args[0] if e.args else e}", file=sys.stderr)
         return 2
+    if ref is not None and spec.residual_steps == "settled":
+        # the residuals compare settled holes: run the sharp model at the start until every target's
+        # radius holds (these runs also size its contact list)
+        t_settle = time.perf_counter()
+        thetas = [{**spec.init, **t.overrides} for t in spec.targets]
+        try:
+            ref, settling = ref.settle(thetas, cap=cap, earliest=earliest)
+        except ForwardError as e:
+            print(f"pdjax: calibration stopped: {e.args[0] if e.args else e}", file=sys.stderr)
+            return 3
+        print(f"residual horizon: {settling.describe()} [{time.perf_counter() - t_settle:.1f} s]")
+        if not settling.settled:
+            print(f"WARNING: a hole still changed at step {cap} (the scene's run.steps): its residual is read "
+                  "before it settles; raise run.steps with --set run.steps=N", file=sys.stderr)
     opt = spec.optimizer
     if max_iter is not None:
         opt["max_iter"] = max_iter
     history_path = history or spec.history
     plot_path = plot or spec.plot
+    horizons = (f"residuals of the sharp model over {ref.steps} steps, Jacobian of the smooth one over {steps}"
+                if ref is not None else f"residuals and Jacobian of the smooth model over {steps} steps")
     print(f"calibrating {', '.join(sorted(spec.init))} of scene {spec.scene.name} ({sim.n_nodes} nodes) against "
-          f"{len(spec.targets)} targets: {steps} steps each; residuals of the {spec.residuals} model, Jacobian of "
-          f"the smooth one (w = {spec.scene.damage['width']:g}, {spec.gradient} gradient, {spec.jacobian} mode); "
-          f"{opt['method']}")
+          f"{len(spec.targets)} targets: {horizons} (w = {spec.scene.damage['width']:g}, {spec.gradient} gradient, "
+          f"{spec.jacobian} mode); {opt['method']}")
     t0 = time.perf_counter()
     names = sorted(spec.init)
 

@@ -2,7 +2,12 @@
 
     scene = "plate-impact"                 # built-in scene or a scene TOML file (relative to this file)
     set = ["damage.width=0.1"]             # scene overrides, as with pdjax run --set
-    steps = 316                            # optional; default: inverse.spec.default_steps
+    steps = 316                            # optional: the smooth model's horizon (its Jacobian);
+                                           # default: inverse.spec.default_steps
+    residual_steps = "end"                 # the sharp model's horizon (the residuals): "end" (default:
+                                           # the scene's run.steps, the state a measured hole is in),
+                                           # "settled" (until the radius holds for 100 steps, capped
+                                           # there; see docs/calibration.md before using it) or a number
     gradient = "frozen"                    # "frozen" (default, bounded over long runs) or "full"
     jacobian = "forward"                   # "forward" (jax.jacfwd, default) or "reverse"
     residuals = "sharp"                    # the model fitted: "sharp" (LAMMPS semantics, default) or
@@ -51,7 +56,7 @@ from inverse.targets import Target
 from pdjax.forward import PARAMETERS
 from pdjax.scene import Scene, SceneError, builtin_scenes, load_scene
 
-TOP = {"scene", "set", "steps", "gradient", "jacobian", "residuals", "parameters", "optimizer", "output", "truth",
+TOP = {"scene", "set", "steps", "residual_steps", "gradient", "jacobian", "residuals", "parameters", "optimizer", "output", "truth",
        "target"}
 TARGET_FIELDS = {"perforation_radius", "back_face_deflection", "radius_sigma", "deflection_sigma", "label"}
 OPTIMIZER_FIELDS = {"method", "learning_rate", "damping", "max_step", "max_iter", "tol", "loss_tol", "jacobian_every",
@@ -78,6 +83,7 @@ class Spec:
     history: Path
     plot: Path
     truth: dict[str, float] = field(default_factory=dict)
+    residual_steps: int | str = "end"
 
     def make_optimizer(self) -> optax.GradientTransformation:
         o = self.optimizer
@@ -134,6 +140,14 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
     residuals = raw.get("residuals", "sharp")
     if residuals not in ("sharp", "smooth"):
         raise SpecError(f"{where}: residuals = {residuals!r}: must be 'sharp' (fit the LAMMPS model) or 'smooth'")
+    residual_steps = raw.get("residual_steps", "end")
+    if not (residual_steps in ("settled", "end") or (isinstance(residual_steps, int)
+                                                      and not isinstance(residual_steps, bool) and residual_steps > 0)):
+        raise SpecError(f"{where}: residual_steps = {residual_steps!r}: must be 'end' (the scene's run.steps), "
+                        "'settled' (run until the radius holds) or a positive integer")
+    if residuals == "smooth" and "residual_steps" in raw:
+        raise SpecError(f"{where}: residual_steps = {residual_steps!r} needs residuals = 'sharp': with 'smooth' one "
+                        "model gives residuals and Jacobian, over `steps`")
 
     params = raw.get("parameters")
     if not isinstance(params, dict) or not params:
@@ -152,11 +166,17 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
         if bad:
             raise SpecError(f"{where}: parameters.{name}.{bad[0]}: unknown; allowed: init, lower, upper")
         init[name] = _num(f"{where}: parameters.{name}.init", p["init"])
+        from inverse.transforms import DEFAULT_BOUNDS
+        lo, hi = DEFAULT_BOUNDS.get(name, (-math.inf, math.inf))
         if "lower" in p or "upper" in p:
-            from inverse.transforms import DEFAULT_BOUNDS
-            lo, hi = DEFAULT_BOUNDS.get(name, (-math.inf, math.inf))
-            bounds[name] = (_num(f"{where}: parameters.{name}.lower", p.get("lower", lo)),
-                            _num(f"{where}: parameters.{name}.upper", p.get("upper", hi)))
+            lo = _num(f"{where}: parameters.{name}.lower", p.get("lower", lo))
+            hi = _num(f"{where}: parameters.{name}.upper", p.get("upper", hi))
+            if not lo < hi:
+                raise SpecError(f"{where}: parameters.{name}: lower = {lo!r}, upper = {hi!r}: need lower < upper")
+            bounds[name] = (lo, hi)
+        if not lo < init[name] < hi:
+            raise SpecError(f"{where}: parameters.{name}.init = {init[name]!r}: must lie strictly inside its bounds "
+                            f"({lo:g}, {hi:g})")
 
     opt = dict(raw.get("optimizer", {}))
     bad = sorted(set(opt) - OPTIMIZER_FIELDS)
@@ -199,7 +219,8 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
     history = Path(out.get("history", f"{path.stem}-history.json"))
     plot = Path(out.get("plot", f"{path.stem}.png"))
     truth = {k: _num(f"{where}: truth.{k}", v) for k, v in raw.get("truth", {}).items()}
-    return Spec(path=path, scene=scene, steps=steps, gradient=gradient, jacobian=jacobian, residuals=residuals,
+    return Spec(path=path, scene=scene, steps=steps, residual_steps=residual_steps, gradient=gradient,
+                jacobian=jacobian, residuals=residuals,
                 init=init, bounds=bounds,
                 targets=targets, optimizer=opt, history=history, plot=plot, truth=truth)
 
@@ -216,3 +237,17 @@ def default_steps(scene: Scene, targets: list[Target]) -> int:
     if speeds and scene.indenter is not None and scene.indenter["shape"] == "sphere":
         return hole_steps(scene, min(speeds))
     return scene.run["steps"]
+
+
+def residual_horizon(spec: Spec) -> tuple[int, list[int]]:
+    """(steps the sharp model starts from, the earliest step each target's hole can count as settled)
+    of ``spec.residual_steps``: 'settled' and 'end' start from the scene's run.steps (the cap), a
+    number from itself.  A hole is not final before the sphere has cleared the plate (`hole_steps`
+    at the target's speed, margin 1); without a sphere, from step 0."""
+    from pdjax.forward import hole_steps
+
+    rs, scene = spec.residual_steps, spec.scene
+    cap = rs if isinstance(rs, int) else scene.run["steps"]
+    if scene.indenter is None or scene.indenter["shape"] != "sphere":
+        return cap, [0] * len(spec.targets)
+    return cap, [hole_steps(scene, t.overrides.get("speed"), margin=1.0) for t in spec.targets]

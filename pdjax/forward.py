@@ -55,6 +55,8 @@ from pdjax.terms import breakage
 
 PARAMETERS = Params._fields + ("speed",)
 BATCH_AXIS = "pdjax_batch"  # the vmap axis of Forward.map
+SETTLE_EVERY = 50  # steps between radius checks of Forward.settle
+SETTLE_WINDOW = 2  # checks the radius must hold for
 
 
 class Outcome(NamedTuple):
@@ -166,6 +168,7 @@ class Forward:
     _fn: Callable = dataclasses.field(repr=False, compare=False)
     _geometry: _Host = dataclasses.field(repr=False, compare=False)
     _fn_batched: Callable = dataclasses.field(repr=False, compare=False, default=None)
+    _sized: Any = dataclasses.field(repr=False, compare=False, default=None)  # _sizing_key of the last sizing
 
     def __call__(self, theta: Mapping[str, Any] | None = None) -> Outcome:
         return self._fn(self.model, self.full_params(theta or {}), self.v0)
@@ -221,7 +224,8 @@ class Forward:
         kw.update(changes)
         return _build(self.model, self.params, self.direction, self.v0, self._geometry, **kw)
 
-    def sized_for(self, thetas: Sequence[Mapping[str, Any]], margin: float = 1.5) -> "Forward":
+    def sized_for(self, thetas: Sequence[Mapping[str, Any]], margin: float = 1.5, *,
+                  again: bool = False) -> "Forward":
         """A copy whose contact-list capacities hold the runs at every ``theta``, with ``margin`` times
         what they needed.  Each theta runs once through the run core of `pdjax run`
         (`pdjax.runner.Runner`, chunks of the same step), which reallocates a full list by redoing
@@ -229,9 +233,11 @@ class Forward:
         ``contact.fast = "auto"``, a run whose list rebuilds dominate switches the fast nodes' search
         on there (`pdjax.integrator.fast_if_due`), and the forward then searches them from step 0:
         before the switch every mobile node had a list row, so the rows, cells and partners measured
-        then bound those of the fast search, and the fast nodes, not yet debris, had few partners."""
-        if not self.config.contact:
-            return self
+        then bound those of the fast search, and the fast nodes, not yet debris, had few partners.
+        A forward sized for the same thetas and margin already (here or by `settle`) comes back as it
+        is, unless ``again`` (its own run overflowed all the same: sized again from its capacities)."""
+        if not self.config.contact or (self._sized == _sizing_key(thetas, margin) and not again):
+            return self  # sized for these runs already (by sized_for or settle)
         cfg = self.config
         needs = []
         for theta in list(thetas) or [{}]:
@@ -244,7 +250,112 @@ class Forward:
                 done += n
             cfg = runner.config
             needs.append(np.asarray(state.contact.need))
-        return self.replace(config=integrator.grown_capacities(cfg, np.max(needs, axis=0), self.model.n, margin))
+        fwd = self.replace(config=integrator.grown_capacities(cfg, np.max(needs, axis=0), self.model.n, margin))
+        return dataclasses.replace(fwd, _sized=_sizing_key(thetas, margin))
+
+
+    def settle(self, thetas: Sequence[Mapping[str, Any]], *, every: int = SETTLE_EVERY, window: int = SETTLE_WINDOW,
+               cap: int | None = None, earliest: int | Sequence[int] = 0,
+               margin: float = 1.5) -> tuple["Forward", "Settling"]:
+        """A copy that runs until the hole has settled at every ``theta``, with its contact list sized
+        for those runs (what `sized_for` does, from the same runs).
+
+        Each theta runs through the run core of `pdjax run` in chunks of ``every`` steps; after each
+        chunk the perforation radius of `pdjax.metrics` (damage >= 1/2 columns, the sharp measure,
+        whatever the damage model) is read.  A run has settled at step s when the radius at s is also
+        the radius ``window`` chunks later, that radius is not 0, and s >= ``earliest`` (say the steps
+        the indenter needs to clear the plate, `hole_steps` with margin 1: no hole is final before);
+        it stops there, at s + window * every, or at ``cap`` (default this forward's ``steps``, the
+        scene's run.steps unless given).  The copy's ``steps`` is the largest stop: every theta's
+        radius is then one that held for ``window`` chunks, and other parameters near these get that
+        many steps of slack.  A plate that is not perforated runs to the cap."""
+        if not (isinstance(every, int) and every > 0 and isinstance(window, int) and window > 0):
+            raise ValueError(f"every = {every!r}, window = {window!r}: must be positive integers (steps per check, "
+                             "checks the radius must hold for)")
+        cap = self.steps if cap is None else cap
+        if not (isinstance(cap, int) and cap >= every):
+            raise ValueError(f"cap = {cap!r}: must be an integer >= every = {every}")
+        from pdjax import metrics  # noqa: PLC0415
+
+        x0, spacing, thickness, axis = self._geometry.value
+        thetas = list(thetas) or [{}]
+        firsts = [int(earliest)] * len(thetas) if np.ndim(earliest) == 0 else [int(e) for e in earliest]
+        if len(firsts) != len(thetas):
+            raise ValueError(f"earliest has {len(firsts)} steps for {len(thetas)} thetas: give one, or one per theta")
+        cfg, live, runs = self.config, [], []
+        for theta, first in zip(thetas, firsts):
+            runner = Runner(self.model, cfg, self.full_params(theta), self.v0)
+            state = runner.start()
+            steps, radii = [], []
+            held = False
+            while int(state.step) < cap and not held:
+                state = runner.advance(state, min(every, cap - int(state.step)))
+                dmg = np.asarray(runner.observe(state)["damage"], np.float64)
+                x = x0 + np.asarray(state.u, np.float64).T
+                steps.append(int(state.step))
+                radii.append(metrics.perforation_radius(x0, x, dmg, spacing, thickness, axis))
+                held = (len(radii) > window and len(set(radii[-window - 1:])) == 1 and radii[-1] > 0
+                        and steps[-window - 1] >= first)
+            cfg = runner.config  # the next run starts with the capacities this one grew to
+            live.append((runner, state))
+            runs.append(SettledRun(dict(theta), steps[-window - 1] if held else None, steps[-1], steps, radii))
+        horizon = max(r.stop for r in runs)
+        fwd = self.replace(steps=horizon, chunk=max(1, int(round(math.sqrt(horizon)))))
+        if self.config.contact:  # runs that settled sooner go on to the horizon, for the contact list's size
+            needs = []
+            for runner, state in live:
+                while int(state.step) < horizon:
+                    state = runner.advance(state, min(SIZING_CHUNK, horizon - int(state.step)))
+                needs.append(np.asarray(state.contact.need))
+                if runner.config.contact_fast:
+                    cfg = dataclasses.replace(cfg, contact_fast=runner.config.contact_fast)
+            fwd = fwd.replace(config=integrator.grown_capacities(cfg, np.max(needs, axis=0), self.model.n, margin))
+            fwd = dataclasses.replace(fwd, _sized=_sizing_key(thetas, margin))
+        return fwd, Settling(steps=horizon, runs=runs, every=every, window=window, cap=cap)
+
+
+def _sizing_key(thetas, margin) -> tuple:
+    """What a sizing depends on besides the forward: the parameter sets, in any order, and the margin."""
+    return (tuple(sorted(tuple(sorted((k, float(np.asarray(v))) for k, v in t.items())) for t in list(thetas) or [{}])),
+            float(margin))
+
+
+class SettledRun(NamedTuple):
+    """One theta's settling run: ``settled_at`` (the step from which the radius held, None when it
+    still changed at the cap), ``stop`` (the step the run ended at), and the radius (m) after each
+    chunk at ``steps``."""
+
+    theta: dict
+    settled_at: int | None
+    stop: int
+    steps: list
+    radii: list
+
+
+@dataclass(frozen=True)
+class Settling:
+    """What `Forward.settle` found: the horizon ``steps`` and each theta's `SettledRun`."""
+
+    steps: int
+    runs: list
+    every: int
+    window: int
+    cap: int
+
+    @property
+    def settled(self) -> bool:
+        """Every run settled before the cap."""
+        return all(r.settled_at is not None for r in self.runs)
+
+    def describe(self) -> str:
+        parts = []
+        for r in self.runs:
+            what = ", ".join(f"{k} {v:g}" for k, v in r.theta.items()) or "the scene"
+            when = (f"settled at step {r.settled_at} ({1e3 * r.radii[-1]:.3f} mm)" if r.settled_at is not None
+                    else f"still changing at the cap, step {r.stop} ({1e3 * r.radii[-1]:.3f} mm)")
+            parts.append(f"{what}: {when}")
+        return (f"{self.steps} steps (the radius checked every {self.every} steps, settled when it holds for "
+                f"{self.window} checks, cap {self.cap}): " + "; ".join(parts))
 
 
 SIZING_CHUNK = 50  # steps per chunk of the sizing runs (those of pdjax run's default output_every)
@@ -295,7 +406,7 @@ def _build(model, params, direction, v0, geometry, *, config, steps, chunk, rema
 
 jax.tree_util.register_dataclass(Forward, data_fields=["model", "params", "v0"],
                                  meta_fields=["config", "steps", "chunk", "remat", "direction", "temperatures", "_fn",
-                                              "_geometry", "_fn_batched"])
+                                              "_geometry", "_fn_batched", "_sized"])
 
 
 def make_forward(sim, *, steps: int | None = None, chunk: int | None = None, remat: str = "nested",

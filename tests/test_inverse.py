@@ -193,11 +193,29 @@ def test_cli_calibrate_writes_history_and_plot(tmp_path, capsys):
     assert (tmp_path / "h.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_cli_calibrate_reads_settled_sharp_residuals(tmp_path, capsys):
+    """residuals = "sharp" (the default) with residual_steps = "settled": the sharp model runs until each
+    target's radius held, capped at the scene's run.steps, and the header says over how many steps."""
+    p = tmp_path / "fit.toml"
+    text = TOML.format(s00=0.006).replace('residuals = "smooth"', 'residual_steps = "settled"')
+    p.write_text(text.replace('"damage.width=0.3"]', '"damage.width=0.3", "run.steps=200"]'))
+    rc = main(["calibrate", str(p), "--max-iter", "0", "--history", str(tmp_path / "h.json"),
+               "--plot", str(tmp_path / "h.png")])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    m = re.search(r"residual horizon: (\d+) steps .*cap 200\): [^;]*speed 300: (settled at step \d+|still changing)", out)
+    assert m, out
+    h = json.loads((tmp_path / "h.json").read_text())
+    assert h["settings"]["residual_steps"] == int(m.group(1)) <= 200 and h["settings"]["steps"] == 60
+    assert h["settings"]["residuals"] == "sharp"
+    assert f"residuals of the sharp model over {m.group(1)} steps, Jacobian of the smooth one over 60" in out
+
+
 def test_cli_calibrate_reports_bad_files(tmp_path, capsys):
     p = tmp_path / "fit.toml"
     p.write_text(TOML.format(s00=-0.006))
-    assert main(["calibrate", str(p)]) == 3
-    assert "initial s00 = -0.006 is not strictly inside its bounds" in capsys.readouterr().err
+    assert main(["calibrate", str(p)]) == 2  # bad input: 2, and the field named
+    assert "parameters.s00.init = -0.006: must lie strictly inside its bounds (0, inf)" in capsys.readouterr().err
     p.write_text(TOML.format(s00=0.006).replace("speed = 320.0", "speeed = 320.0"))
     assert main(["calibrate", str(p)]) == 2
     assert "target 2: unknown field 'speeed'" in capsys.readouterr().err

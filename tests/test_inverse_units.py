@@ -11,7 +11,7 @@ import pytest
 
 from inverse import transforms
 from inverse.optimizers import fit_trend, levenberg_marquardt
-from inverse.spec import SpecError, load_spec
+from inverse.spec import SpecError, default_steps, load_spec
 from inverse.targets import Target, sigmas
 
 
@@ -189,7 +189,7 @@ def test_spec_reads_a_calibration_file(tmp_path):
     p.write_text(GOOD)
     s = load_spec(p)
     assert s.init == {"s00": 0.0044, "alpha": 0.175} and s.bounds == {"alpha": (0.0, 0.9)}
-    assert s.targets[0].overrides == {"speed": 300.0} and s.gradient == "frozen"
+    assert s.targets[0].overrides == {"speed": 300.0} and s.gradient == "frozen" and s.residual_steps == "end"
     assert s.history.name == "fit-history.json" and s.plot.name == "fit.png"
     assert s.scene.target.radius == 0.004
 
@@ -207,6 +207,13 @@ def test_spec_reads_a_calibration_file(tmp_path):
     (("[[target]]", "[optimizer]\nroughness = -1\n[[target]]"), "optimizer.roughness = -1"),
     (("^", 'gradient = "exact"\n'), "gradient = 'exact'"),  # ^: put in front
     (("^", 'residuals = "lammps"\n'), "residuals = 'lammps'"),
+    (("^", 'residual_steps = "final"\n'), "residual_steps = 'final': must be 'end'"),
+    (("^", 'residual_steps = 0\n'), "residual_steps = 0"),
+    (("^", 'residuals = "smooth"\nresidual_steps = 400\n'), "residual_steps = 400 needs residuals = 'sharp'"),
+    (("s00 = { init = 0.0044 }", "s00 = { init = -0.0044 }"),
+     r"parameters.s00.init = -0.0044: must lie strictly inside its bounds \(0, inf\)"),
+    (("s00 = { init = 0.0044 }", "s00 = { init = 0.0044, lower = 0.005, upper = 0.001 }"),
+     "parameters.s00: lower = 0.005, upper = 0.001: need lower < upper"),
 ])
 def test_spec_errors_name_the_field(tmp_path, change, match):
     p = tmp_path / "fit.toml"
@@ -233,5 +240,6 @@ def test_the_example_calibration_file_loads():
 
     s = load_spec(Path(__file__).parent.parent / "examples" / "twin.toml")
     assert [t.overrides["speed"] for t in s.targets] == [200.0, 300.0, 400.0]
-    assert s.residuals == "sharp" and s.steps == 316 and s.truth == {"s00": 0.00627, "alpha": 0.25}
+    assert s.residuals == "sharp" and s.residual_steps == "end" and s.truth == {"s00": 0.00627, "alpha": 0.25}
+    assert s.steps is None and default_steps(s.scene, s.targets) == 316
     assert s.optimizer["jacobian_every"] == 0 and s.optimizer["roughness"] == 0.1
