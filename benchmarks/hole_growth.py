@@ -20,7 +20,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import pdjax  # noqa: E402
-from pdjax.forward import SETTLE_EVERY, SETTLE_WINDOW, hole_steps, make_forward  # noqa: E402
+from pdjax.forward import SETTLE_EVERY, SETTLE_WINDOW, hole_steps, make_forward, settled_at  # noqa: E402
 from pdjax.smooth_metrics import Temperatures  # noqa: E402
 
 
@@ -30,15 +30,12 @@ def radius_at(steps: list[int], radii: list[float], step: int) -> float:
 
 
 def settled_stop(steps: list[int], radii: list[float], earliest: int, every: int) -> int | None:
-    """Where ``residual_steps = "settled"`` (checks every SETTLE_EVERY steps, SETTLE_WINDOW of them)
-    would stop, replayed on checks every ``every`` steps (a divisor of SETTLE_EVERY)."""
+    """Where ``residual_steps = "settled"`` would stop: `pdjax.forward.settled_at` (the rule of
+    `Forward.settle`) on the checks every SETTLE_EVERY steps among these every ``every`` steps."""
     stride = SETTLE_EVERY // every
     sub = [(s, r) for i, (s, r) in enumerate(zip(steps, radii)) if (i + 1) % stride == 0]
-    for i in range(len(sub) - SETTLE_WINDOW):
-        window = [r for _, r in sub[i:i + SETTLE_WINDOW + 1]]
-        if sub[i][0] >= earliest and window[0] > 0 and len(set(window)) == 1:
-            return sub[i + SETTLE_WINDOW][0]
-    return None
+    at = settled_at([s for s, _ in sub], [r for _, r in sub], SETTLE_WINDOW, earliest)
+    return None if at is None else at + SETTLE_WINDOW * SETTLE_EVERY
 
 
 def main() -> int:

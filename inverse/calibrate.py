@@ -11,6 +11,9 @@ overrides and differentiated with ``jax.jacfwd`` (``jacobian="forward"``, defaul
 calibrated parameter, no checkpointing needed) or ``jax.jacrev`` (``"reverse"``, one backward pass
 per residual through the checkpointed scan: better with many parameters and few residuals).
 
+With ``impact_points=K`` each target runs at K sphere centres at sub-lattice offsets
+(`pdjax.impact_points`) in the same call, and its prediction is their mean (`Objective`).
+
 The loss is 0.5 * sum of squared weighted residuals (predicted - measured) / sigma; its gradient
 J^T r goes to the optax optimiser together with the loss value, the Jacobian and the residuals
 (`inverse.optimizers`).  The result is the best point seen.  Its uncertainty is the Gauss-Newton
@@ -37,6 +40,7 @@ from jax.flatten_util import ravel_pytree
 from inverse import transforms
 from inverse.optimizers import fit_trend, levenberg_marquardt
 from inverse.targets import Target, check_consistent, sigmas
+from inverse.targets import thetas as target_thetas
 from pdjax.forward import PARAMETERS, Forward
 
 
@@ -108,14 +112,16 @@ class Result:
 
 class Evaluation(NamedTuple):
     """What `Objective.evaluate` returns: weighted ``residuals`` [m], their ``jacobian`` [m, n] w.r.t. the
-    flattened optimiser coordinates (None when not asked for), ``predictions`` [m] (metres), the
-    ``outcome`` batched over targets (the reference's when there is one), ``finite`` and ``overflow``
-    over every run made (the reference's and the differentiated one's), and ``top_speed``, the largest
-    node speed in any of them (m/s: a run that breaks every bond ends finite but absurdly fast)."""
+    flattened optimiser coordinates (None when not asked for), ``predictions`` [m] (metres: the mean over
+    the impact points), ``members`` [m, K] (each impact point's prediction), the ``outcome`` batched over
+    targets and impact points (the reference's when there is one), ``finite`` and ``overflow`` over every
+    run made (the reference's and the differentiated one's), and ``top_speed``, the largest node speed in
+    any of them (m/s: a run that breaks every bond ends finite but absurdly fast)."""
 
     residuals: jnp.ndarray
     jacobian: jnp.ndarray | None
     predictions: jnp.ndarray
+    members: jnp.ndarray
     outcome: Any
     finite: jnp.ndarray
     overflow: jnp.ndarray
@@ -132,11 +138,20 @@ class Objective:
     With a ``reference`` forward (typically the sharp model, whose semantics match LAMMPS), the
     residuals and predictions are the reference's and only the Jacobian comes from ``forward`` (the
     smooth model): the fitted model is then the reference itself, and the smooth relaxation is the
-    source of derivatives, not of the predictions."""
+    source of derivatives, not of the predictions.
+
+    impact_points: "scene" (each target runs once, at the scene's indenter centre) or K, an ensemble of
+    K sphere centres at the sub-lattice offsets of `pdjax.impact_points`; each target's prediction is
+    then the mean over them, all K x targets in one batched call.  The Jacobian is the smooth model's
+    at the first impact point of each target when a reference gives the residuals (the members differ
+    in where the sphere hits within one lattice cell, which moves the rough part of the radius, not
+    its trend; K times cheaper), and the derivative of the mean itself when ``forward`` gives them.
+    ``model_sigma`` [m] (0 until `set_model_scatter`) is the standard error of the ensemble mean,
+    added in quadrature to each row's measurement sigma."""
 
     def __init__(self, forward: Forward, targets: Sequence[Target], names: Sequence[str],
                  bounds: Mapping[str, transforms.Bounds], jacobian: str = "forward",
-                 reference: Forward | None = None):
+                 reference: Forward | None = None, impact_points: int | str = "scene"):
         if jacobian not in ("forward", "reverse"):
             raise ValueError(f"jacobian = {jacobian!r}: must be 'forward' (jax.jacfwd) or 'reverse' (jax.jacrev)")
         self.names, self.bounds, self.targets, self.mode = list(names), dict(bounds), list(targets), jacobian
@@ -146,60 +161,119 @@ class Objective:
         if reference is not None and reference.model.n != forward.model.n:
             raise ValueError(f"reference has {reference.model.n} nodes and forward {forward.model.n}: they must "
                              "discretise the same scene")
-        self._batch = {k: jnp.stack([jnp.asarray(t.overrides[k] if k in t.overrides else forward.value(k),
-                                                 jnp.float64) for t in self.targets]) for k in self.keys}
+        self.centers = _impact_centers(forward, impact_points, self.names, self.keys)
+        self.k = 1 if self.centers is None else len(self.centers)
+        self.sigma = np.asarray([s for *_, s in self.rows])
+        self.model_sigma = np.zeros(len(self.rows))
+        values = {k: [t.overrides[k] if k in t.overrides else forward.value(k) for t in self.targets]
+                  for k in self.keys}
+        self._members = self._batch_of(values, self.centers)
+        self._first = self._members if reference is None else self._batch_of(
+            values, None if self.centers is None else self.centers[:1])
         self._compile()
+
+    def _batch_of(self, values, centers):
+        """The batch of runs, target by target and within a target impact point by impact point."""
+        k = 1 if centers is None else len(centers)
+        batch = {key: jnp.repeat(jnp.stack([jnp.asarray(v, jnp.float64) for v in vs]), k, axis=0)
+                 for key, vs in values.items()}
+        if centers is not None:
+            batch["indenter_center"] = jnp.tile(jnp.asarray(centers, jnp.float64), (len(self.targets), 1))
+        return batch
 
     def _compile(self):
         idx = jnp.asarray([i for i, *_ in self.rows])
         is_r = jnp.asarray([m == "perforation_radius" for _, m, _, _ in self.rows])
         meas = jnp.asarray([v for *_, v, _ in self.rows])
-        sig = jnp.asarray([s for *_, s in self.rows])
-        bounds, mode = self.bounds, self.mode
+        bounds, mode, n_targets = self.bounds, self.mode, len(self.targets)
 
-        def residuals(zflat, unravel, fwd, batch):
+        def errors(zflat, unravel, fwd, batch):
             theta = transforms.to_physical(unravel(zflat), bounds)
-            out = fwd.map(batch, theta)  # every target in one vmapped run
-            pred = jnp.where(is_r, out.perforation_radius[idx], out.back_face_deflection[idx])
-            return (pred - meas) / sig, (pred, out)
+            out = fwd.map(batch, theta)  # every target and impact point in one batched run
+            per_run = lambda a: a.reshape(n_targets, -1)[idx]  # [rows, impact points]
+            members = jnp.where(is_r[:, None], per_run(out.perforation_radius), per_run(out.back_face_deflection))
+            pred = jnp.mean(members, axis=1)
+            return pred - meas, (pred, members, out)
 
         def top_speed(out):
             return jnp.max(jnp.sqrt(jnp.sum(out.v ** 2, axis=-2)))
 
-        def evaluate(zflat, fwd, batch, unravel, ref, with_jacobian):
+        def evaluate(zflat, fwd, first, members_batch, unravel, ref, with_jacobian):
             runs = []
             J = None
             if with_jacobian:
                 jac = jax.jacfwd if mode == "forward" else jax.jacrev
-                J, (pred, out) = jac(lambda zf: residuals(zf, unravel, fwd, batch), has_aux=True)(zflat)
+                J, (pred, members, out) = jac(lambda zf: errors(zf, unravel, fwd, first), has_aux=True)(zflat)
                 runs.append(out)
             if ref is not None or not with_jacobian:
-                _, (pred, out) = residuals(zflat, unravel, fwd if ref is None else ref, batch)
+                _, (pred, members, out) = errors(zflat, unravel, fwd if ref is None else ref, members_batch)
                 runs.append(out)
-            r = (pred - meas) / sig
             finite = jnp.all(jnp.stack([jnp.all(o.finite) for o in runs]))
             overflow = jnp.any(jnp.stack([jnp.any(o.overflow) for o in runs]))
             speed = jnp.max(jnp.stack([top_speed(o) for o in runs]))
-            return Evaluation(r, J, pred, out, finite, overflow, speed)
+            return Evaluation(pred - meas, J, pred, members, out, finite, overflow, speed)
 
         z0 = {n: jnp.zeros(()) for n in self.names}
         _, self._unravel = ravel_pytree(z0)
-        self._evaluate = jax.jit(evaluate, static_argnums=(3, 5))
+        self._evaluate = jax.jit(evaluate, static_argnums=(4, 6))
 
-    def thetas(self, theta: Mapping[str, float]) -> list[dict]:
-        """The full parameter sets of all targets at ``theta`` (for sizing the contact list)."""
-        return [{**{k: float(v) for k, v in theta.items()}, **dict(t.overrides)} for t in self.targets]
+    @property
+    def sigmas(self) -> np.ndarray:
+        """[m] the sigma of each row: measurement and ensemble standard error in quadrature (m)."""
+        return np.sqrt(self.sigma ** 2 + self.model_sigma ** 2)
+
+    def set_model_scatter(self, members) -> np.ndarray:
+        """Set ``model_sigma`` from the members' predictions [m, K] (`Evaluation.members`): the standard
+        error of a K-member mean, s / sqrt(K), with s^2 the members' variance pooled over the targets
+        (per metric: K - 1 degrees of freedom per target are few, the scatter is alike across them).
+        One impact point has no spread to measure: 0."""
+        members = np.asarray(members, np.float64)
+        se = np.zeros(len(self.rows))
+        if self.k > 1:
+            for metric in {m for _, m, _, _ in self.rows}:
+                rows = [i for i, (_, m, _, _) in enumerate(self.rows) if m == metric]
+                se[rows] = math.sqrt(float(np.mean(np.var(members[rows], axis=1, ddof=1))) / self.k)
+        self.model_sigma = se
+        return se
+
+    def thetas(self, theta: Mapping[str, float], members: bool = False) -> list[dict]:
+        """The full parameter sets of the runs at ``theta`` (for sizing the contact list): the first
+        impact point of each target, or with ``members`` all of them."""
+        centers = self.centers if members or self.centers is None else self.centers[:1]
+        return target_thetas(theta, self.targets, centers)
 
     def evaluate(self, z: Mapping[str, Any], jacobian: bool = True) -> Evaluation:
         zflat, _ = ravel_pytree({n: jnp.asarray(z[n], jnp.float64) for n in self.names})
-        return self._evaluate(zflat, self.forward, self._batch, self._unravel, self.reference, bool(jacobian))
+        ev = self._evaluate(zflat, self.forward, self._first, self._members, self._unravel, self.reference,
+                            bool(jacobian))
+        sig = jnp.asarray(self.sigmas)  # weighted outside the compiled call: set_model_scatter recompiles nothing
+        return ev._replace(residuals=ev.residuals / sig,
+                           jacobian=None if ev.jacobian is None else ev.jacobian / sig[:, None])
 
     def resize(self, theta: Mapping[str, float], again: bool = False):
         """Reallocate the contact lists for the targets at ``theta`` (recompiles); a forward sized for
-        them already is kept, unless ``again`` (its run overflowed all the same)."""
-        self.forward = self.forward.sized_for(self.thetas(theta), again=again)
+        them already is kept, unless ``again`` (its run overflowed all the same: then sized for every
+        impact point, not only each target's first)."""
+        self.forward = self.forward.sized_for(self.thetas(theta, members=again and self.reference is None),
+                                              again=again)
         if self.reference is not None:
-            self.reference = self.reference.sized_for(self.thetas(theta), again=again)
+            self.reference = self.reference.sized_for(self.thetas(theta, members=again), again=again)
+
+
+def _impact_centers(forward: Forward, impact_points, names, keys):
+    """None for the scene's own impact point, else the [K, 3] centres of the ensemble."""
+    if impact_points is None or impact_points == "scene":
+        return None
+    if isinstance(impact_points, bool) or not isinstance(impact_points, int) or impact_points < 1:
+        raise ValueError(f"impact_points = {impact_points!r}: must be 'scene' (the scene's indenter centre) or a "
+                         "positive integer (that many impact points at sub-lattice offsets)")
+    if not (forward.config.indenter and forward.config.indenter_shape == "sphere"):
+        raise ValueError(f"impact_points = {impact_points}: needs a sphere indenter, and this scene has none; use "
+                         "impact_points = 'scene'")
+    if "indenter_center" in names or "indenter_center" in keys:
+        raise ValueError(f"impact_points = {impact_points} sets the indenter centre, which is also calibrated or set "
+                         "per target; use impact_points = 'scene'")
+    return forward.impact_centers(impact_points)
 
 
 def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, float],
@@ -207,7 +281,7 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
               max_iter: int = 20, tol: float = 1e-3, loss_tol: float = 0.0, jacobian: str = "forward",
               jacobian_every: int = 1, roughness: float = 0.02,
               callback: Callable[[Iteration], None] | None = None, size_contact: bool = True,
-              reference: Forward | None = None) -> Result:
+              reference: Forward | None = None, impact_points: int | str = "scene") -> Result:
     """Fit the parameters named in ``init`` (starting there) to ``targets``.
 
     optimizer: an optax transformation (default `levenberg_marquardt()`); bounds: {name: (lower,
@@ -216,7 +290,10 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     below ``loss_tol``; ``callback(iteration)`` is called after every evaluation (progress output);
     size_contact: size the forward's contact list for the targets at ``init`` first (and again
     whenever it overflows); reference: a forward (e.g. the sharp model) whose predictions define the
-    residuals, ``forward`` then only giving the Jacobian (see `Objective`).
+    residuals, ``forward`` then only giving the Jacobian (see `Objective`); impact_points: "scene" or K,
+    the model's prediction being the mean over K impact points at sub-lattice offsets (`Objective`):
+    the standard error of that mean, measured at the start from the members' spread, joins each
+    row's sigma in quadrature, so it weights the residuals and widens the uncertainty.
 
     jacobian_every: differentiate the forward at the start and at every ``jacobian_every``-th
     iteration after it (1: every iteration, each step from the derivative at its point; 0: only at the
@@ -251,7 +328,7 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     optimizer = levenberg_marquardt() if optimizer is None else optimizer
     opt = optax.with_extra_args_support(optimizer)
     t_start = time.perf_counter()
-    obj = Objective(forward, targets, names, bnd, jacobian, reference)
+    obj = Objective(forward, targets, names, bnd, jacobian, reference, impact_points)
     if size_contact:
         obj.resize(init)
     state = opt.init(z)
@@ -265,6 +342,7 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     compiled: set[bool] = set()
     reason, converged = f"iteration limit ({max_iter})", False
     prev_best_theta = None
+    best_members = None
     for it in range(max_iter + 1):
         t0 = time.perf_counter()
         theta = {n: float(v) for n, v in transforms.to_physical(z, bnd).items()}
@@ -275,6 +353,13 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
             ev = obj.evaluate(z, jacobian=fresh)
         notes = [] if fresh in compiled else ["wall time includes compilation"]
         compiled.add(fresh)
+        if it == 0 and obj.k > 1 and bool(ev.finite):
+            # the model's own scatter at the start point weights every later residual: one loss throughout
+            before = obj.sigmas
+            obj.set_model_scatter(ev.members)
+            scale = before / obj.sigmas
+            ev = ev._replace(residuals=ev.residuals * scale,
+                             jacobian=None if ev.jacobian is None else ev.jacobian * scale[:, None])
         r, pred, vmax = np.asarray(ev.residuals), np.asarray(ev.predictions), float(ev.top_speed)
         zflat = np.asarray(ravel_pytree(z)[0])
         J = np.asarray(ev.jacobian) if fresh else prior
@@ -298,6 +383,7 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
         improved = best is None or loss < best[0]
         if improved:
             best = (loss, dict(z), J, r, pred, r)
+            best_members = np.asarray(ev.members)
         if fitted:  # the trend through every point seen near the best one, the derivative run as its prior
             zb = np.asarray(ravel_pytree(best[1])[0])
             dz = np.stack([p - zb for p, _ in points])
@@ -337,7 +423,9 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     stderr = {n: float(math.sqrt(cov[i, i])) if np.isfinite(cov[i, i]) and cov[i, i] >= 0 else math.inf
               for i, n in enumerate(names)}
     return Result(names=names, params=theta, stderr=stderr, covariance=cov, loss=loss,
-                  predictions=[float(p) for p in pred], rows=obj.rows, history=history, converged=converged,
+                  predictions=[float(p) for p in pred],
+                  rows=[(i, m, v, float(sg)) for (i, m, v, _), sg in zip(obj.rows, obj.sigmas)],
+                  history=history, converged=converged,
                   reason=reason, wall_s=time.perf_counter() - t_start, targets=list(targets),
                   settings={"steps": obj.forward.steps,
                             "residual_steps": (obj.forward if obj.reference is None else obj.reference).steps,
@@ -347,7 +435,17 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
                             "jacobian_every": jacobian_every, "roughness": roughness,
                             "covariance_jacobian": "fitted trend" if fitted else "automatic differentiation",
                             "width": float(obj.forward.params.damage_width),
-                            "bounds": {n: list(b) for n, b in bnd.items()}})
+                            "bounds": {n: list(b) for n, b in bnd.items()},
+                            "impact_points": _ensemble_settings(obj, best_members)})
+
+
+def _ensemble_settings(obj: Objective, members) -> dict:
+    """The impact points, their offsets and the sigmas they gave, for the history file."""
+    if obj.centers is None:
+        return {"members": 1, "centers": "scene"}
+    return {"members": obj.k, "centers": np.asarray(obj.centers).tolist(),
+            "measurement_sigma": obj.sigma.tolist(), "model_stderr": obj.model_sigma.tolist(),
+            "members_at_best": np.asarray(members).tolist()}
 
 
 def _wave_speed(fwd: Forward) -> float:

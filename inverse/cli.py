@@ -12,6 +12,7 @@ def run_calibration(path: str, overrides: list[str], max_iter: int | None = None
     from inverse.calibrate import CalibrationError, calibrate
     from inverse.report import plot_history, summary
     from inverse.spec import SpecError, default_steps, load_spec, residual_horizon
+    from inverse.targets import thetas as target_thetas
     from pdjax import smooth_metrics
     from pdjax.forward import ForwardError, make_forward
     from pdjax.scene import SceneError
@@ -34,7 +35,8 @@ def run_calibration(path: str, overrides: list[str], max_iter: int | None = None
         # the residuals compare settled holes: run the sharp model at the start until every target's
         # radius holds (these runs also size its contact list)
         t_settle = time.perf_counter()
-        thetas = [{**spec.init, **t.overrides} for t in spec.targets]
+        first = None if spec.impact_points == "scene" else ref.impact_centers(1)  # each target's first impact point
+        thetas = target_thetas(spec.init, spec.targets, first)
         try:
             ref, settling = ref.settle(thetas, cap=cap, earliest=earliest)
         except ForwardError as e:
@@ -51,9 +53,12 @@ def run_calibration(path: str, overrides: list[str], max_iter: int | None = None
     plot_path = plot or spec.plot
     horizons = (f"residuals of the sharp model over {ref.steps} steps, Jacobian of the smooth one over {steps}"
                 if ref is not None else f"residuals and Jacobian of the smooth model over {steps} steps")
+    k = spec.impact_points
+    points = ("the scene's impact point" if k == "scene" else
+              f"the mean over {k} impact point{'s' if k > 1 else ''} at sub-lattice offsets (pdjax.impact_points)")
     print(f"calibrating {', '.join(sorted(spec.init))} of scene {spec.scene.name} ({sim.n_nodes} nodes) against "
-          f"{len(spec.targets)} targets: {horizons} (w = {spec.scene.damage['width']:g}, {spec.gradient} gradient, "
-          f"{spec.jacobian} mode); {opt['method']}")
+          f"{len(spec.targets)} targets, each {points}: {horizons} (w = {spec.scene.damage['width']:g}, "
+          f"{spec.gradient} gradient, {spec.jacobian} mode); {opt['method']}")
     t0 = time.perf_counter()
     names = sorted(spec.init)
 
@@ -68,7 +73,8 @@ def run_calibration(path: str, overrides: list[str], max_iter: int | None = None
         res = calibrate(fwd, spec.targets, spec.init, spec.make_optimizer(), bounds=spec.bounds or None,
                         max_iter=opt["max_iter"], tol=opt.get("tol", 1e-3), loss_tol=opt.get("loss_tol", 0.0),
                         jacobian=spec.jacobian, jacobian_every=opt["jacobian_every"],
-                        roughness=opt.get("roughness", 0.02), callback=None if quiet else progress, reference=ref)
+                        roughness=opt.get("roughness", 0.02), callback=None if quiet else progress, reference=ref,
+                        impact_points=spec.impact_points)
     except (CalibrationError, ForwardError, ValueError, KeyError) as e:
         print(f"pdjax: calibration stopped: {e.args[0] if e.args else e}", file=sys.stderr)
         return 3

@@ -53,6 +53,11 @@ def summary(result, truth: Mapping[str, float] | None = None) -> str:
             err = result.params[n] - truth[n]
             s += f"   (true {truth[n]:g}: error {err:+.3g}" + (f", {100 * err / truth[n]:+.2f} %)" if truth[n] else ")")
         lines.append(s)
+    ens = result.settings.get("impact_points", {})
+    if ens.get("members", 1) > 1:
+        lines.append(f"  the model's values are means over {ens['members']} impact points; each sigma is the measurement's "
+                     "and the standard error of that mean (" + ", ".join(
+                         f"{1e3 * e:.4f}" for e in ens["model_stderr"]) + " mm) in quadrature")
     lines.append("  target                      metric                 measured      fitted    (fit-meas)/sigma")
     for (i, m, v, s), p in zip(result.rows, result.predictions):
         label = result.targets[i].describe() if result.targets else str(i)

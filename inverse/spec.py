@@ -12,6 +12,10 @@
     jacobian = "forward"                   # "forward" (jax.jacfwd, default) or "reverse"
     residuals = "sharp"                    # the model fitted: "sharp" (LAMMPS semantics, default) or
                                            # "smooth"; the Jacobian always comes from the smooth model
+    impact_points = 4                      # the model's radius: the mean over this many sphere centres
+                                           # at sub-lattice offsets (default DEFAULT_IMPACT_POINTS with a
+                                           # sphere indenter), or "scene": the scene's own centre only
+                                           # (to match radii of runs centred on a lattice column)
 
     [parameters]                           # what is calibrated, its start and optional bounds
     s00 = { init = 0.0044 }
@@ -56,12 +60,14 @@ from inverse.targets import Target
 from pdjax.forward import PARAMETERS
 from pdjax.scene import Scene, SceneError, builtin_scenes, load_scene
 
-TOP = {"scene", "set", "steps", "residual_steps", "gradient", "jacobian", "residuals", "parameters", "optimizer", "output", "truth",
-       "target"}
+TOP = {"scene", "set", "steps", "residual_steps", "gradient", "jacobian", "residuals", "impact_points", "parameters",
+       "optimizer", "output", "truth", "target"}
 TARGET_FIELDS = {"perforation_radius", "back_face_deflection", "radius_sigma", "deflection_sigma", "label"}
 OPTIMIZER_FIELDS = {"method", "learning_rate", "damping", "max_step", "max_iter", "tol", "loss_tol", "jacobian_every",
                     "roughness", "min_step"}
 METHODS = ("levenberg-marquardt", "adam", "sgd")
+DEFAULT_IMPACT_POINTS = 4  # benchmarks/ensemble_floor.py: precision per CPU-second (docs/calibration.md)
+MAX_IMPACT_POINTS = 64
 
 
 class SpecError(ValueError):
@@ -84,6 +90,7 @@ class Spec:
     plot: Path
     truth: dict[str, float] = field(default_factory=dict)
     residual_steps: int | str = "end"
+    impact_points: int | str = "scene"
 
     def make_optimizer(self) -> optax.GradientTransformation:
         o = self.optimizer
@@ -148,6 +155,16 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
     if residuals == "smooth" and "residual_steps" in raw:
         raise SpecError(f"{where}: residual_steps = {residual_steps!r} needs residuals = 'sharp': with 'smooth' one "
                         "model gives residuals and Jacobian, over `steps`")
+
+    has_sphere = scene.indenter is not None and scene.indenter["shape"] == "sphere"
+    impact_points = raw.get("impact_points", DEFAULT_IMPACT_POINTS if has_sphere else "scene")
+    if not (impact_points == "scene" or (isinstance(impact_points, int) and not isinstance(impact_points, bool)
+                                         and 1 <= impact_points <= MAX_IMPACT_POINTS)):
+        raise SpecError(f"{where}: impact_points = {impact_points!r}: must be 'scene' (the scene's indenter centre) "
+                        f"or an integer from 1 to {MAX_IMPACT_POINTS} (sphere centres at sub-lattice offsets)")
+    if impact_points != "scene" and not has_sphere:
+        raise SpecError(f"{where}: impact_points = {impact_points!r}: needs a sphere indenter, and scene "
+                        f"{scene.name} has none; use impact_points = 'scene'")
 
     params = raw.get("parameters")
     if not isinstance(params, dict) or not params:
@@ -219,7 +236,8 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
     history = Path(out.get("history", f"{path.stem}-history.json"))
     plot = Path(out.get("plot", f"{path.stem}.png"))
     truth = {k: _num(f"{where}: truth.{k}", v) for k, v in raw.get("truth", {}).items()}
-    return Spec(path=path, scene=scene, steps=steps, residual_steps=residual_steps, gradient=gradient,
+    return Spec(path=path, scene=scene, steps=steps, residual_steps=residual_steps, impact_points=impact_points,
+                gradient=gradient,
                 jacobian=jacobian, residuals=residuals,
                 init=init, bounds=bounds,
                 targets=targets, optimizer=opt, history=history, plot=plot, truth=truth)

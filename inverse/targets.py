@@ -81,6 +81,15 @@ def sigmas(targets: Sequence[Target], spacing: float) -> list[tuple[int, str, fl
     return rows
 
 
+def thetas(theta: Mapping[str, float], targets: Sequence[Target], centers=None) -> list[dict]:
+    """The full parameter sets of the runs at ``theta``: one per target, target by target, and within a
+    target one per impact point of ``centers`` ([K, 3] indenter centres; None: the scene's own)."""
+    base = [{**{k: float(v) for k, v in theta.items()}, **dict(t.overrides)} for t in targets]
+    if centers is None:
+        return base
+    return [{**b, "indenter_center": tuple(float(x) for x in c)} for b in base for c in centers]
+
+
 def check_consistent(targets: Sequence[Target], calibrated: Sequence[str]) -> list[str]:
     """The override keys, which must not be calibrated; at least one target is needed."""
     if not targets:

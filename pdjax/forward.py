@@ -203,6 +203,14 @@ class Forward:
             return jnp.linalg.norm(self.params.indenter_velocity)
         return getattr(self.params, key)
 
+    def impact_centers(self, k: int) -> np.ndarray:
+        """[k, 3] indenter centres (m) at the first ``k`` sub-lattice offsets of `pdjax.impact_points`
+        from the lattice column nearest the scene's centre, in the plane across the impact axis."""
+        from pdjax import impact_points  # noqa: PLC0415
+
+        _, spacing, _, axis = self._geometry.value
+        return impact_points.centers(np.asarray(self.params.indenter_center, np.float64), spacing, axis, k)
+
     def full_params(self, theta: Mapping[str, Any]) -> Params:
         """The scene's parameters with ``theta`` put in."""
         return merge(self.params, theta, self.direction, self.config)
@@ -294,8 +302,7 @@ class Forward:
                 x = x0 + np.asarray(state.u, np.float64).T
                 steps.append(int(state.step))
                 radii.append(metrics.perforation_radius(x0, x, dmg, spacing, thickness, axis))
-                held = (len(radii) > window and len(set(radii[-window - 1:])) == 1 and radii[-1] > 0
-                        and steps[-window - 1] >= first)
+                held = settled_at(steps[-window - 1:], radii[-window - 1:], window, first) is not None
             cfg = runner.config  # the next run starts with the capacities this one grew to
             live.append((runner, state))
             runs.append(SettledRun(dict(theta), steps[-window - 1] if held else None, steps[-1], steps, radii))
@@ -314,10 +321,20 @@ class Forward:
         return fwd, Settling(steps=horizon, runs=runs, every=every, window=window, cap=cap)
 
 
+def settled_at(steps: Sequence[int], radii: Sequence[float], window: int = SETTLE_WINDOW,
+               earliest: int = 0) -> int | None:
+    """The first check ``steps[i]`` (>= ``earliest``) whose radius, not 0, is also that of the next
+    ``window`` checks: the rule of `Forward.settle`, which stops ``window`` checks later; None if none."""
+    for i in range(len(radii) - window):
+        if steps[i] >= earliest and radii[i] > 0 and len(set(radii[i:i + window + 1])) == 1:
+            return int(steps[i])
+    return None
+
+
 def _sizing_key(thetas, margin) -> tuple:
     """What a sizing depends on besides the forward: the parameter sets, in any order, and the margin."""
-    return (tuple(sorted(tuple(sorted((k, float(np.asarray(v))) for k, v in t.items())) for t in list(thetas) or [{}])),
-            float(margin))
+    return (tuple(sorted(tuple(sorted((k, tuple(np.ravel(np.asarray(v, np.float64)).tolist())) for k, v in t.items()))
+                         for t in list(thetas) or [{}])), float(margin))
 
 
 class SettledRun(NamedTuple):
@@ -350,12 +367,17 @@ class Settling:
     def describe(self) -> str:
         parts = []
         for r in self.runs:
-            what = ", ".join(f"{k} {v:g}" for k, v in r.theta.items()) or "the scene"
+            what = ", ".join(f"{k} {_fmt(v)}" for k, v in r.theta.items()) or "the scene"
             when = (f"settled at step {r.settled_at} ({1e3 * r.radii[-1]:.3f} mm)" if r.settled_at is not None
                     else f"still changing at the cap, step {r.stop} ({1e3 * r.radii[-1]:.3f} mm)")
             parts.append(f"{what}: {when}")
         return (f"{self.steps} steps (the radius checked every {self.every} steps, settled when it holds for "
                 f"{self.window} checks, cap {self.cap}): " + "; ".join(parts))
+
+
+def _fmt(v) -> str:
+    v = np.asarray(v, np.float64)
+    return f"{float(v):g}" if v.ndim == 0 else "(" + ", ".join(f"{x:g}" for x in v.ravel()) + ")"
 
 
 SIZING_CHUNK = 50  # steps per chunk of the sizing runs (those of pdjax run's default output_every)

@@ -189,6 +189,11 @@ def test_cli_calibrate_writes_history_and_plot(tmp_path, capsys):
     assert re.search(r"s00 += [0-9.e-]+ \+- [0-9.e-]+", out), out
     h = json.loads((tmp_path / "h.json").read_text())
     assert len(h["history"]) == 2 and set(h["params"]) == {"s00", "alpha"} and h["settings"]["steps"] == 60
+    # the default model: the mean over DEFAULT_IMPACT_POINTS sphere centres at sub-lattice offsets
+    from inverse.spec import DEFAULT_IMPACT_POINTS
+    assert f"each the mean over {DEFAULT_IMPACT_POINTS} impact points" in out, out
+    assert h["settings"]["impact_points"]["members"] == DEFAULT_IMPACT_POINTS
+    assert len(h["settings"]["impact_points"]["members_at_best"][0]) == DEFAULT_IMPACT_POINTS
     assert all(k in h["history"][0] for k in ("loss", "params", "grad_norm", "wall_s"))
     assert (tmp_path / "h.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -203,7 +208,8 @@ def test_cli_calibrate_reads_settled_sharp_residuals(tmp_path, capsys):
                "--plot", str(tmp_path / "h.png")])
     out = capsys.readouterr().out
     assert rc == 0, out
-    m = re.search(r"residual horizon: (\d+) steps .*cap 200\): [^;]*speed 300: (settled at step \d+|still changing)", out)
+    m = re.search(r"residual horizon: (\d+) steps .*cap 200\): [^;]*speed 300[^:;]*: (settled at step \d+|still changing)",
+                  out)
     assert m, out
     h = json.loads((tmp_path / "h.json").read_text())
     assert h["settings"]["residual_steps"] == int(m.group(1)) <= 200 and h["settings"]["steps"] == 60

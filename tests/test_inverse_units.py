@@ -238,8 +238,10 @@ def test_spec_needs_targets_and_parameters(tmp_path):
 def test_the_example_calibration_file_loads():
     from pathlib import Path
 
-    s = load_spec(Path(__file__).parent.parent / "examples" / "twin.toml")
-    assert [t.overrides["speed"] for t in s.targets] == [200.0, 300.0, 400.0]
-    assert s.residuals == "sharp" and s.residual_steps == "end" and s.truth == {"s00": 0.00627, "alpha": 0.25}
-    assert s.steps is None and default_steps(s.scene, s.targets) == 316
-    assert s.optimizer["jacobian_every"] == 0 and s.optimizer["roughness"] == 0.1
+    for name, points in (("twin.toml", 4), ("twin-centred.toml", "scene")):
+        s = load_spec(Path(__file__).parent.parent / "examples" / name)
+        assert [t.overrides["speed"] for t in s.targets] == [200.0, 300.0, 400.0]
+        assert s.residuals == "sharp" and s.residual_steps == "end" and s.truth == {"s00": 0.00627, "alpha": 0.25}
+        assert s.steps is None and default_steps(s.scene, s.targets) == 316
+        assert s.optimizer["jacobian_every"] == 0 and s.optimizer["roughness"] == 0.1
+        assert s.impact_points == points

@@ -72,3 +72,16 @@ def test_settle_rejects_bad_settings(sharp):
         fwd.settle([{}], cap=10)
     with pytest.raises(ValueError, match="earliest has 2 steps for 1 thetas"):
         fwd.settle([{}], earliest=[1, 2])
+
+
+def test_the_stop_rule():
+    """settled_at: the first check from `earliest` whose nonzero radius the next `window` checks repeat."""
+    from pdjax.forward import settled_at
+
+    steps = [50, 100, 150, 200, 250, 300]
+    assert settled_at(steps, [0, 0, 0, 1, 1, 1], window=2) == 200
+    assert settled_at(steps, [0, 0, 0, 1, 1, 2], window=2) is None  # held for one check only
+    assert settled_at(steps, [1, 1, 1, 2, 2, 2], window=2, earliest=100) == 200  # 50 is before earliest
+    assert settled_at(steps, [1, 1, 1, 2, 2, 2], window=2, earliest=50) == 50
+    assert settled_at(steps, [0, 0, 0, 0, 0, 0], window=2) is None  # no hole is no settled hole
+    assert settled_at(steps[:2], [1, 1], window=2) is None

@@ -1,0 +1,251 @@
+"""The information floor of an impact-point ensemble: how precisely K sub-lattice impact points pin s00 and alpha.
+
+`benchmarks/noise_floor.py` measured that three centred radii pin s00 to about 6 % and alpha to about
+0.09: the centred radius is a trend plus a rough part that jumps with every 1 % of s00.  This measures
+what the ensemble of `pdjax.impact_points` buys.  The sharp model (LAMMPS semantics, float64,
+plate-impact, the scene's 800 steps: the holes the residuals read by default) runs
+- at the truth (s00 0.00627, alpha 0.25), every speed, centred and at the first 16 offsets (8 at the
+  speeds outside 200, 300, 400 m/s): the scatter of one member across the cell, s (mm), and the
+  centred radius against the offsets' mean;
+- at s00 x 0.95 and x 1.05 (alpha 0.25) and alpha 0.21 and 0.29 (s00 0.00627), every speed, centred and
+  at the first 4 offsets: the slopes of the trend, B = dr/d(ln s00, alpha), from the 4-member means
+  (and from the centred runs alone), and the centred radius's roughness about its own plane.
+The floor of K offset members is the Gauss-Newton covariance (B^T W B)^-1 with W = K / s^2 per speed
+(members as independent draws; checked against the scatter of the 4-member means about their plane),
+that of the centred radius has its roughness about its own plane in place of s / sqrt(K) (and the
+trend's slopes: its own, over +-5 %, are those of a rough function).  Both for three
+speeds (200, 300, 400 m/s) and six (200 ... 400 in steps of 40), with the CPU time each costs.
+
+    python benchmarks/ensemble_floor.py                       # 227 runs of 800 steps, ~70 min here
+    python benchmarks/ensemble_floor.py --analyse             # only the tables, from the saved runs
+
+Runs are saved after each batch to ``--out`` (default benchmarks/ensemble_floor.json) and skipped when
+found there, so an interrupted measurement goes on where it stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import pdjax  # noqa: E402
+from pdjax import impact_points  # noqa: E402
+from pdjax.forward import make_forward  # noqa: E402
+from pdjax.smooth_metrics import Temperatures  # noqa: E402
+
+S00, ALPHA = 0.00627, 0.25
+SPEEDS = (200.0, 240.0, 280.0, 300.0, 320.0, 360.0, 400.0)
+SETS = {"3 speeds": (200.0, 300.0, 400.0), "6 speeds": (200.0, 240.0, 280.0, 320.0, 360.0, 400.0)}
+SIDE = ((S00 * 0.95, ALPHA), (S00 * 1.05, ALPHA), (S00, 0.21), (S00, 0.29))
+MEMBERS_TRUTH, MEMBERS_SIDE = 16, 4
+KS = (1, 4, 8, 16)
+
+
+def key(s00, alpha, speed) -> str:
+    return f"{s00:.6g},{alpha:.6g},{speed:g}"
+
+
+def measure(path: Path, speeds, steps: int | None) -> dict:
+    data = json.loads(path.read_text()) if path.exists() else {"runs": {}}
+    sim = pdjax.setup(pdjax.load_scene("plate-impact", ["material.alpha=0.25"]))
+    fwd = make_forward(sim, steps=steps, damage="sharp", temperatures=Temperatures(0.0, 0.0, 0.0))
+    data["steps"], data["nodes"] = fwd.steps, sim.n_nodes
+    center = np.asarray(fwd.params.indenter_center)
+    first = [v for v in speeds if v in SETS["3 speeds"]]  # so that a partial measurement answers for three speeds
+    todo = [(S00, ALPHA, v, MEMBERS_TRUTH if v in first else MEMBERS_TRUTH // 2) if p is None else (*p, v, MEMBERS_SIDE)
+            for group in (first, [v for v in speeds if v not in first]) for p in (None, *SIDE) for v in group]
+    # runs saved before the other observables were recorded are redone last
+    todo = ([t for t in todo if key(*t[:3]) not in data["runs"]]
+            + [t for t in todo if "other" not in data["runs"].get(key(*t[:3]), {"other": 0})])
+    if not todo:
+        return data
+    fwd = fwd.sized_for([{"speed": v, "s00": S00, "alpha": ALPHA} for v in (min(speeds), max(speeds))], margin=2.0)
+    run = jax.jit(lambda f, b, th: f.map(b, th, vectorize=False))
+    compiled = set()
+    for s00, alpha, speed, k in todo:
+        cs = np.concatenate([center[None, :], impact_points.centers(center, float(fwd.model.spacing), 1, k)])
+        batch = {"speed": jnp.full(len(cs), speed), "indenter_center": jnp.asarray(cs)}
+        theta = {"s00": s00, "alpha": alpha}
+        t0 = time.perf_counter()
+        out = run(fwd, batch, theta)
+        if bool(np.any(np.asarray(out.overflow))):
+            fwd = fwd.sized_for([{"speed": speed, "s00": s00, "alpha": alpha, "indenter_center": c} for c in cs[:2]],
+                                margin=2.0, again=True)
+            t0 = time.perf_counter()
+            out = run(fwd, batch, theta)
+        fwd.check(out)
+        r = np.asarray(out.perforation_radius, np.float64)
+        wall = time.perf_counter() - t0
+        data["runs"][key(s00, alpha, speed)] = {"centred": float(r[0]), "offsets": [float(x) for x in r[1:]],
+                                                "wall_s": wall, "members": len(cs),
+                                                "compiled": len(cs) not in compiled,
+                                                "other": other_observables(fwd, out)}
+        compiled.add(len(cs))
+        path.write_text(json.dumps(data, indent=1))
+        print(f"s00 {s00:.6g} alpha {alpha:g} {speed:g} m/s: centred {1e3 * r[0]:.3f} mm, offsets "
+              f"{' '.join(f'{1e3 * x:.3f}' for x in r[1:])} ({wall:.1f} s for {len(cs)} runs)", flush=True)
+    return data
+
+
+def other_observables(fwd, out) -> dict:
+    """Per run, for item 3 of issue 11: back-face deflection (m), ejected fraction (|u_y| >= the
+    thickness), mean damage, and the damaged zone's radius sqrt(n a^2 / pi) over the n lattice columns
+    holding a node with damage >= 1/2 (m)."""
+    x0, spacing, thickness, axis = fwd._geometry.value
+    u = np.asarray(out.u, np.float64)
+    dmg = np.asarray(out.damage, np.float64)
+    across = [d for d in range(3) if d != axis]
+    _, col = np.unique(np.rint(x0[:, across] / spacing).astype(np.int64), axis=0, return_inverse=True)
+    col = col.ravel()
+    zone = [np.sqrt(np.unique(col[d >= 0.5 - 1e-6]).size * spacing ** 2 / np.pi) for d in dmg]
+    return {"back_face_deflection": np.asarray(out.back_face_deflection, np.float64).tolist(),
+            "ejected_fraction": np.mean(np.abs(u[:, axis, :]) >= thickness, axis=1).tolist(),
+            "mean_damage": np.mean(dmg, axis=1).tolist(), "damaged_zone_radius": [float(z) for z in zone]}
+
+
+def plane(pts, r):
+    """Least-squares plane r = c + b_s ln(s00 / S00) + b_a (alpha - ALPHA) per column of r [P, S]:
+    slopes [S, 2] and the scatter about the plane [S] (None with no degrees of freedom left)."""
+    pts = np.asarray(pts)
+    X = np.c_[np.ones(len(pts)), np.log(pts[:, 0] / S00), pts[:, 1] - ALPHA]
+    coef, *_ = np.linalg.lstsq(X, r, rcond=None)
+    e = r - X @ coef
+    dof = len(pts) - 3
+    return coef[1:].T, (np.sqrt(np.sum(e ** 2, axis=0) / dof) if dof > 0 else None)
+
+
+def floor_of(B, sigma):
+    """1-sigma (s00 relative, alpha) of the Gauss-Newton covariance of radii with slopes B, sigmas."""
+    W = B / np.asarray(sigma)[:, None]
+    cov = np.linalg.inv(W.T @ W)
+    return float(np.sqrt(cov[0, 0])), float(np.sqrt(cov[1, 1]))
+
+
+def analyse(data: dict, speeds) -> None:
+    runs = data["runs"]
+    speeds = [v for v in speeds if all(key(s, a, v) in runs for s, a in ((S00, ALPHA),) + SIDE)]
+    if not speeds:
+        print("no speed has all five points yet")
+        return
+    truth = [runs[key(S00, ALPHA, v)] for v in speeds]
+    pts = [(S00, ALPHA)] + list(SIDE)
+    print(f"plate-impact ({data['nodes']} nodes), sharp model, float64, {data['steps']} steps; radii in mm")
+    print("\n| speed | centred | offsets: mean | sd of one member | centred - mean | mean of 4 at the 4 side points |")
+    print("|---|---|---|---|---|---|")
+    s_member = {}
+    for v, t in zip(speeds, truth):
+        o = np.asarray(t["offsets"])
+        s_member[v] = float(np.std(o, ddof=1))
+        side = " / ".join(f"{1e3 * np.mean(runs[key(s, a, v)]['offsets'][:MEMBERS_SIDE]):.3f}" for s, a in SIDE)
+        print(f"| {v:g} m/s | {1e3 * t['centred']:.3f} | {1e3 * o.mean():.3f} | {1e3 * s_member[v]:.3f} | "
+              f"{1e3 * (t['centred'] - o.mean()):+.3f} | {side} |")
+    mean4 = np.array([[np.mean(runs[key(s, a, v)]["offsets"][:MEMBERS_SIDE]) for v in speeds] for s, a in pts])
+    cent = np.array([[runs[key(s, a, v)]["centred"] for v in speeds] for s, a in pts])
+    B4, sc4 = plane(pts, mean4)
+    Bc, scc = plane(pts, cent)
+    print("\n| speed | dr/d ln s00 (4-mean, centred) | dr/d alpha (4-mean, centred) | 4-mean about its plane | "
+          "s / 2 | centred about its plane |")
+    print("|---|---|---|---|---|---|")
+    for i, v in enumerate(speeds):
+        print(f"| {v:g} m/s | {1e3 * B4[i, 0]:+.2f}, {1e3 * Bc[i, 0]:+.2f} | {1e3 * B4[i, 1]:+.2f}, {1e3 * Bc[i, 1]:+.2f} | "
+              f"{1e3 * sc4[i]:.3f} | {1e3 * s_member[v] / 2:.3f} | {1e3 * scc[i]:.3f} |")
+    pooled_4 = float(np.sqrt(np.mean(sc4 ** 2)))
+    pooled_s = float(np.sqrt(np.mean([s_member[v] ** 2 for v in speeds])))
+    pooled_c = float(np.sqrt(np.mean(scc ** 2)))
+    print(f"\npooled over speeds: one member's sd s = {1e3 * pooled_s:.3f} mm (s / 2 = {1e3 * pooled_s / 2:.3f}); "
+          f"4-mean about its plane {1e3 * pooled_4:.3f} mm; centred about its plane {1e3 * pooled_c:.3f} mm")
+    per_run = np.mean([r["wall_s"] / r["members"] for r in runs.values() if not r["compiled"]] or
+                      [r["wall_s"] / r["members"] for r in runs.values()])
+    print(f"one run of {data['steps']} steps: {per_run:.1f} s wall on this machine (2 cores)")
+    print("\n| ensemble | speeds | s00 (1 sigma) | alpha (1 sigma) | runs per evaluation | CPU s per evaluation | "
+          "1 / (var(s00) x CPU s) |")
+    print("|---|---|---|---|---|---|---|")
+    for name, vs in SETS.items():
+        idx = [speeds.index(v) for v in vs if v in speeds]
+        if len(idx) < len(vs):
+            continue
+        # the centred radius's own slopes over +-5 % are those of a rough function (their signs flip from
+        # speed to speed), which a Gauss-Newton floor would read as information: its floor takes the
+        # trend's slopes (the offsets' means) and its own scatter about its plane
+        rows = [("centred, K = 1", 1, B4[idx], [scc[i] for i in idx])]
+        rows += [(f"offsets, K = {k}", k, B4[idx], [s_member[speeds[i]] / np.sqrt(k) for i in idx]) for k in KS]
+        for label, k, B, sig in rows:
+            fs, fa = floor_of(B, sig)
+            cpu = 2 * per_run * k * len(vs)
+            print(f"| {label} | {len(vs)} | {100 * fs:.1f} % | {fa:.3f} | {k * len(vs)} | {cpu:.0f} | "
+                  f"{1.0 / (fs ** 2 * cpu):.3g} |")
+
+
+OBSERVABLES = ("perforation_radius", "back_face_deflection", "ejected_fraction", "mean_damage", "damaged_zone_radius")
+
+
+def _values(run, name, members):
+    """[members] values of observable ``name`` at the offsets of one saved batch (None if not recorded)."""
+    if name == "perforation_radius":
+        return np.asarray(run["offsets"][:members])
+    if "other" not in run:
+        return None
+    return np.asarray(run["other"][name][1:1 + members])
+
+
+def analyse_observables(data: dict, speeds) -> None:
+    """What the other observables add: the joint floor of K = 4 offset members with each observable's
+    noise covariance across the members at the truth (observables share the members, so their
+    scatters are correlated) and the slopes of the 4-member means over the five points."""
+    runs, pts = data["runs"], [(S00, ALPHA)] + list(SIDE)
+    ok = [v for v in speeds if all(_values(runs.get(key(s, a, v), {}), OBSERVABLES[1], 1) is not None
+                                   for s, a in pts if key(s, a, v) in runs) and all(key(s, a, v) in runs for s, a in pts)]
+    if not ok:
+        print("\nno speed has the other observables at all five points yet")
+        return
+    B, S = {}, {}
+    for v in ok:
+        truth = runs[key(S00, ALPHA, v)]
+        M = np.stack([_values(truth, o, truth["members"] - 1) for o in OBSERVABLES], axis=1)
+        S[v] = np.cov(M, rowvar=False)
+        means = np.array([[np.mean(_values(runs[key(s, a, v)], o, MEMBERS_SIDE)) for o in OBSERVABLES] for s, a in pts])
+        B[v] = plane(pts, means)[0]  # [observables, 2]
+    print(f"\nother observables (speeds with all of them recorded: {', '.join(f'{v:g}' for v in ok)}); "
+          "per speed: sd of one member, dr/d ln s00, dr/d alpha")
+    for v in ok:
+        print(f"  {v:g} m/s: " + "; ".join(f"{o} sd {np.sqrt(S[v][i, i]):.3g}, slopes {B[v][i, 0]:+.3g} {B[v][i, 1]:+.3g}"
+                                           for i, o in enumerate(OBSERVABLES)))
+    subsets = [(0,)] + [(i,) for i in range(1, len(OBSERVABLES))] + [(0, i) for i in range(1, len(OBSERVABLES))]
+    subsets.append(tuple(range(len(OBSERVABLES))))
+    for name, vs in SETS.items():
+        if not all(v in ok for v in vs):
+            continue
+        print(f"\n| observables, {name}, K = 4 offsets | s00 (1 sigma) | alpha (1 sigma) |\n|---|---|---|")
+        for sub in subsets:
+            F = sum(B[v][list(sub)].T @ np.linalg.inv(S[v][np.ix_(sub, sub)] / 4) @ B[v][list(sub)] for v in vs)
+            try:
+                cov = np.linalg.inv(F)
+                print(f"| {' + '.join(OBSERVABLES[i] for i in sub)} | {100 * np.sqrt(cov[0, 0]):.1f} % | "
+                      f"{np.sqrt(cov[1, 1]):.3f} |")
+            except np.linalg.LinAlgError:
+                print(f"| {' + '.join(OBSERVABLES[i] for i in sub)} | singular | singular |")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path(__file__).with_name("ensemble_floor.json"))
+    ap.add_argument("--speeds", type=float, nargs="+", default=list(SPEEDS))
+    ap.add_argument("--steps", type=int, default=None, help="default: the scene's run.steps (800)")
+    ap.add_argument("--analyse", action="store_true", help="no runs: the tables from --out")
+    args = ap.parse_args(argv)
+    data = json.loads(args.out.read_text()) if args.analyse else measure(args.out, args.speeds, args.steps)
+    analyse(data, list(args.speeds))
+    analyse_observables(data, list(args.speeds))
+
+
+if __name__ == "__main__":
+    main()
