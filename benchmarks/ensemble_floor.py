@@ -16,7 +16,7 @@ that of the centred radius has its roughness about its own plane in place of s /
 trend's slopes: its own, over +-5 %, are those of a rough function).  Both for three
 speeds (200, 300, 400 m/s) and six (200 ... 400 in steps of 40), with the CPU time each costs.
 
-    python benchmarks/ensemble_floor.py                       # 227 runs of 800 steps, ~70 min here
+    python benchmarks/ensemble_floor.py                       # 227 runs of 800 steps, ~65 min here
     python benchmarks/ensemble_floor.py --analyse             # only the tables, from the saved runs
 
 Runs are saved after each batch to ``--out`` (default benchmarks/ensemble_floor.json) and skipped when
@@ -38,7 +38,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import pdjax  # noqa: E402
-from pdjax import impact_points  # noqa: E402
+from pdjax import metrics  # noqa: E402
 from pdjax.forward import make_forward  # noqa: E402
 from pdjax.smooth_metrics import Temperatures  # noqa: E402
 
@@ -72,7 +72,7 @@ def measure(path: Path, speeds, steps: int | None) -> dict:
     run = jax.jit(lambda f, b, th: f.map(b, th, vectorize=False))
     compiled = set()
     for s00, alpha, speed, k in todo:
-        cs = np.concatenate([center[None, :], impact_points.centers(center, float(fwd.model.spacing), 1, k)])
+        cs = np.concatenate([center[None, :], fwd.impact_centers(k)])
         batch = {"speed": jnp.full(len(cs), speed), "indenter_center": jnp.asarray(cs)}
         theta = {"s00": s00, "alpha": alpha}
         t0 = time.perf_counter()
@@ -97,18 +97,16 @@ def measure(path: Path, speeds, steps: int | None) -> dict:
 
 
 def other_observables(fwd, out) -> dict:
-    """Per run, for item 3 of issue 11: back-face deflection (m), ejected fraction (|u_y| >= the
-    thickness), mean damage, and the damaged zone's radius sqrt(n a^2 / pi) over the n lattice columns
-    holding a node with damage >= 1/2 (m)."""
+    """Per run, for item 3 of issue 11: back-face deflection (m), ejected fraction
+    (`pdjax.metrics.ejected_fraction`), mean damage, and the damaged zone's radius sqrt(n a^2 / pi)
+    over the n lattice columns holding a node with damage >= 1/2 (m)."""
     x0, spacing, thickness, axis = fwd._geometry.value
     u = np.asarray(out.u, np.float64)
     dmg = np.asarray(out.damage, np.float64)
-    across = [d for d in range(3) if d != axis]
-    _, col = np.unique(np.rint(x0[:, across] / spacing).astype(np.int64), axis=0, return_inverse=True)
-    col = col.ravel()
-    zone = [np.sqrt(np.unique(col[d >= 0.5 - 1e-6]).size * spacing ** 2 / np.pi) for d in dmg]
+    col = metrics._columns(x0, spacing, axis)
+    zone = [np.sqrt(np.unique(col[d >= 0.5 - metrics.DAMAGE_ROUNDOFF]).size * spacing ** 2 / np.pi) for d in dmg]
     return {"back_face_deflection": np.asarray(out.back_face_deflection, np.float64).tolist(),
-            "ejected_fraction": np.mean(np.abs(u[:, axis, :]) >= thickness, axis=1).tolist(),
+            "ejected_fraction": [metrics.ejected_fraction(x0, x0 + ui.T, thickness, axis) for ui in u],
             "mean_damage": np.mean(dmg, axis=1).tolist(), "damaged_zone_radius": [float(z) for z in zone]}
 
 

@@ -261,7 +261,6 @@ class Forward:
         fwd = self.replace(config=integrator.grown_capacities(cfg, np.max(needs, axis=0), self.model.n, margin))
         return dataclasses.replace(fwd, _sized=_sizing_key(thetas, margin))
 
-
     def settle(self, thetas: Sequence[Mapping[str, Any]], *, every: int = SETTLE_EVERY, window: int = SETTLE_WINDOW,
                cap: int | None = None, earliest: int | Sequence[int] = 0,
                margin: float = 1.5) -> tuple["Forward", "Settling"]:
