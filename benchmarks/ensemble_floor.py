@@ -233,6 +233,53 @@ def analyse_observables(data: dict, speeds) -> None:
                 print(f"| {' + '.join(OBSERVABLES[i] for i in sub)} | singular | singular |")
 
 
+def analyse_coverage(data: dict, vs=SETS["3 speeds"], k: int = 4) -> None:
+    """Coverage of the reported 2 sigma (item 4), linearised around the truth, from the saved runs.
+
+    The model is what a calibration with impact_points = k fits: the mean of members 1..k, which at
+    the truth is its measured value (rough part included) and moves with the slopes of its plane
+    through the five points.  Each twin's targets are the mean of k other members at the truth, any
+    k of members k+1..16 (the targets' own lattice scatter).  Each twin is fitted as `calibrate`
+    does: sigma of every row = the model's pooled standard error (members 1..k) for the measurement
+    (the default of an omitted sigma) and again for the model, in quadrature; covariance (J^T W J)^-1
+    inflated by chi^2 / dof when that exceeds 1."""
+    from itertools import combinations
+
+    runs = data["runs"]
+    if not all(key(s, a, v) in runs for v in vs for s, a in [(S00, ALPHA)] + list(SIDE)):
+        print("\ncoverage: not every point measured yet")
+        return
+    pts = [(S00, ALPHA)] + list(SIDE)
+    offs = np.array([runs[key(S00, ALPHA, v)]["offsets"] for v in vs])  # [speeds, 16]
+    model = offs[:, :k].mean(axis=1)
+    B = plane(pts, np.array([[np.mean(runs[key(s, a, v)]["offsets"][:k]) for v in vs] for s, a in pts]))[0]
+    se = np.sqrt(np.mean(np.var(offs[:, :k], axis=1, ddof=1)) / k)
+    sigma = np.full(len(vs), np.hypot(se, se))
+    W = B / sigma[:, None]
+    cov0 = np.linalg.inv(W.T @ W)
+    pool = list(combinations(range(k, offs.shape[1]), k))
+    errs, inside = [], []
+    for sub in pool:
+        t = offs[:, list(sub)].mean(axis=1)
+        d = cov0 @ W.T @ ((t - model) / sigma)  # (ln s00, alpha) of the fit minus the truth
+        r = (model + B @ d - t) / sigma
+        cov = cov0 * max(1.0, float(r @ r) / max(len(vs) - 2, 1))
+        sd = np.sqrt(np.diag(cov))
+        errs.append(d)
+        inside.append(np.abs(d) <= 2 * sd)
+    errs, inside = np.array(errs), np.array(inside)
+    disjoint = [i for i, sub in enumerate(pool) if sub in [tuple(range(j, j + k)) for j in range(k, offs.shape[1], k)]]
+    print(f"\ncoverage of 2 sigma, {len(vs)} speeds, K = {k} (linearised at the truth; targets: means of {k} of "
+          f"members {k + 1}..{offs.shape[1]}, {len(pool)} twins; sigma per row {1e3 * sigma[0]:.4f} mm)")
+    print(f"  truth inside 2 sigma: s00 {100 * inside[:, 0].mean():.1f} %, alpha {100 * inside[:, 1].mean():.1f} %, "
+          f"both {100 * np.all(inside, axis=1).mean():.1f} %")
+    print(f"  error sd over the twins: s00 {100 * errs[:, 0].std():.2f} %, alpha {errs[:, 1].std():.4f}; "
+          f"reported 1 sigma before inflation {100 * np.sqrt(cov0[0, 0]):.2f} %, {np.sqrt(cov0[1, 1]):.4f}")
+    for i in disjoint:
+        print(f"  twin of members {pool[i][0] + 1}-{pool[i][-1] + 1}: s00 {100 * errs[i, 0]:+.2f} %, "
+              f"alpha {errs[i, 1]:+.4f}, inside 2 sigma: {bool(np.all(inside[i]))}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path(__file__).with_name("ensemble_floor.json"))
@@ -243,6 +290,7 @@ def main(argv=None):
     data = json.loads(args.out.read_text()) if args.analyse else measure(args.out, args.speeds, args.steps)
     analyse(data, list(args.speeds))
     analyse_observables(data, list(args.speeds))
+    analyse_coverage(data)
 
 
 if __name__ == "__main__":

@@ -39,7 +39,7 @@ from jax.flatten_util import ravel_pytree
 
 from inverse import transforms
 from inverse.optimizers import fit_trend, levenberg_marquardt
-from inverse.targets import Target, check_consistent, sigmas
+from inverse.targets import METRICS, SIGMA_FIELD, Target, check_consistent, sigmas
 from inverse.targets import thetas as target_thetas
 from pdjax.forward import PARAMETERS, Forward
 
@@ -156,14 +156,16 @@ class Objective:
             raise ValueError(f"jacobian = {jacobian!r}: must be 'forward' (jax.jacfwd) or 'reverse' (jax.jacrev)")
         self.names, self.bounds, self.targets, self.mode = list(names), dict(bounds), list(targets), jacobian
         self.keys = check_consistent(self.targets, self.names)
-        self.rows = sigmas(self.targets, float(forward.model.spacing))
+        self.rows = sigmas(self.targets, float(forward.model.spacing), int(forward.model.n))
         self.forward, self.reference = forward, reference
         if reference is not None and reference.model.n != forward.model.n:
             raise ValueError(f"reference has {reference.model.n} nodes and forward {forward.model.n}: they must "
                              "discretise the same scene")
         self.centers = _impact_centers(forward, impact_points, self.names, self.keys)
         self.k = 1 if self.centers is None else len(self.centers)
-        self.sigma = np.asarray([s for *_, s in self.rows])
+        self.resolution = np.asarray([s for *_, s in self.rows])  # the measurement sigmas, given or default
+        self.given = np.asarray([getattr(self.targets[i], SIGMA_FIELD[m]) is not None for i, m, _, _ in self.rows])
+        self.sigma = self.resolution.copy()
         self.model_sigma = np.zeros(len(self.rows))
         values = {k: [t.overrides[k] if k in t.overrides else forward.value(k) for t in self.targets]
                   for k in self.keys}
@@ -183,15 +185,16 @@ class Objective:
 
     def _compile(self):
         idx = jnp.asarray([i for i, *_ in self.rows])
-        is_r = jnp.asarray([m == "perforation_radius" for _, m, _, _ in self.rows])
+        used = sorted({m for _, m, _, _ in self.rows}, key=METRICS.index)  # only these are gathered
+        which = jnp.asarray([used.index(m) for _, m, _, _ in self.rows])
         meas = jnp.asarray([v for *_, v, _ in self.rows])
         bounds, mode, n_targets = self.bounds, self.mode, len(self.targets)
 
         def errors(zflat, unravel, fwd, batch):
             theta = transforms.to_physical(unravel(zflat), bounds)
             out = fwd.map(batch, theta)  # every target and impact point in one batched run
-            per_run = lambda a: a.reshape(n_targets, -1)[idx]  # [rows, impact points]
-            members = jnp.where(is_r[:, None], per_run(out.perforation_radius), per_run(out.back_face_deflection))
+            per_target = jnp.stack([getattr(out, m).reshape(n_targets, -1) for m in used])  # [metrics, targets, K]
+            members = per_target[which, idx]  # [rows, impact points]
             pred = jnp.mean(members, axis=1)
             return pred - meas, (pred, members, out)
 
@@ -226,7 +229,12 @@ class Objective:
         """Set ``model_sigma`` from the members' predictions [m, K] (`Evaluation.members`): the standard
         error of a K-member mean, s / sqrt(K), with s^2 the members' variance pooled over the targets
         (per metric: K - 1 degrees of freedom per target are few, the scatter is alike across them).
-        One impact point has no spread to measure: 0."""
+        One impact point has no spread to measure: 0.
+
+        A row whose target gave no sigma takes the same standard error as its measurement sigma (at
+        least the lattice-column default): a measured hole is one realisation of where the projectile
+        hit the material, as uncertain as the model's own K-member estimate of it, and a twin's targets
+        (a mean over other impact points) are exactly that."""
         members = np.asarray(members, np.float64)
         se = np.zeros(len(self.rows))
         if self.k > 1:
@@ -234,6 +242,7 @@ class Objective:
                 rows = [i for i, (_, m, _, _) in enumerate(self.rows) if m == metric]
                 se[rows] = math.sqrt(float(np.mean(np.var(members[rows], axis=1, ddof=1))) / self.k)
         self.model_sigma = se
+        self.sigma = np.where(self.given, self.resolution, np.maximum(self.resolution, se))
         return se
 
     def thetas(self, theta: Mapping[str, float], members: bool = False) -> list[dict]:

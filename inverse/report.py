@@ -7,6 +7,8 @@ from typing import Mapping
 
 import numpy as np
 
+from inverse.targets import LENGTHS
+
 
 def plot_history(result, path: str | Path, truth: Mapping[str, float] | None = None) -> Path:
     """Loss and each parameter against iteration, saved as PNG; ``truth`` draws known values (twin runs).
@@ -43,6 +45,11 @@ def plot_history(result, path: str | Path, truth: Mapping[str, float] | None = N
     return path
 
 
+def _value(metric: str, v: float, width: int = 0) -> str:
+    """A length in mm, a fraction as it is."""
+    return f"{v * 1e3:{width}.4f} mm" if metric in LENGTHS else f"{v:{width}.5f}   "
+
+
 def summary(result, truth: Mapping[str, float] | None = None) -> str:
     """The fitted parameters with uncertainties, the residual table and why it stopped, as text."""
     lines = [f"{'converged' if result.converged else 'stopped'} after {result.iterations} iterations "
@@ -57,9 +64,9 @@ def summary(result, truth: Mapping[str, float] | None = None) -> str:
     if ens.get("members", 1) > 1:
         lines.append(f"  the model's values are means over {ens['members']} impact points; each sigma is the measurement's "
                      "and the standard error of that mean (" + ", ".join(
-                         f"{1e3 * e:.4f}" for e in ens["model_stderr"]) + " mm) in quadrature")
+                         _value(m, e) for (_, m, _, _), e in zip(result.rows, ens["model_stderr"])) + ") in quadrature")
     lines.append("  target                      metric                 measured      fitted    (fit-meas)/sigma")
     for (i, m, v, s), p in zip(result.rows, result.predictions):
         label = result.targets[i].describe() if result.targets else str(i)
-        lines.append(f"  {label:27s} {m:22s} {v * 1e3:8.4f} mm {p * 1e3:8.4f} mm   {(p - v) / s:+.2f}")
+        lines.append(f"  {label:27s} {m:22s} {_value(m, v, 8)} {_value(m, p, 8)}   {(p - v) / s:+.2f}")
     return "\n".join(lines)

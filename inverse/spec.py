@@ -25,9 +25,11 @@
     method = "levenberg-marquardt"         # or "adam", "sgd" (optax), with learning_rate
     max_iter = 20
     tol = 1e-3
-    jacobian_every = 1                     # differentiate every k-th iteration (0: only at the start);
-    roughness = 0.02                       # in between, a trend fitted over points ~3 x roughness apart
-    min_step = 0.0                         # levenberg-marquardt: floor of the trust radius
+    jacobian_every = 0                     # differentiate every k-th iteration (0: only at the start);
+    roughness = 0.1                        # in between, a trend fitted over points ~3 x roughness apart
+    min_step = 0.1                         # levenberg-marquardt: floor of the trust radius
+                                           # (these three: SHARP_DEFAULTS; SMOOTH_DEFAULTS with
+                                           # residuals = "smooth")
 
     [output]                               # optional; default <file stem>-history.json and .png
     history = "fit-history.json"
@@ -38,8 +40,12 @@
 
     [[target]]                             # one per experiment
     speed = 200.0                          # parameters of this experiment (pdjax.forward.PARAMETERS)
-    perforation_radius = 3.25e-3           # metres; and/or back_face_deflection
-    radius_sigma = 2e-5                    # optional uncertainties (metres)
+    perforation_radius = 3.25e-3           # metres; and/or back_face_deflection (m), ejected_fraction,
+                                           # mean_damage (fractions; their sigmas ejected_sigma,
+                                           # damage_sigma)
+    radius_sigma = 2e-5                    # optional uncertainties (metres); an omitted radius_sigma
+                                           # is the model's own: its ensemble's standard error (at
+                                           # least one lattice column, inverse.targets.sigmas)
     label = "200 m/s"
 
 Lengths are metres, as everywhere in pdjax.
@@ -56,18 +62,21 @@ from typing import Any
 import optax
 
 from inverse.optimizers import levenberg_marquardt
-from inverse.targets import Target
+from inverse.targets import METRICS, SIGMA_FIELD, Target
 from pdjax.forward import PARAMETERS
 from pdjax.scene import Scene, SceneError, builtin_scenes, load_scene
 
 TOP = {"scene", "set", "steps", "residual_steps", "gradient", "jacobian", "residuals", "impact_points", "parameters",
        "optimizer", "output", "truth", "target"}
-TARGET_FIELDS = {"perforation_radius", "back_face_deflection", "radius_sigma", "deflection_sigma", "label"}
+TARGET_FIELDS = set(METRICS) | set(SIGMA_FIELD.values()) | {"label"}
 OPTIMIZER_FIELDS = {"method", "learning_rate", "damping", "max_step", "max_iter", "tol", "loss_tol", "jacobian_every",
                     "roughness", "min_step"}
 METHODS = ("levenberg-marquardt", "adam", "sgd")
 DEFAULT_IMPACT_POINTS = 4  # benchmarks/ensemble_floor.py: precision per CPU-second (docs/calibration.md)
 MAX_IMPACT_POINTS = 64
+# optimiser defaults per residual model (the optimizer table overrides each)
+SHARP_DEFAULTS = {"jacobian_every": 0, "roughness": 0.1, "min_step": 0.1}
+SMOOTH_DEFAULTS = {"jacobian_every": 1, "roughness": 0.02, "min_step": 0.0}
 
 
 class SpecError(ValueError):
@@ -202,6 +211,13 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
     opt.setdefault("method", "levenberg-marquardt")
     if opt["method"] not in METHODS:
         raise SpecError(f"{where}: optimizer.method = {opt['method']!r}: must be one of {', '.join(METHODS)}")
+    # Sharp residuals are rough below ~1 % of s00 (benchmarks/noise_floor.py): one derivative at the start,
+    # then a trend through the points seen, and a trust radius kept wider than that roughness; smooth
+    # residuals are smooth, so a fresh derivative every iteration.  docs/calibration.md, "Defaults".
+    rough_defaults = SHARP_DEFAULTS if residuals == "sharp" else SMOOTH_DEFAULTS
+    for k, v in rough_defaults.items():
+        if k != "min_step" or opt["method"] == "levenberg-marquardt":
+            opt.setdefault(k, v)
     for k, default in (("max_iter", 20), ("jacobian_every", 1)):
         mi = opt.setdefault(k, default)
         if not (isinstance(mi, int) and not isinstance(mi, bool) and mi >= 0):

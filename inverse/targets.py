@@ -5,9 +5,15 @@ experiments (``overrides``, for instance ``{"speed": 200.0}``: they must be para
 `pdjax.forward`, so that all targets run in one vmapped call), the measured perforation radius and/or
 back-face deflection (metres), and their standard uncertainties.
 
+Besides the radius and the deflection, a target can give the ejected fraction (of the plate's nodes,
+or mass, moved out of its thickness: a weighed plate) and the mean damage (`pdjax.metrics`);
+benchmarks/ensemble_floor.py measures what each adds (docs/calibration.md).
+
 An omitted radius uncertainty defaults to the metric's resolution on the lattice: one lattice column
 (area a^2) more or less open changes r = sqrt(n a^2 / pi) by a^2 / (2 pi r).  An omitted deflection
-uncertainty defaults to 5 % of the measured value.  They weight the residuals (r_pred - r_meas) / sigma.
+uncertainty defaults to 5 % of the measured value, that of a fraction to one node in N.  With an impact-point ensemble, an omitted sigma is
+at least the ensemble's standard error (`inverse.calibrate.Objective.set_model_scatter`).  They weight
+the residuals (r_pred - r_meas) / sigma.
 """
 
 from __future__ import annotations
@@ -18,14 +24,19 @@ from typing import Any, Mapping, Sequence
 
 from pdjax.forward import PARAMETERS
 
-METRICS = ("perforation_radius", "back_face_deflection")
+# what a target can measure, with the field of its sigma, in the order of the residual rows
+SIGMA_FIELD = {"perforation_radius": "radius_sigma", "back_face_deflection": "deflection_sigma",
+               "ejected_fraction": "ejected_sigma", "mean_damage": "damage_sigma"}
+METRICS = tuple(SIGMA_FIELD)
+LENGTHS = ("perforation_radius", "back_face_deflection")  # metres; the others are fractions
 
 
 @dataclass(frozen=True)
 class Target:
-    """One measurement: ``overrides`` (parameter -> value for this experiment), the measured
-    ``perforation_radius`` and/or ``back_face_deflection`` (m), their uncertainties ``radius_sigma`` and
-    ``deflection_sigma`` (m; None: the defaults of the module doc) and a ``label`` for printing."""
+    """One measurement: ``overrides`` (parameter -> value for this experiment), any of the measured
+    ``perforation_radius`` and ``back_face_deflection`` (m), ``ejected_fraction`` and ``mean_damage``
+    (0..1), their uncertainties ``radius_sigma``, ``deflection_sigma`` (m), ``ejected_sigma`` and
+    ``damage_sigma`` (None: the defaults of the module doc) and a ``label`` for printing."""
 
     overrides: Mapping[str, float] = field(default_factory=dict)
     perforation_radius: float | None = None
@@ -33,6 +44,10 @@ class Target:
     radius_sigma: float | None = None
     deflection_sigma: float | None = None
     label: str = ""
+    ejected_fraction: float | None = None
+    mean_damage: float | None = None
+    ejected_sigma: float | None = None
+    damage_sigma: float | None = None
 
     def __post_init__(self):
         where = f"target '{self.label}'" if self.label else "target"
@@ -41,16 +56,18 @@ class Target:
                 raise KeyError(f"{where}: '{k}' is not a parameter pdjax can vary between targets; "
                                f"allowed: {', '.join(PARAMETERS)}")
             _number(f"{where}: {k}", v)
-        if self.perforation_radius is None and self.back_face_deflection is None:
-            raise ValueError(f"{where}: give perforation_radius and/or back_face_deflection (metres)")
-        for name in ("perforation_radius", "back_face_deflection"):
+        if all(getattr(self, m) is None for m in METRICS):
+            raise ValueError(f"{where}: give perforation_radius (metres) and/or any of {', '.join(METRICS[1:])}")
+        for name in METRICS:
             v = getattr(self, name)
-            if v is not None and not (_number(f"{where}: {name}", v) >= 0):
-                raise ValueError(f"{where}: {name} = {v!r}: must be >= 0 (metres)")
-        for name in ("radius_sigma", "deflection_sigma"):
+            unit = "metres" if name in LENGTHS else "a fraction"
+            if v is not None and not (_number(f"{where}: {name}", v) >= 0 and (name in LENGTHS or v <= 1)):
+                raise ValueError(f"{where}: {name} = {v!r}: must be >= 0" + ("" if name in LENGTHS else " and <= 1")
+                                 + f" ({unit})")
+        for name in SIGMA_FIELD.values():
             v = getattr(self, name)
             if v is not None and not (_number(f"{where}: {name}", v) > 0):
-                raise ValueError(f"{where}: {name} = {v!r}: must be > 0 (metres), or left out for the default")
+                raise ValueError(f"{where}: {name} = {v!r}: must be > 0, or left out for the default")
 
     def describe(self) -> str:
         ov = ", ".join(f"{k} = {v:g}" for k, v in self.overrides.items())
@@ -63,10 +80,11 @@ def _number(name: str, v: Any) -> float:
     return float(v)
 
 
-def sigmas(targets: Sequence[Target], spacing: float) -> list[tuple[int, str, float, float]]:
-    """The residual rows: (target index, metric, measured value, sigma), radius rows first."""
+def sigmas(targets: Sequence[Target], spacing: float, nodes: int | None = None) -> list[tuple[int, str, float, float]]:
+    """The residual rows: (target index, metric, measured value, sigma), metric by metric in the order
+    of METRICS (radius rows first); ``nodes``, the plate's node count, sets a fraction's default sigma."""
     rows = []
-    for metric, sig in (("perforation_radius", "radius_sigma"), ("back_face_deflection", "deflection_sigma")):
+    for metric, sig in SIGMA_FIELD.items():
         for i, t in enumerate(targets):
             value = getattr(t, metric)
             if value is None:
@@ -75,8 +93,13 @@ def sigmas(targets: Sequence[Target], spacing: float) -> list[tuple[int, str, fl
             if s is None:
                 if metric == "perforation_radius":
                     s = spacing**2 / (2 * math.pi * value) if value > 0 else spacing / math.sqrt(math.pi)
-                else:
+                elif metric == "back_face_deflection":
                     s = 0.05 * value if value > 0 else 0.01 * spacing
+                elif nodes is None:
+                    raise ValueError(f"target {i + 1}: {metric} without {sig} needs the node count (nodes=) for "
+                                     "its default sigma, one node in N")
+                else:
+                    s = 1.0 / nodes
             rows.append((i, metric, float(value), float(s)))
     return rows
 

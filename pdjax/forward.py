@@ -62,7 +62,8 @@ SETTLE_WINDOW = 2  # checks the radius must hold for
 class Outcome(NamedTuple):
     """What one simulation returns (float arrays unless stated).
 
-    perforation_radius, back_face_deflection: the smooth metrics (m, `pdjax.smooth_metrics`);
+    perforation_radius, back_face_deflection (m), ejected_fraction, mean_damage: the smooth metrics
+    (`pdjax.smooth_metrics`);
     damage [N]: per node (mu-weighted with smooth damage); u, v [3, N]: final displacement, velocity;
     kinetic_energy (J); finite (bool): no NaN/inf in the final state; overflow (bool): the contact
     list ran out of room (the run is then invalid, see `Forward.sized_for`); contact_need [5]: the
@@ -70,6 +71,8 @@ class Outcome(NamedTuple):
 
     perforation_radius: jnp.ndarray
     back_face_deflection: jnp.ndarray
+    ejected_fraction: jnp.ndarray
+    mean_damage: jnp.ndarray
     damage: jnp.ndarray
     u: jnp.ndarray
     v: jnp.ndarray
@@ -134,7 +137,7 @@ def _simulate(model: Model, p: Params, v0, *, config: Config, steps: int, chunk:
     else:
         overflow, need, builds = jnp.asarray(False), jnp.zeros(5, jnp.int32), jnp.zeros((), jnp.int32)
     return Outcome(perforation_radius=m["perforation_radius"], back_face_deflection=m["back_face_deflection"],
-                   damage=dmg, u=state.u, v=state.v, kinetic_energy=0.5 * p.density * jnp.sum(model.volume * v2),
+                   ejected_fraction=m["ejected_fraction"], mean_damage=m["mean_damage"], damage=dmg, u=state.u, v=state.v, kinetic_energy=0.5 * p.density * jnp.sum(model.volume * v2),
                    finite=finite, overflow=overflow, contact_need=need, contact_builds=builds)
 
 

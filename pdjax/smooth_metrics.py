@@ -108,8 +108,8 @@ def make_metrics(x0: np.ndarray, spacing: float, thickness: float, axis: int = 1
     The column table, bottom layer and temperatures are fixed here on the host, so the returned pure
     function has only elementwise ops, gathers and reductions (jit/vmap/grad friendly).  It takes
     u [3, N] (displacement, m) and damage [N] and returns a dict of jnp arrays:
-    ``perforation_radius`` (m), ``back_face_deflection`` (m), ``open_columns`` (soft count) and
-    ``retained`` ([N], soft 0..1).
+    ``perforation_radius`` (m), ``back_face_deflection`` (m), ``ejected_fraction`` (of the nodes, soft),
+    ``mean_damage``, ``open_columns`` (soft count) and ``retained`` ([N], soft 0..1).
     """
     x0 = np.asarray(x0, dtype=np.float64)
     if x0.ndim != 2 or x0.shape[1] != 3 or x0.shape[0] == 0:
@@ -166,7 +166,11 @@ def make_metrics(x0: np.ndarray, spacing: float, thickness: float, axis: int = 1
             top = jnp.where(s > 0, jnp.sum(w * e) / jnp.where(s > 0, s, 1.0), 0.0)
         deflection = anyone * top + 0.0  # + 0.0: no "-0.0" for an untouched face
 
+        # ejected: out of the plate's thickness, the complement of the length gate (at T = 0 exactly
+        # pdjax.metrics.ejected_fraction); mean damage needs no gate
+        ejected = jnp.mean(1.0 - g_l)
         return {"perforation_radius": radius, "back_face_deflection": deflection,
+                "ejected_fraction": ejected, "mean_damage": jnp.mean(damage.astype(dtype)),
                 "open_columns": open_columns, "retained": r}
 
     return metrics

@@ -127,6 +127,35 @@ def test_model_scatter_is_the_pooled_standard_error(fwd):
     np.testing.assert_array_equal(single.set_model_scatter(members[:, :1]), np.zeros(4))
 
 
+def test_an_omitted_sigma_is_at_least_the_ensemble_standard_error(fwd):
+    b = transforms.bounds_for(["s00"])
+    targets = [inverse.Target({"speed": SPEEDS[0]}, perforation_radius=1e-3, ejected_fraction=0.02),
+               inverse.Target({"speed": SPEEDS[1]}, perforation_radius=1e-3, radius_sigma=1e-6,
+                              mean_damage=0.1)]
+    obj = inverse.Objective(fwd, targets, ["s00"], b, impact_points=K)
+    assert [m for _, m, _, _ in obj.rows] == ["perforation_radius", "perforation_radius", "ejected_fraction",
+                                              "mean_damage"]
+    column = obj.resolution[0]  # the lattice-column default
+    members = np.array([[1.0, 1.2, 1.1], [1.0, 1.2, 1.1], [0.02, 0.021, 0.02], [0.1, 0.1, 0.1]]) * [[1e-3], [1e-3], [1], [1]]
+    se = obj.set_model_scatter(members)
+    assert se[0] > column
+    # omitted: the standard error (the measurement is as uncertain as the model's own K-member mean);
+    # given: kept as given
+    np.testing.assert_allclose(obj.sigma, [se[0], 1e-6, max(se[2], 1 / fwd.model.n), max(se[3], 1 / fwd.model.n)],
+                               rtol=1e-12)
+    np.testing.assert_allclose(obj.sigmas, np.hypot(obj.sigma, se), rtol=1e-12)
+    # each row predicts its own observable, the ensemble mean of the forward's
+    z = transforms.to_unconstrained({"s00": S00}, b)
+    ev = obj.evaluate(z, jacobian=False)
+    centers = fwd.impact_centers(K)
+    out = fwd.map({"speed": jnp.repeat(jnp.asarray(SPEEDS), K), "indenter_center": jnp.tile(centers, (2, 1))},
+                  {"s00": S00})
+    expect = [np.mean(np.asarray(out.perforation_radius)[:K]), np.mean(np.asarray(out.perforation_radius)[K:]),
+              np.mean(np.asarray(out.ejected_fraction)[:K]), np.mean(np.asarray(out.mean_damage)[K:])]
+    np.testing.assert_allclose(np.asarray(ev.predictions), expect, rtol=1e-12)
+    assert expect[2] > 0 and expect[3] > 0
+
+
 def test_calibration_weighs_by_the_ensemble_and_records_it(fwd):
     b = transforms.bounds_for(["s00"])
     obj = inverse.Objective(fwd, _targets([1.0, 1.0]), ["s00"], b, impact_points=K)

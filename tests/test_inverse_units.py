@@ -61,6 +61,17 @@ def test_target_checks_and_default_sigmas():
     n = math.pi * 2e-3**2 / 5e-4**2
     np.testing.assert_allclose(rows[0][3], math.sqrt((n + 1) * 5e-4**2 / math.pi) - 2e-3, rtol=0.02)
     assert rows[1][3] == 1e-5 and rows[2][3] == pytest.approx(5e-6)
+    # fractions: rows after the lengths, default sigma one node in N
+    t = [Target({"speed": 200.0}, ejected_fraction=0.02, mean_damage=0.1, damage_sigma=1e-3),
+         Target({"speed": 300.0}, perforation_radius=2e-3)]
+    rows = sigmas(t, 5e-4, nodes=4000)
+    assert [(i, m, s) for i, m, _, s in rows][1:] == [(0, "ejected_fraction", 1 / 4000), (0, "mean_damage", 1e-3)]
+    with pytest.raises(ValueError, match="ejected_fraction without ejected_sigma needs the node count"):
+        sigmas(t, 5e-4)
+    with pytest.raises(ValueError, match=r"ejected_fraction = 1.5: must be >= 0 and <= 1 \(a fraction\)"):
+        Target({"speed": 200.0}, ejected_fraction=1.5)
+    with pytest.raises(ValueError, match="damage_sigma = 0"):
+        Target({"speed": 200.0}, mean_damage=0.1, damage_sigma=0)
 
 
 def _lm_loop(residual, z, opt, iters):
@@ -245,3 +256,23 @@ def test_the_example_calibration_file_loads():
         assert s.steps is None and default_steps(s.scene, s.targets) == 316
         assert s.optimizer["jacobian_every"] == 0 and s.optimizer["roughness"] == 0.1
         assert s.impact_points == points
+
+
+def test_optimizer_defaults_follow_the_residual_model(tmp_path):
+    body = 'scene = "plate-impact"\n{extra}\n[parameters]\ns00 = 0.005\n[[target]]\nspeed = 300.0\nperforation_radius = 2e-3\n'
+    p = tmp_path / "t.toml"
+    p.write_text(body.format(extra=""))
+    assert {k: load_spec(p).optimizer[k] for k in ("jacobian_every", "roughness", "min_step")} == \
+        {"jacobian_every": 0, "roughness": 0.1, "min_step": 0.1}
+    p.write_text(body.format(extra='residuals = "smooth"'))
+    assert {k: load_spec(p).optimizer[k] for k in ("jacobian_every", "roughness", "min_step")} == \
+        {"jacobian_every": 1, "roughness": 0.02, "min_step": 0.0}
+    p.write_text(body.format(extra="[optimizer]\njacobian_every = 2\nroughness = 0.05"))
+    o = load_spec(p).optimizer
+    assert (o["jacobian_every"], o["roughness"], o["min_step"]) == (2, 0.05, 0.1)
+    p.write_text(body.format(extra='[optimizer]\nmethod = "adam"'))
+    assert "min_step" not in load_spec(p).optimizer  # a trust radius is Levenberg-Marquardt's only
+    p.write_text(body.replace("perforation_radius = 2e-3", "ejected_fraction = 0.03\nejected_sigma = 1e-3").format(extra=""))
+    t = load_spec(p).targets[0]
+    assert (t.ejected_fraction, t.ejected_sigma, t.perforation_radius) == (0.03, 1e-3, None)
+

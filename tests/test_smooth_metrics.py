@@ -73,6 +73,11 @@ def test_zero_temperature_is_the_sharp_metric():
             assert float(m["open_columns"]) == pytest.approx(np.pi * r**2 / A**2, abs=1e-9)
             x = X0 + u.T
             np.testing.assert_array_equal(np.asarray(m["retained"]), metrics.retained(X0, x, damage, T, 1))
+            # the other observables a target can give, with top-layer nodes at exactly the thickness
+            sharp = metrics.compute(X0, x, damage, A, T, 1)
+            assert float(m["ejected_fraction"]) == sharp["ejected_fraction"]
+            assert float(m["mean_damage"]) == pytest.approx(sharp["mean_damage"], rel=1e-15)
+            assert sharp["ejected_fraction"] >= 3 * 5 / N  # the three ejected columns of _fields
     # intact plate: both metrics 0, and a plate whose bottom layer is all gone: deflection 0
     zero = f(np.zeros((3, N)), np.zeros(N))
     assert float(zero["perforation_radius"]) == 0.0 and float(zero["back_face_deflection"]) == 0.0
@@ -128,6 +133,8 @@ def test_gradients_match_finite_differences():
         "deflection/damage": lambda s: f(u, s * damage)["back_face_deflection"],
         "radius/u": lambda s: f(s * u, damage)["perforation_radius"],
         "deflection/u": lambda s: f(s * u, damage)["back_face_deflection"],
+        "ejected/u": lambda s: f(s * u, damage)["ejected_fraction"],
+        "mean damage/damage": lambda s: f(u, s * damage)["mean_damage"],
     }
     for name, g in cases.items():
         g = jax.jit(g)
