@@ -11,9 +11,9 @@ benchmarks/ensemble_floor.py measures what each adds (docs/calibration.md).
 
 An omitted radius uncertainty defaults to the metric's resolution on the lattice: one lattice column
 (area a^2) more or less open changes r = sqrt(n a^2 / pi) by a^2 / (2 pi r).  An omitted deflection
-uncertainty defaults to 5 % of the measured value, that of a fraction to one node in N.  With an impact-point ensemble, an omitted sigma is
-at least the ensemble's standard error (`inverse.calibrate.Objective.set_model_scatter`).  They weight
-the residuals (r_pred - r_meas) / sigma.
+uncertainty defaults to 5 % of the measured value, that of a fraction to one node in N.  With an
+impact-point ensemble, an omitted sigma is at least the ensemble's standard error
+(`inverse.calibrate.Objective.set_model_scatter`).  They weight the residuals (r_pred - r_meas) / sigma.
 """
 
 from __future__ import annotations

@@ -137,7 +137,8 @@ def _simulate(model: Model, p: Params, v0, *, config: Config, steps: int, chunk:
     else:
         overflow, need, builds = jnp.asarray(False), jnp.zeros(5, jnp.int32), jnp.zeros((), jnp.int32)
     return Outcome(perforation_radius=m["perforation_radius"], back_face_deflection=m["back_face_deflection"],
-                   ejected_fraction=m["ejected_fraction"], mean_damage=m["mean_damage"], damage=dmg, u=state.u, v=state.v, kinetic_energy=0.5 * p.density * jnp.sum(model.volume * v2),
+                   ejected_fraction=m["ejected_fraction"], mean_damage=m["mean_damage"], damage=dmg,
+                   u=state.u, v=state.v, kinetic_energy=0.5 * p.density * jnp.sum(model.volume * v2),
                    finite=finite, overflow=overflow, contact_need=need, contact_builds=builds)
 
 

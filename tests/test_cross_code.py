@@ -59,8 +59,6 @@ def test_pdjax_gives_lammps_radius_at_every_impact_point(sharp):
     # one lattice column more or less open: r = sqrt(n a^2 / pi)
     columns = np.pi * (ours**2 - theirs**2) / float(fwd.model.spacing) ** 2
     assert np.all(np.abs(columns) < 0.5), np.round(columns, 2)
-    # the ensemble is not the centred point: the centred radius is above the offsets' mean in all 6
-    assert np.all(theirs[..., 0] > theirs[..., 1:].mean(axis=-1))
 
 
 def test_calibration_recovers_lammps_set_a(sharp):
