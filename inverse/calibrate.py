@@ -38,7 +38,7 @@ import optax
 from jax.flatten_util import ravel_pytree
 
 from inverse import transforms
-from inverse.optimizers import fit_trend, levenberg_marquardt
+from inverse.optimizers import fit_trend, levenberg_marquardt, local_trends
 from inverse.targets import METRICS, SIGMA_FIELD, Target, check_consistent, sigmas
 from inverse.targets import thetas as target_thetas
 from pdjax.forward import PARAMETERS, Forward
@@ -53,7 +53,8 @@ class Iteration:
     """One evaluation: parameters, loss, gradient norm (w.r.t. the optimiser's coordinates), the
     predictions per residual row, whether the point improved on the best so far, wall time (s; the
     first evaluation of each kind includes compiling it, which ``note`` says), where its Jacobian came
-    from."""
+    from, and the best point after it (``best_params``: with a fitted trend the best-ranked point, which
+    a later evaluation can move to an earlier point)."""
 
     iteration: int
     params: dict[str, float]
@@ -64,6 +65,7 @@ class Iteration:
     wall_s: float
     note: str = ""
     jacobian: str = "automatic differentiation"  # or "fitted" (the trend through the points seen, no derivative run)
+    best_params: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -288,7 +290,7 @@ def _impact_centers(forward: Forward, impact_points, names, keys):
 def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, float],
               optimizer: optax.GradientTransformation | None = None, *, bounds: Mapping[str, tuple] | None = None,
               max_iter: int = 20, tol: float = 1e-3, loss_tol: float = 0.0, jacobian: str = "forward",
-              jacobian_every: int = 1, roughness: float = 0.02,
+              jacobian_every: int = 1, roughness: float = 0.02, rank: str = "auto",
               callback: Callable[[Iteration], None] | None = None, size_contact: bool = True,
               reference: Forward | None = None, impact_points: int | str = "scene") -> Result:
     """Fit the parameters named in ``init`` (starting there) to ``targets``.
@@ -313,9 +315,20 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     the optimiser's coordinates below which the objective is rough rather than smooth; the sharp radius
     changes by whole symmetric groups of lattice columns within 1 % of s00 (benchmarks/noise_floor.py),
     so a derivative or a secant over one short step measures that roughness, while a fit through
-    several points follows the trend.  The steps then aim at the trend's least-squares point, accepted
-    or rejected on the loss actually computed, and the covariance is the trend's.
-    roughness = 0 keeps the last derivative unchanged between derivative runs."""
+    several points follows the trend.  With ``rank="trend"`` (``"auto"``, default: when the model is
+    the mean over an impact-point ensemble) the points are ranked by the trend's loss, 0.5 |c|^2 with c
+    the trend's residuals at the point (`local_trends`: one fit centred on each point), not by the loss
+    computed there, so a lucky point (a jump of the radius in its favour) does not hold the fit; each
+    new point revises the ranking.  The steps aim from the best-ranked point at the trend's
+    least-squares point, and the fit stops as converged once that point lies within 0.2 sigma of the
+    best one (the Mahalanobis length of the trend's Gauss-Newton step in (J^T J)^-1, not inflated by
+    chi^2) and the trend's chi^2 there is inside its 95 % range.
+    The result is the best-ranked point, its covariance the trend's there, its ``loss`` the loss
+    computed there and ``settings["trend_loss"]`` the trend's.  ``rank="loss"`` (``"auto"`` with the
+    scene's own impact point) ranks by the loss computed, as for a target measured at the very impact
+    point the model runs (a centred LAMMPS run): the model then repeats the target's own lattice
+    realisation, its jumps are not noise, and an exact zero of the loss is the answer.
+    roughness = 0 keeps the last derivative unchanged between derivative runs and ranks by the loss."""
     if not init:
         raise ValueError("init is empty: name the parameters to calibrate with their starting values, "
                          "e.g. {'s00': 0.0044, 'alpha': 0.175}")
@@ -329,6 +342,9 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     if not (isinstance(jacobian_every, int) and jacobian_every >= 0):
         raise ValueError(f"jacobian_every = {jacobian_every!r}: must be an integer >= 0 (1: a Jacobian every "
                          "iteration, k: every k-th, 0: only at the start)")
+    if rank not in ("auto", "trend", "loss"):
+        raise ValueError(f"rank = {rank!r}: must be 'auto', 'trend' (the fitted trend's loss) or 'loss' (the loss "
+                         "computed at each point)")
     if not roughness >= 0:
         raise ValueError(f"roughness = {roughness!r}: must be >= 0 (optimiser coordinates; 0: no trend fit)")
     names = sorted(init)
@@ -345,8 +361,10 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     runaway = 100.0 * (_wave_speed(forward) + max(_speeds(forward, targets)))
     history: list[Iteration] = []
     best = None  # (loss, z, J, r, pred, r_model): J and r_model are the Jacobian and residuals the steps use there
-    points: list[tuple[np.ndarray, np.ndarray]] = []  # (z, r) of every finite evaluation
+    points: list[tuple] = []  # (z flat, r, z, pred, members, loss) of every finite evaluation
+    trend_loss = math.nan
     fitted = jacobian_every != 1 and roughness > 0
+    by_trend = fitted and (rank == "trend" or (rank == "auto" and obj.k > 1))
     prior = None
     compiled: set[bool] = set()
     reason, converged = f"iteration limit ({max_iter})", False
@@ -387,25 +405,38 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
             r, J = np.zeros_like(r), best[2]
         else:
             loss = 0.5 * float(r @ r)
-            points.append((zflat, r))
+            points.append((zflat, r, dict(z), pred, np.asarray(ev.members), loss))
             prior = J  # only a finite run's derivative becomes the trend's prior
-        improved = best is None or loss < best[0]
-        if improved:
-            best = (loss, dict(z), J, r, pred, r)
-            best_members = np.asarray(ev.members)
-        if fitted:  # the trend through every point seen near the best one, the derivative run as its prior
+        if by_trend:  # rank every point seen by the trend through its neighbours, the derivative run as prior
+            C, Js = local_trends(np.stack([q[0] for q in points]), np.stack([q[1] for q in points]), prior, roughness)
+            tl = 0.5 * np.sum(C ** 2, axis=1)
+            b = int(np.argmin(tl))
+            improved = finite and b == len(points) - 1
+            zb, rb, z_b, pb, mb, lb = points[b]
+            best, best_members, trend_loss = (lb, z_b, Js[b], rb, pb, C[b]), mb, float(tl[b])
+            if finite:
+                J = Js[-1]
+            near = np.sum(np.sum((np.stack([q[0] for q in points]) - zb) ** 2, axis=1) < (3.0 * roughness) ** 2)
+            notes.append(f"trend loss {tl[-1]:.4g} here, best {trend_loss:.4g} at point {b} of {len(points)} "
+                         f"({int(near)} within 3 x roughness)")
+        else:
+            improved = best is None or loss < best[0]
+            if improved:
+                best = (loss, dict(z), J, r, pred, r)
+                best_members = np.asarray(ev.members)
+        if fitted and not by_trend:  # the trend through every point seen near the best one, for the steps
             zb = np.asarray(ravel_pytree(best[1])[0])
-            dz = np.stack([p - zb for p, _ in points])
+            dz = np.stack([q[0] - zb for q in points])
             w = np.exp(-0.5 * np.sum(dz ** 2, axis=1) / (3.0 * roughness) ** 2)
-            c, Jf = fit_trend(dz, np.stack([q for _, q in points]), w, prior, roughness ** 2)
-            best = (best[0], best[1], Jf, best[3], best[4], c)
-            J = Jf
+            c, J = fit_trend(dz, np.stack([q[1] for q in points]), w, prior, roughness ** 2)
+            best = (best[0], best[1], J, best[3], best[4], c)
             notes.append(f"trend through {int(np.sum(w > 0.01))} of {len(points)} points")
         g = J.T @ r
         h = Iteration(iteration=it, params=theta, loss=loss, grad_norm=float(np.linalg.norm(g)),
                       predictions=[float(p) for p in pred], improved=bool(improved),
                       wall_s=time.perf_counter() - t0, note="; ".join(notes),
-                      jacobian="automatic differentiation" if fresh else "fitted")
+                      jacobian="automatic differentiation" if fresh else "fitted",
+                      best_params={n: float(v) for n, v in transforms.to_physical(best[1], bnd).items()})
         history.append(h)
         if callback is not None:
             callback(h)
@@ -419,16 +450,24 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
                 break
         if improved:
             prev_best_theta = theta
+        if by_trend:  # the trend's least-squares point reached, and it fits as well as the sigmas allow
+            remaining, fits = _step_sigmas(best[2], best[5]), _fits_the_sigmas(best[5], len(names))
+            if remaining < 0.2 and fits:
+                reason, converged = (f"the trend's least-squares point is {remaining:.2g} sigma from the best point "
+                                     "(< 0.2), and its chi^2 is within the sigmas' 95 % range"), True
+                break
         if it == max_iter:
             break
         grads = obj._unravel(jnp.asarray(g))
         rr = best[5] if improved else r  # with a fitted trend: its value at the (new) best point
-        upd, state = update(grads, state, z, value=jnp.asarray(loss), jacobian=jnp.asarray(J), residuals=jnp.asarray(rr),
-                            best_jacobian=jnp.asarray(best[2]), best_residuals=jnp.asarray(best[5]))
+        extra = {"best_params": best[1]} if by_trend else {}
+        upd, state = update(grads, state, z, value=jnp.asarray(tl[-1] if by_trend and finite else loss),
+                            jacobian=jnp.asarray(J), residuals=jnp.asarray(rr),
+                            best_jacobian=jnp.asarray(best[2]), best_residuals=jnp.asarray(best[5]), **extra)
         z = optax.apply_updates(z, upd)
-    loss, zb, J, r, pred, _ = best
+    loss, zb, J, r, pred, rm = best
     theta = {n: float(v) for n, v in transforms.to_physical(zb, bnd).items()}
-    cov = _covariance(J, r, zb, bnd, names)
+    cov = _covariance(J, rm if by_trend else r, zb, bnd, names)
     stderr = {n: float(math.sqrt(cov[i, i])) if np.isfinite(cov[i, i]) and cov[i, i] >= 0 else math.inf
               for i, n in enumerate(names)}
     return Result(names=names, params=theta, stderr=stderr, covariance=cov, loss=loss,
@@ -442,6 +481,7 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
                             "residuals": "smooth" if reference is None else reference.config.damage,
                             "gradient": obj.forward.config.damage_gradient, "jacobian": jacobian,
                             "jacobian_every": jacobian_every, "roughness": roughness,
+                            "rank": "trend" if by_trend else "loss", "trend_loss": trend_loss,
                             "covariance_jacobian": "fitted trend" if fitted else "automatic differentiation",
                             "width": float(obj.forward.params.damage_width),
                             "bounds": {n: list(b) for n, b in bnd.items()},
@@ -466,6 +506,24 @@ def _wave_speed(fwd: Forward) -> float:
 def _speeds(fwd: Forward, targets: Sequence[Target]) -> list[float]:
     scene = float(np.linalg.norm(np.asarray(fwd.params.indenter_velocity)))
     return [abs(float(t.overrides.get("speed", scene))) for t in targets] or [scene]
+
+
+def _step_sigmas(J, r) -> float:
+    """The Gauss-Newton step's length from residuals r with Jacobian J, in standard deviations of the
+    measurement-only covariance (J^T J)^-1: without the chi^2 / (m - n) inflation, so that a poor fit
+    (a large chi^2) does not widen the sigma and call a long remaining step short."""
+    proj = J @ np.linalg.lstsq(J, r, rcond=None)[0]
+    return float(np.linalg.norm(proj))
+
+
+def _fits_the_sigmas(r, n: int) -> bool:
+    """|r|^2 within the 95 % quantile of chi^2 with m - n degrees of freedom (m = len(r); with m <= n,
+    below 0.04: an exact fit).  A trend whose least-squares point still misfits (the sharp radius's
+    plateaus can hold a linear trend at a stationary point) is not a reason to stop."""
+    from scipy.stats import chi2
+
+    m = len(r)
+    return float(r @ r) <= (chi2.ppf(0.95, m - n) if m > n else 0.04)
 
 
 def _covariance(J, r, z, bnd, names) -> np.ndarray:

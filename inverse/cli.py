@@ -6,28 +6,39 @@ import sys
 import time
 
 
+def build_models(spec):
+    """(the smooth forward that gives the Jacobian, the sharp reference that gives the residuals or None)
+    of a calibration file (`inverse.spec.load_spec`), as ``pdjax calibrate`` runs them."""
+    import pdjax
+    from inverse.spec import default_steps, residual_horizon
+    from pdjax import smooth_metrics
+    from pdjax.forward import make_forward
+
+    sim = pdjax.setup(spec.scene)
+    steps = spec.steps or default_steps(spec.scene, spec.targets)
+    alpha = True if "alpha" in spec.init else None
+    fwd = make_forward(sim, steps=steps, damage="smooth", alpha=alpha, gradient=spec.gradient)
+    ref = None
+    if spec.residuals == "sharp":
+        ref = make_forward(sim, steps=residual_horizon(spec)[0], damage="sharp", alpha=alpha,
+                           temperatures=smooth_metrics.Temperatures(0.0, 0.0, 0.0))
+    return fwd, ref
+
+
 def run_calibration(path: str, overrides: list[str], max_iter: int | None = None, history: str | None = None,
                     plot: str | None = None, quiet: bool = False) -> int:
-    import pdjax
     from inverse.calibrate import CalibrationError, calibrate
     from inverse.report import plot_history, summary
-    from inverse.spec import SpecError, default_steps, load_spec, residual_horizon
+    from inverse.spec import SpecError, load_spec, residual_horizon
     from inverse.targets import thetas as target_thetas
-    from pdjax import smooth_metrics
-    from pdjax.forward import ForwardError, make_forward
+    from pdjax.forward import ForwardError
     from pdjax.scene import SceneError
 
     try:
         spec = load_spec(path, overrides)
-        sim = pdjax.setup(spec.scene)
-        steps = spec.steps or default_steps(spec.scene, spec.targets)
-        alpha = True if "alpha" in spec.init else None
-        fwd = make_forward(sim, steps=steps, damage="smooth", alpha=alpha, gradient=spec.gradient)
-        ref = None
-        if spec.residuals == "sharp":
-            cap, earliest = residual_horizon(spec)
-            ref = make_forward(sim, steps=cap, damage="sharp", alpha=alpha,
-                               temperatures=smooth_metrics.Temperatures(0.0, 0.0, 0.0))
+        fwd, ref = build_models(spec)
+        steps = fwd.steps
+        cap, earliest = residual_horizon(spec)
     except (SpecError, SceneError, ValueError, KeyError) as e:
         print(f"pdjax: error: {e.args[0] if e.args else e}", file=sys.stderr)
         return 2
@@ -56,7 +67,7 @@ def run_calibration(path: str, overrides: list[str], max_iter: int | None = None
     k = spec.impact_points
     points = ("the scene's impact point" if k == "scene" else
               f"the mean over {k} impact point{'s' if k > 1 else ''} at sub-lattice offsets (pdjax.impact_points)")
-    print(f"calibrating {', '.join(sorted(spec.init))} of scene {spec.scene.name} ({sim.n_nodes} nodes) against "
+    print(f"calibrating {', '.join(sorted(spec.init))} of scene {spec.scene.name} ({fwd.model.n} nodes) against "
           f"{len(spec.targets)} targets, each {points}: {horizons} (w = {spec.scene.damage['width']:g}, "
           f"{spec.gradient} gradient, {spec.jacobian} mode); {opt['method']}")
     t0 = time.perf_counter()
@@ -73,7 +84,8 @@ def run_calibration(path: str, overrides: list[str], max_iter: int | None = None
         res = calibrate(fwd, spec.targets, spec.init, spec.make_optimizer(), bounds=spec.bounds or None,
                         max_iter=opt["max_iter"], tol=opt.get("tol", 1e-3), loss_tol=opt.get("loss_tol", 0.0),
                         jacobian=spec.jacobian, jacobian_every=opt["jacobian_every"],
-                        roughness=opt.get("roughness", 0.02), callback=None if quiet else progress, reference=ref,
+                        roughness=opt.get("roughness", 0.02), rank=opt["rank"], callback=None if quiet else progress,
+                        reference=ref,
                         impact_points=spec.impact_points)
     except (CalibrationError, ForwardError, ValueError, KeyError) as e:
         print(f"pdjax: calibration stopped: {e.args[0] if e.args else e}", file=sys.stderr)

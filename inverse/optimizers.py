@@ -5,7 +5,9 @@ loss ``value``, the residual ``jacobian`` [m, n] (columns in ``jax.flatten_util.
 the parameters) and the ``residuals`` [m] that `inverse.calibrate` passes to every update, and
 optionally ``best_jacobian`` and ``best_residuals``: the caller's current Jacobian (model) and residuals
 at the best point, which a step back from a rejected point then uses instead of those kept in the state
-(`calibrate` passes them; with a fitted trend a rejected point does revise them).  Any plain
+(`calibrate` passes them; with a fitted trend a rejected point does revise them), and ``best_params``:
+the point the caller ranks best, when it ranks by something else than the loss ``value`` (with a
+fitted trend, `calibrate` ranks by the trend's loss, `local_trends`).  Any plain
 optax optimiser works as well (``optax.adam(0.05)``): `calibrate` wraps it with
 ``optax.with_extra_args_support``, so it sees the gradient only.
 
@@ -51,6 +53,21 @@ def fit_trend(dz, residuals, weights, prior, prior_weight: float):
     return sol[0], sol[1:].T
 
 
+def local_trends(z, residuals, prior, roughness: float):
+    """The trend's residuals and slope at every evaluated point: `fit_trend` centred on each point in turn,
+    the others weighted exp(-|dz|^2 / (2 (3 roughness)^2)), the prior weighing roughness^2.
+
+    z [p, n], residuals [p, m], prior [m, n]; returns (C [p, m], J [p, m, n]).  0.5 |C_i|^2 is the
+    trend's loss at point i: on a rough objective (the sharp radius jumps by whole lattice columns) it
+    ranks points by where the trend says the loss is low, not by which point was luckiest, and it revises
+    a point's value as neighbours are evaluated.  A point with no neighbour within the kernel keeps its own
+    residuals (C_i = r_i)."""
+    Z, R = np.asarray(z, float), np.asarray(residuals, float)
+    fits = [fit_trend(Z - Z[i], R, np.exp(-0.5 * np.sum((Z - Z[i]) ** 2, axis=1) / (3.0 * roughness) ** 2),
+                      prior, roughness ** 2) for i in range(Z.shape[0])]
+    return np.stack([c for c, _ in fits]), np.stack([j for _, j in fits])
+
+
 class LevenbergMarquardtState(NamedTuple):
     damping: jnp.ndarray  # lambda of the current step, relative to diag(J^T J)
     best_value: jnp.ndarray  # lowest loss seen
@@ -91,14 +108,19 @@ def levenberg_marquardt(damping: float = 1e-3, increase: float = 5.0, decrease: 
                                        radius=jnp.asarray(max_step, flat.dtype), last_step=jnp.zeros((), flat.dtype))
 
     def update(updates, state, params=None, *, value, jacobian, residuals, best_jacobian=None,
-               best_residuals=None, **extra):
+               best_residuals=None, best_params=None, **extra):
         if params is None:
             raise ValueError("levenberg_marquardt needs params: call update(grads, state, params, value=..., ...)")
         flat, unravel = ravel_pytree(params)
         jac = jnp.asarray(jacobian, flat.dtype)
         res = jnp.asarray(residuals, flat.dtype)
-        better = jnp.isfinite(value) & (value <= state.best_value)
         first = ~jnp.isfinite(state.best_value)
+        if best_params is None:
+            better = jnp.isfinite(value) & (value <= state.best_value)
+            chosen = jnp.where(better, flat, state.best_params)
+        else:  # the caller ranks the points (by a trend's loss): an improvement is params becoming the best
+            chosen = jnp.asarray(ravel_pytree(best_params)[0], flat.dtype)
+            better = jnp.isfinite(value) & jnp.all(chosen == flat)
         if best_jacobian is None or best_residuals is None:
             kept_jtj, kept_jtr = state.jtj, state.jtr
         else:  # the caller revised the best point's model (a trend fit that includes the rejected point)
@@ -106,7 +128,7 @@ def levenberg_marquardt(damping: float = 1e-3, increase: float = 5.0, decrease: 
             kept_jtj, kept_jtr = jb.T @ jb, jb.T @ jnp.asarray(best_residuals, flat.dtype)
         jtj = jnp.where(better, jac.T @ jac, kept_jtj)
         jtr = jnp.where(better, jac.T @ res, kept_jtr)
-        base = jnp.where(better, flat, state.best_params)
+        base = chosen
         lam = jnp.where(first, state.damping, jnp.where(better, state.damping * decrease,
                                                                    jnp.maximum(state.damping * increase, 1e-3)))
         d = jnp.diag(jtj)

@@ -53,7 +53,9 @@ def _value(metric: str, v: float, width: int = 0) -> str:
 def summary(result, truth: Mapping[str, float] | None = None) -> str:
     """The fitted parameters with uncertainties, the residual table and why it stopped, as text."""
     lines = [f"{'converged' if result.converged else 'stopped'} after {result.iterations} iterations "
-             f"({result.reason}), {result.wall_s:.1f} s; loss {result.loss:.4g}"]
+             f"({result.reason}), {result.wall_s:.1f} s; loss {result.loss:.4g}"
+             + (f" (the trend's: {result.settings['trend_loss']:.4g})"
+                if np.isfinite(result.settings.get("trend_loss", np.nan)) else "")]
     for n in result.names:
         s = f"  {n:8s} = {result.params[n]:.6g} +- {result.stderr[n]:.2g}"
         if truth and n in truth:

@@ -30,6 +30,8 @@
     min_step = 0.1                         # levenberg-marquardt: floor of the trust radius
                                            # (these three: SHARP_DEFAULTS; SMOOTH_DEFAULTS with
                                            # residuals = "smooth")
+    rank = "auto"                          # points ranked by the "trend"'s loss or the "loss" computed
+                                           # (auto: trend with an impact-point ensemble)
 
     [output]                               # optional; default <file stem>-history.json and .png
     history = "fit-history.json"
@@ -70,7 +72,8 @@ TOP = {"scene", "set", "steps", "residual_steps", "gradient", "jacobian", "resid
        "optimizer", "output", "truth", "target"}
 TARGET_FIELDS = set(METRICS) | set(SIGMA_FIELD.values()) | {"label"}
 OPTIMIZER_FIELDS = {"method", "learning_rate", "damping", "max_step", "max_iter", "tol", "loss_tol", "jacobian_every",
-                    "roughness", "min_step"}
+                    "roughness", "min_step", "rank"}
+RANKS = ("auto", "trend", "loss")
 METHODS = ("levenberg-marquardt", "adam", "sgd")
 DEFAULT_IMPACT_POINTS = 4  # benchmarks/ensemble_floor.py: precision per CPU-second (docs/calibration.md)
 MAX_IMPACT_POINTS = 64
@@ -222,6 +225,8 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
         mi = opt.setdefault(k, default)
         if not (isinstance(mi, int) and not isinstance(mi, bool) and mi >= 0):
             raise SpecError(f"{where}: optimizer.{k} = {mi!r}: must be an integer >= 0")
+    if opt.setdefault("rank", "auto") not in RANKS:
+        raise SpecError(f"{where}: optimizer.rank = {opt['rank']!r}: must be one of {', '.join(RANKS)}")
     for k in ("learning_rate", "damping", "max_step", "min_step", "tol", "loss_tol", "roughness"):
         if k in opt:
             opt[k] = _num(f"{where}: optimizer.{k}", opt[k], positive=k in ("learning_rate", "max_step"))

@@ -22,7 +22,8 @@ from __future__ import annotations
 import numpy as np
 
 
-def _halton(i: int, base: int) -> float:
+def halton(i: int, base: int) -> float:
+    """Element i of the van der Corput sequence in ``base`` (the radical inverse of i)."""
     f, x = 1.0, 0.0
     while i > 0:
         f /= base
@@ -35,7 +36,7 @@ def offsets(k: int) -> np.ndarray:
     """The first ``k`` in-plane offsets [k, 2], in lattice spacings (see the module doc)."""
     if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
         raise ValueError(f"impact_points = {k!r}: must be a positive integer (members of the ensemble)")
-    h = np.array([[_halton(i, 2), _halton(i, 3)] for i in range(1, int(k) + 1)])
+    h = np.array([[halton(i, 2), halton(i, 3)] for i in range(1, int(k) + 1)])
     return 0.5 * np.stack([h.max(axis=1), h.min(axis=1)], axis=1)
 
 

@@ -45,6 +45,9 @@ def twin():
     init = {"s00": TRUTH["s00"] * 0.7, "alpha": TRUTH["alpha"] * 1.3}
     res = inverse.calibrate(smooth, targets, init, inverse.levenberg_marquardt(min_step=0.1), max_iter=8,
                             reference=sharp, jacobian_every=0, roughness=0.1)
+    print(inverse.report.summary(res, TRUTH))  # shown with pytest -rP
+    for h in res.history:
+        print(h.iteration, f"{h.loss:.4g}", h.params, h.improved, h.note)
     return res, targets
 
 

@@ -10,7 +10,7 @@ import optax
 import pytest
 
 from inverse import transforms
-from inverse.optimizers import fit_trend, levenberg_marquardt
+from inverse.optimizers import fit_trend, levenberg_marquardt, local_trends
 from inverse.spec import SpecError, default_steps, load_spec
 from inverse.targets import Target, sigmas
 
@@ -171,6 +171,56 @@ def test_levenberg_marquardt_steps_back_with_the_revised_best_jacobian():
     assert cos > 0.999, cos
 
 
+def test_local_trends_rank_by_the_trend_not_the_luckiest_point():
+    """A rough objective: two residual rows linear in z (least-squares point z* = (0.3, -0.2)) plus
+    jumps of +-1.5 (the radius opening a whole group of columns).  The raw loss is lowest at a point
+    whose jump happened to cancel its residuals; the trend's loss is lowest next to z*."""
+    A = np.array([[4.0, 1.0], [-1.0, 3.0]])
+    zs = np.array([0.3, -0.2])
+    rng = np.random.default_rng(7)
+    Z = zs + rng.uniform(-0.4, 0.4, size=(25, 2))
+    R = (Z - zs) @ A.T + 1.5 * rng.choice([-1.0, 1.0], size=(25, 2))
+    lucky = np.argmax(np.linalg.norm(Z - zs, axis=1))  # the point farthest from z*: make it look perfect
+    R[lucky] = 0.0
+    C, J = local_trends(Z, R, np.zeros((2, 2)), 0.1)
+    assert C.shape == (25, 2) and J.shape == (25, 2, 2)
+    raw, trend = 0.5 * np.sum(R ** 2, axis=1), 0.5 * np.sum(C ** 2, axis=1)
+    assert np.argmin(raw) == lucky
+    b = np.argmin(trend)
+    assert np.linalg.norm(Z[b] - zs) < 0.15, (Z[b], zs)
+    assert trend[lucky] > 1.0  # the neighbours' residuals revise the lucky point's value
+    assert np.linalg.norm(J[b] - A) < 0.8 * np.linalg.norm(A)  # the data, not the (zero) prior, set the slope
+    # a point without neighbours inside the kernel keeps its own residuals
+    Zf = np.vstack([Z, [5.0, 5.0]])
+    Rf = np.vstack([R, [0.7, -0.1]])
+    C2, _ = local_trends(Zf, Rf, np.zeros((2, 2)), 0.1)
+    np.testing.assert_allclose(C2[-1], [0.7, -0.1], atol=1e-9)
+
+
+def test_levenberg_marquardt_follows_the_callers_ranking():
+    """With best_params the caller decides which point is best: naming the new point accepts it; naming
+    an older one steps from there, more damped, with the Jacobian the caller gives for it."""
+    A = jnp.array([[2.0, 0.0], [0.0, 0.5], [1.0, 1.0]])
+    b = jnp.array([1.0, 2.0, 0.0])
+    opt = levenberg_marquardt(damping=1e-2, max_step=100.0)
+    z0 = jnp.zeros(2)
+    r0 = A @ z0 - b
+    state = opt.init(z0)
+    upd, state = opt.update(None, state, z0, value=0.5 * r0 @ r0, jacobian=A, residuals=r0, best_params=z0)
+    assert bool(state.accepted)
+    z1 = z0 + upd
+    r1 = A @ z1 - b
+    # a lower loss at z1, but the caller still ranks z0 best: the state returns to z0, damping grows
+    upd, s_old = opt.update(None, state, z1, value=0.0 * r1 @ r1, jacobian=A, residuals=r1,
+                            best_jacobian=A, best_residuals=r0, best_params=z0)
+    assert not bool(s_old.accepted) and float(s_old.damping) > float(state.damping)
+    np.testing.assert_allclose(np.asarray(s_old.best_params), np.asarray(z0))
+    # the caller ranks z1 best: accepted, the next step starts there
+    upd, s_new = opt.update(None, state, z1, value=0.5 * r1 @ r1, jacobian=A, residuals=r1, best_params=z1)
+    assert bool(s_new.accepted) and float(s_new.damping) < float(state.damping)
+    np.testing.assert_allclose(np.asarray(s_new.best_params), np.asarray(z1))
+
+
 def test_levenberg_marquardt_clips_its_step():
     res = lambda z: jnp.stack([z[0] - 100.0, z[1]])
     opt = levenberg_marquardt(damping=0.0, max_step=0.5)
@@ -216,6 +266,7 @@ def test_spec_reads_a_calibration_file(tmp_path):
     (("[[target]]", "[optimizer]\nmax_iter = -2\n[[target]]"), "optimizer.max_iter = -2"),
     (("[[target]]", "[optimizer]\njacobian_every = 0.5\n[[target]]"), "optimizer.jacobian_every = 0.5"),
     (("[[target]]", "[optimizer]\nroughness = -1\n[[target]]"), "optimizer.roughness = -1"),
+    (("[[target]]", "[optimizer]\nrank = \"best\"\n[[target]]"), "optimizer.rank = 'best': must be one of auto, trend, loss"),
     (("^", 'gradient = "exact"\n'), "gradient = 'exact'"),  # ^: put in front
     (("^", 'residuals = "lammps"\n'), "residuals = 'lammps'"),
     (("^", 'residual_steps = "final"\n'), "residual_steps = 'final': must be 'end'"),
