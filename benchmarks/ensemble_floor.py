@@ -18,9 +18,15 @@ speeds (200, 300, 400 m/s) and six (200 ... 400 in steps of 40), with the CPU ti
 
     python benchmarks/ensemble_floor.py                       # 227 runs of 800 steps, ~65 min here
     python benchmarks/ensemble_floor.py --analyse             # only the tables, from the saved runs
+    python benchmarks/ensemble_floor.py --speeds 200 300 400  # only the three speeds (111 runs)
+
+Besides the radius every run records the other observables of item 3 (`other_observables`): the
+back-face deflection, ejected fraction, mean damage, damaged-zone radius, absorbed energy and the
+reaction-force history (the indenter's work per quarter of the run).
 
 Runs are saved after each batch to ``--out`` (default benchmarks/ensemble_floor.json) and skipped when
-found there, so an interrupted measurement goes on where it stopped.
+found there, so an interrupted measurement goes on where it stopped; a saved run that lacks an
+observable recorded since is redone (it must give the same radii) and keeps its first timing.
 """
 
 from __future__ import annotations
@@ -63,9 +69,9 @@ def measure(path: Path, speeds, steps: int | None) -> dict:
     first = [v for v in speeds if v in SETS["3 speeds"]]  # so that a partial measurement answers for three speeds
     todo = [(S00, ALPHA, v, MEMBERS_TRUTH if v in first else MEMBERS_TRUTH // 2) if p is None else (*p, v, MEMBERS_SIDE)
             for group in (first, [v for v in speeds if v not in first]) for p in (None, *SIDE) for v in group]
-    # runs saved before the other observables were recorded are redone last
+    # runs saved before all of the other observables were recorded are redone last
     todo = ([t for t in todo if key(*t[:3]) not in data["runs"]]
-            + [t for t in todo if "other" not in data["runs"].get(key(*t[:3]), {"other": 0})])
+            + [t for t in todo if key(*t[:3]) in data["runs"] and not recorded(data["runs"][key(*t[:3])])])
     if not todo:
         return data
     fwd = fwd.sized_for([{"speed": v, "s00": S00, "alpha": ALPHA} for v in (min(speeds), max(speeds))], margin=2.0)
@@ -85,9 +91,15 @@ def measure(path: Path, speeds, steps: int | None) -> dict:
         fwd.check(out)
         r = np.asarray(out.perforation_radius, np.float64)
         wall = time.perf_counter() - t0
+        old = data["runs"].get(key(s00, alpha, speed))
+        if old is not None:  # redone for observables recorded since: the same runs, so the same radii
+            if [old["centred"], *old["offsets"]] != [float(x) for x in r]:
+                raise SystemExit(f"{key(s00, alpha, speed)}: the radii differ from the saved run's; the model changed")
+            wall, first = old["wall_s"], old["compiled"]  # the timing of the first measurement stays
+        else:
+            first = len(cs) not in compiled
         data["runs"][key(s00, alpha, speed)] = {"centred": float(r[0]), "offsets": [float(x) for x in r[1:]],
-                                                "wall_s": wall, "members": len(cs),
-                                                "compiled": len(cs) not in compiled,
+                                                "wall_s": wall, "members": len(cs), "compiled": first,
                                                 "other": other_observables(fwd, out)}
         compiled.add(len(cs))
         path.write_text(json.dumps(data, indent=1))
@@ -96,18 +108,31 @@ def measure(path: Path, speeds, steps: int | None) -> dict:
     return data
 
 
+def recorded(run) -> bool:
+    return "other" in run and all(o in run["other"] for o in OBSERVABLES[1:] + ("work_windows",))
+
+
 def other_observables(fwd, out) -> dict:
     """Per run, for item 3 of issue 11: back-face deflection (m), ejected fraction
-    (`pdjax.metrics.ejected_fraction`), mean damage, and the damaged zone's radius sqrt(n a^2 / pi)
-    over the n lattice columns holding a node with damage >= 1/2 (m)."""
+    (`pdjax.metrics.ejected_fraction`), mean damage, the damaged zone's radius sqrt(n a^2 / pi)
+    over the n lattice columns holding a node with damage >= 1/2 (m), the absorbed energy (J, the
+    indenter's work) and the reaction-force history as the work done in each of WINDOWS windows
+    (J; the reaction force's impulse in the window times the speed), split at the history steps
+    nearest the quarters of the run (``work_steps``)."""
     x0, spacing, thickness, axis = fwd._geometry.value
     u = np.asarray(out.u, np.float64)
     dmg = np.asarray(out.damage, np.float64)
     col = metrics._columns(x0, spacing, axis)
     zone = [np.sqrt(np.unique(col[d >= 0.5 - metrics.DAMAGE_ROUNDOFF]).size * spacing ** 2 / np.pi) for d in dmg]
+    steps = fwd.history_steps
+    idx = [int(np.argmin(np.abs(steps - fwd.steps * (j + 1) / WINDOWS))) for j in range(WINDOWS)]
+    hist = np.asarray(out.energy_history, np.float64)
+    cuts = np.concatenate([np.zeros((len(hist), 1)), hist[:, idx]], axis=1)
     return {"back_face_deflection": np.asarray(out.back_face_deflection, np.float64).tolist(),
             "ejected_fraction": [metrics.ejected_fraction(x0, x0 + ui.T, thickness, axis) for ui in u],
-            "mean_damage": np.mean(dmg, axis=1).tolist(), "damaged_zone_radius": [float(z) for z in zone]}
+            "mean_damage": np.mean(dmg, axis=1).tolist(), "damaged_zone_radius": [float(z) for z in zone],
+            "absorbed_energy": np.asarray(out.absorbed_energy, np.float64).tolist(),
+            "work_windows": np.diff(cuts, axis=1).tolist(), "work_steps": [0] + steps[idx].tolist()}
 
 
 def plane(pts, r):
@@ -183,14 +208,20 @@ def analyse(data: dict, speeds) -> None:
                   f"{1.0 / (fs ** 2 * cpu):.3g} |")
 
 
-OBSERVABLES = ("perforation_radius", "back_face_deflection", "ejected_fraction", "mean_damage", "damaged_zone_radius")
+OBSERVABLES = ("perforation_radius", "back_face_deflection", "ejected_fraction", "mean_damage", "damaged_zone_radius",
+               "absorbed_energy")
+WINDOWS = 4  # the reaction-force history, as the work done in each quarter of the run
+HISTORY = tuple(f"work in quarter {j + 1}" for j in range(WINDOWS))
 
 
 def _values(run, name, members):
     """[members] values of observable ``name`` at the offsets of one saved batch (None if not recorded)."""
     if name == "perforation_radius":
         return np.asarray(run["offsets"][:members])
-    if "other" not in run:
+    if name in HISTORY:
+        w = run.get("other", {}).get("work_windows")
+        return None if w is None else np.asarray(w, np.float64)[1:1 + members, HISTORY.index(name)]
+    if name not in run.get("other", {}):
         return None
     return np.asarray(run["other"][name][1:1 + members])
 
@@ -198,39 +229,48 @@ def _values(run, name, members):
 def analyse_observables(data: dict, speeds) -> None:
     """What the other observables add: the joint floor of K = 4 offset members with each observable's
     noise covariance across the members at the truth (observables share the members, so their
-    scatters are correlated) and the slopes of the 4-member means over the five points."""
+    scatters are correlated) and the slopes of the 4-member means over the five points.  Each table
+    has the observables recorded at all of its speeds (runs measured before one was recorded lack it)."""
     runs, pts = data["runs"], [(S00, ALPHA)] + list(SIDE)
-    ok = [v for v in speeds if all(_values(runs.get(key(s, a, v), {}), OBSERVABLES[1], 1) is not None
-                                   for s, a in pts if key(s, a, v) in runs) and all(key(s, a, v) in runs for s, a in pts)]
-    if not ok:
+    names = OBSERVABLES + HISTORY
+    have = {v: [o for o in names if all(_values(runs[key(s, a, v)], o, 1) is not None for s, a in pts)]
+            for v in speeds if all(key(s, a, v) in runs for s, a in pts)}
+    have = {v: obs for v, obs in have.items() if len(obs) > 1}
+    if not have:
         print("\nno speed has the other observables at all five points yet")
         return
     B, S = {}, {}
-    for v in ok:
+    for v, obs in have.items():
         truth = runs[key(S00, ALPHA, v)]
-        M = np.stack([_values(truth, o, truth["members"] - 1) for o in OBSERVABLES], axis=1)
+        M = np.stack([_values(truth, o, truth["members"] - 1) for o in obs], axis=1)
         S[v] = np.cov(M, rowvar=False)
-        means = np.array([[np.mean(_values(runs[key(s, a, v)], o, MEMBERS_SIDE)) for o in OBSERVABLES] for s, a in pts])
+        means = np.array([[np.mean(_values(runs[key(s, a, v)], o, MEMBERS_SIDE)) for o in obs] for s, a in pts])
         B[v] = plane(pts, means)[0]  # [observables, 2]
-    print(f"\nother observables (speeds with all of them recorded: {', '.join(f'{v:g}' for v in ok)}); "
-          "per speed: sd of one member, dr/d ln s00, dr/d alpha")
-    for v in ok:
+    print("\nother observables; per speed: sd of one member, d/d ln s00, d/d alpha (SI units)")
+    for v, obs in have.items():
         print(f"  {v:g} m/s: " + "; ".join(f"{o} sd {np.sqrt(S[v][i, i]):.3g}, slopes {B[v][i, 0]:+.3g} {B[v][i, 1]:+.3g}"
-                                           for i, o in enumerate(OBSERVABLES)))
-    subsets = [(0,)] + [(i,) for i in range(1, len(OBSERVABLES))] + [(0, i) for i in range(1, len(OBSERVABLES))]
-    subsets.append(tuple(range(len(OBSERVABLES))))
+                                           for i, o in enumerate(obs)))
+    history = f"reaction-force history (work in {WINDOWS} quarters)"
+    groups = [(o, [o]) for o in OBSERVABLES] + [(history, list(HISTORY))]
+    groups += [(f"perforation_radius + {o}", [OBSERVABLES[0], *g]) for o, g in groups[1:]]
+    groups.append(("all scalars", list(OBSERVABLES)))
     for name, vs in SETS.items():
-        if not all(v in ok for v in vs):
+        common = [o for o in names if all(v in have and o in have[v] for v in vs)]
+        if len(common) < 2:
             continue
         print(f"\n| observables, {name}, K = 4 offsets | s00 (1 sigma) | alpha (1 sigma) |\n|---|---|---|")
-        for sub in subsets:
-            F = sum(B[v][list(sub)].T @ np.linalg.inv(S[v][np.ix_(sub, sub)] / 4) @ B[v][list(sub)] for v in vs)
+        for label, grp in groups:
+            if not all(o in common for o in grp):
+                continue
+            F = 0.0
+            for v in vs:
+                ix = [have[v].index(o) for o in grp]
+                F = F + B[v][ix].T @ np.linalg.inv(S[v][np.ix_(ix, ix)] / 4) @ B[v][ix]
             try:
                 cov = np.linalg.inv(F)
-                print(f"| {' + '.join(OBSERVABLES[i] for i in sub)} | {100 * np.sqrt(cov[0, 0]):.1f} % | "
-                      f"{np.sqrt(cov[1, 1]):.3f} |")
+                print(f"| {label} | {100 * np.sqrt(cov[0, 0]):.1f} % | {np.sqrt(cov[1, 1]):.3f} |")
             except np.linalg.LinAlgError:
-                print(f"| {' + '.join(OBSERVABLES[i] for i in sub)} | singular | singular |")
+                print(f"| {label} | singular | singular |")
 
 
 def analyse_coverage(data: dict, vs=SETS["3 speeds"], k: int = 4) -> None:

@@ -322,7 +322,8 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     new point revises the ranking.  The steps aim from the best-ranked point at the trend's
     least-squares point, and the fit stops as converged once that point lies within 0.2 sigma of the
     best one (the Mahalanobis length of the trend's Gauss-Newton step in (J^T J)^-1, not inflated by
-    chi^2) and the trend's chi^2 there is inside its 95 % range.
+    chi^2), the trend's chi^2 there is inside its 95 % range and at least 2n + 1 points (n parameters)
+    lie within 3 x roughness of it, so that sharp runs, not the smooth Jacobian's prior, set the trend.
     The result is the best-ranked point, its covariance the trend's there, its ``loss`` the loss
     computed there and ``settings["trend_loss"]`` the trend's.  ``rank="loss"`` (``"auto"`` with the
     scene's own impact point) ranks by the loss computed, as for a target measured at the very impact
@@ -450,11 +451,13 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
                 break
         if improved:
             prev_best_theta = theta
-        if by_trend:  # the trend's least-squares point reached, and it fits as well as the sigmas allow
+        if by_trend:  # the trend's least-squares point reached, it fits as well as the sigmas allow, and
+            # sharp points around the best one, not the smooth prior, set the trend (and the covariance)
             remaining, fits = _step_sigmas(best[2], best[5]), _fits_the_sigmas(best[5], len(names))
-            if remaining < 0.2 and fits:
+            if remaining < 0.2 and fits and near >= 2 * len(names) + 1:
                 reason, converged = (f"the trend's least-squares point is {remaining:.2g} sigma from the best point "
-                                     "(< 0.2), and its chi^2 is within the sigmas' 95 % range"), True
+                                     f"(< 0.2), its chi^2 is within the sigmas' 95 % range, and {int(near)} points "
+                                     f"within 3 x roughness support it (>= {2 * len(names) + 1})"), True
                 break
         if it == max_iter:
             break

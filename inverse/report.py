@@ -7,7 +7,7 @@ from typing import Mapping
 
 import numpy as np
 
-from inverse.targets import LENGTHS
+from inverse.targets import ENERGIES, LENGTHS
 
 
 def plot_history(result, path: str | Path, truth: Mapping[str, float] | None = None) -> Path:
@@ -46,8 +46,10 @@ def plot_history(result, path: str | Path, truth: Mapping[str, float] | None = N
 
 
 def _value(metric: str, v: float, width: int = 0) -> str:
-    """A length in mm, a fraction as it is."""
-    return f"{v * 1e3:{width}.4f} mm" if metric in LENGTHS else f"{v:{width}.5f}   "
+    """A length in mm, an energy in J, a fraction as it is."""
+    if metric in LENGTHS:
+        return f"{v * 1e3:{width}.4f} mm"
+    return f"{v:{width}.5g} J " if metric in ENERGIES else f"{v:{width}.5f}   "
 
 
 def summary(result, truth: Mapping[str, float] | None = None) -> str:

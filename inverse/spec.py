@@ -44,7 +44,7 @@
     speed = 200.0                          # parameters of this experiment (pdjax.forward.PARAMETERS)
     perforation_radius = 3.25e-3           # metres; and/or back_face_deflection (m), ejected_fraction,
                                            # mean_damage (fractions; their sigmas ejected_sigma,
-                                           # damage_sigma)
+                                           # damage_sigma), absorbed_energy (J; energy_sigma)
     radius_sigma = 2e-5                    # optional uncertainties (metres); an omitted radius_sigma
                                            # is the model's own: its ensemble's standard error (at
                                            # least one lattice column, inverse.targets.sigmas)

@@ -6,12 +6,13 @@ experiments (``overrides``, for instance ``{"speed": 200.0}``: they must be para
 back-face deflection (metres), and their standard uncertainties.
 
 Besides the radius and the deflection, a target can give the ejected fraction (of the plate's nodes,
-or mass, moved out of its thickness: a weighed plate) and the mean damage (`pdjax.metrics`);
-benchmarks/ensemble_floor.py measures what each adds (docs/calibration.md).
+or mass, moved out of its thickness: a weighed plate), the mean damage (`pdjax.metrics`) and the
+absorbed energy (J: the indenter's work on the plate, `pdjax.forward.Outcome`; for a projectile, the
+kinetic energy it lost); benchmarks/ensemble_floor.py measures what each adds (docs/calibration.md).
 
 An omitted radius uncertainty defaults to the metric's resolution on the lattice: one lattice column
 (area a^2) more or less open changes r = sqrt(n a^2 / pi) by a^2 / (2 pi r).  An omitted deflection
-uncertainty defaults to 5 % of the measured value, that of a fraction to one node in N.  With an
+uncertainty defaults to 5 % of the measured value (so does an energy's), that of a fraction to one node in N.  With an
 impact-point ensemble, an omitted sigma is at least the ensemble's standard error
 (`inverse.calibrate.Objective.set_model_scatter`).  They weight the residuals (r_pred - r_meas) / sigma.
 """
@@ -26,17 +27,20 @@ from pdjax.forward import PARAMETERS
 
 # what a target can measure, with the field of its sigma, in the order of the residual rows
 SIGMA_FIELD = {"perforation_radius": "radius_sigma", "back_face_deflection": "deflection_sigma",
-               "ejected_fraction": "ejected_sigma", "mean_damage": "damage_sigma"}
+               "ejected_fraction": "ejected_sigma", "mean_damage": "damage_sigma",
+               "absorbed_energy": "energy_sigma"}
 METRICS = tuple(SIGMA_FIELD)
-LENGTHS = ("perforation_radius", "back_face_deflection")  # metres; the others are fractions
+LENGTHS = ("perforation_radius", "back_face_deflection")  # metres
+ENERGIES = ("absorbed_energy",)  # joules; the others are fractions
 
 
 @dataclass(frozen=True)
 class Target:
     """One measurement: ``overrides`` (parameter -> value for this experiment), any of the measured
     ``perforation_radius`` and ``back_face_deflection`` (m), ``ejected_fraction`` and ``mean_damage``
-    (0..1), their uncertainties ``radius_sigma``, ``deflection_sigma`` (m), ``ejected_sigma`` and
-    ``damage_sigma`` (None: the defaults of the module doc) and a ``label`` for printing."""
+    (0..1), ``absorbed_energy`` (J), their uncertainties ``radius_sigma``, ``deflection_sigma`` (m),
+    ``ejected_sigma``, ``damage_sigma`` and ``energy_sigma`` (J) (None: the defaults of the module
+    doc) and a ``label`` for printing."""
 
     overrides: Mapping[str, float] = field(default_factory=dict)
     perforation_radius: float | None = None
@@ -48,6 +52,8 @@ class Target:
     mean_damage: float | None = None
     ejected_sigma: float | None = None
     damage_sigma: float | None = None
+    absorbed_energy: float | None = None
+    energy_sigma: float | None = None
 
     def __post_init__(self):
         where = f"target '{self.label}'" if self.label else "target"
@@ -60,9 +66,10 @@ class Target:
             raise ValueError(f"{where}: give perforation_radius (metres) and/or any of {', '.join(METRICS[1:])}")
         for name in METRICS:
             v = getattr(self, name)
-            unit = "metres" if name in LENGTHS else "a fraction"
-            if v is not None and not (_number(f"{where}: {name}", v) >= 0 and (name in LENGTHS or v <= 1)):
-                raise ValueError(f"{where}: {name} = {v!r}: must be >= 0" + ("" if name in LENGTHS else " and <= 1")
+            unbounded = name in LENGTHS or name in ENERGIES
+            unit = "metres" if name in LENGTHS else "joules" if name in ENERGIES else "a fraction"
+            if v is not None and not (_number(f"{where}: {name}", v) >= 0 and (unbounded or v <= 1)):
+                raise ValueError(f"{where}: {name} = {v!r}: must be >= 0" + ("" if unbounded else " and <= 1")
                                  + f" ({unit})")
         for name in SIGMA_FIELD.values():
             v = getattr(self, name)
@@ -95,6 +102,11 @@ def sigmas(targets: Sequence[Target], spacing: float, nodes: int | None = None) 
                     s = spacing**2 / (2 * math.pi * value) if value > 0 else spacing / math.sqrt(math.pi)
                 elif metric == "back_face_deflection":
                     s = 0.05 * value if value > 0 else 0.01 * spacing
+                elif metric in ENERGIES:
+                    if not value > 0:
+                        raise ValueError(f"target {i + 1}: {metric} = {value!r} without {sig}: give {sig} (J); "
+                                         "the default, 5 % of the value, needs a value > 0")
+                    s = 0.05 * value
                 elif nodes is None:
                     raise ValueError(f"target {i + 1}: {metric} without {sig} needs the node count (nodes=) for "
                                      "its default sigma, one node in N")

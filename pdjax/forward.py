@@ -65,7 +65,11 @@ class Outcome(NamedTuple):
     perforation_radius, back_face_deflection (m), ejected_fraction, mean_damage: the smooth metrics
     (`pdjax.smooth_metrics`);
     damage [N]: per node (mu-weighted with smooth damage); u, v [3, N]: final displacement, velocity;
-    kinetic_energy (J); finite (bool): no NaN/inf in the final state; overflow (bool): the contact
+    kinetic_energy (J); absorbed_energy (J): the work the indenter did on the body, what a projectile
+    whose speed barely changes would lose (the integral of the reaction force times the speed; the
+    energy balance of tests/test_energy.py); energy_history [chunks]: that work after each checkpointed
+    chunk, at `Forward.history_steps` (its differences are the reaction force's impulse per chunk times
+    the speed); finite (bool): no NaN/inf in the final state; overflow (bool): the contact
     list ran out of room (the run is then invalid, see `Forward.sized_for`); contact_need [5]: the
     capacities it needed (`pdjax.neighbor.ContactList`); contact_builds: how often it was built."""
 
@@ -77,6 +81,8 @@ class Outcome(NamedTuple):
     u: jnp.ndarray
     v: jnp.ndarray
     kinetic_energy: jnp.ndarray
+    absorbed_energy: jnp.ndarray
+    energy_history: jnp.ndarray
     finite: jnp.ndarray
     overflow: jnp.ndarray
     contact_need: jnp.ndarray
@@ -120,13 +126,20 @@ def _simulate(model: Model, p: Params, v0, *, config: Config, steps: int, chunk:
 
     state = integrator.initial_state(model, config, p, v0)
     n_chunks, rest = divmod(steps, chunk)
+    works = []  # the indenter's work after each chunk: the reaction-force history at the chunks' resolution
     if n_chunks:
         block = steps_of(chunk)
         if remat in ("nested", "chunk"):
             block = jax.checkpoint(block)
-        state = jax.lax.scan(lambda s, _: (block(s, model, p), None), state, None, length=n_chunks)[0]
+
+        def chunk_of(s, _):
+            s = block(s, model, p)
+            return s, s.indenter_work
+        state, w = jax.lax.scan(chunk_of, state, None, length=n_chunks)
+        works.append(w)
     if rest:
         state = steps_of(rest)(state, model, p)
+        works.append(state.indenter_work[None])
     live = integrator.live_bonds(config, integrator.bonds_of(config, state), model.family, p)
     dmg = breakage.damage(live, model.family)
     m = metric(state.u, dmg)
@@ -139,6 +152,7 @@ def _simulate(model: Model, p: Params, v0, *, config: Config, steps: int, chunk:
     return Outcome(perforation_radius=m["perforation_radius"], back_face_deflection=m["back_face_deflection"],
                    ejected_fraction=m["ejected_fraction"], mean_damage=m["mean_damage"], damage=dmg,
                    u=state.u, v=state.v, kinetic_energy=0.5 * p.density * jnp.sum(model.volume * v2),
+                   absorbed_energy=state.indenter_work, energy_history=jnp.concatenate(works),
                    finite=finite, overflow=overflow, contact_need=need, contact_builds=builds)
 
 
@@ -206,6 +220,11 @@ class Forward:
         if key == "speed":
             return jnp.linalg.norm(self.params.indenter_velocity)
         return getattr(self.params, key)
+
+    @property
+    def history_steps(self) -> np.ndarray:
+        """The steps at which `Outcome.energy_history` is taken: the end of each checkpointed chunk."""
+        return np.unique(np.append(np.arange(self.chunk, self.steps + 1, self.chunk), self.steps))
 
     def impact_centers(self, k: int) -> np.ndarray:
         """[k, 3] indenter centres (m) at the first ``k`` sub-lattice offsets of `pdjax.impact_points`

@@ -8,7 +8,9 @@
 - forward mode (jvp) agrees with reverse mode; the three checkpointing schemes give the same gradient;
 - vmap over indenter speeds equals separate runs; jit of the forward equals the forward;
 - the stiff indenter (k = 1e20) and 600 m/s give finite gradients;
-- the sharp forward is the integrator's own run; overflow and bad parameters are reported.
+- so do those of the absorbed energy (the indenter's work);
+- the sharp forward is the integrator's own run, its absorbed energy the integrator's indenter work;
+  overflow and bad parameters are reported.
 """
 
 import dataclasses
@@ -52,6 +54,19 @@ def test_gradient_matches_central_differences(fwd):
     assert abs(float(g_s)) > 1e-3 and abs(float(g_a)) > 1e-4
     np.testing.assert_allclose(float(g_s), float(fd_s), rtol=1e-4)
     np.testing.assert_allclose(float(g_a), float(fd_a), rtol=1e-4)
+
+
+def test_absorbed_energy_gradient_matches_central_differences(fwd):
+    f = jax.jit(lambda s00, a: fwd({"s00": s00, "alpha": a}).absorbed_energy)
+    s00, a = jnp.asarray(S00), jnp.asarray(ALPHA)
+    e, (g_s, g_a) = jax.jit(jax.value_and_grad(f, argnums=(0, 1)))(s00, a)
+    assert float(e) > 0
+    hs, ha = 1e-5 * S00, 1e-5
+    fd_s = (f(s00 + hs, a) - f(s00 - hs, a)) / (2 * hs)
+    fd_a = (f(s00, a + ha) - f(s00, a - ha)) / (2 * ha)
+    assert abs(float(g_s)) * S00 > 1e-3 * float(e)  # s00 moves the energy: the check is not of a flat function
+    np.testing.assert_allclose(float(g_s), float(fd_s), rtol=1e-4)
+    np.testing.assert_allclose(float(g_a), float(fd_a), rtol=1e-4, atol=1e-6 * float(e))
 
 
 def test_forward_mode_agrees_with_reverse_mode(fwd):
@@ -112,6 +127,13 @@ def test_sharp_forward_is_the_integrator_run(sim):
     np.testing.assert_allclose(np.asarray(out.u), np.asarray(st.u), rtol=0, atol=1e-15)
     live = np.asarray(st.intact)
     np.testing.assert_allclose(np.asarray(out.damage), np.asarray(pdjax.terms.breakage.damage(live, sim.model.family)))
+    # the absorbed energy is the integrator's indenter work, after every chunk and at the end
+    assert list(fwd.history_steps) == [9, 18, 27, 36, 40]
+    st9 = integrator.make_chunk(cfg, 9)(integrator.initial_state(sim.model, cfg, sim.params), sim.model, sim.params)
+    assert float(st.indenter_work) > 0
+    assert float(out.absorbed_energy) == float(st.indenter_work) == float(out.energy_history[-1])
+    assert float(out.energy_history[0]) == float(st9.indenter_work)
+    assert np.all(np.diff(np.asarray(out.energy_history)) > 0)  # the plate resists the indenter all along
 
 
 def test_overflow_is_reported(sim):

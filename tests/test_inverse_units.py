@@ -72,6 +72,16 @@ def test_target_checks_and_default_sigmas():
         Target({"speed": 200.0}, ejected_fraction=1.5)
     with pytest.raises(ValueError, match="damage_sigma = 0"):
         Target({"speed": 200.0}, mean_damage=0.1, damage_sigma=0)
+    # energies (J): rows last, default sigma 5 % of the value, not bounded by 1
+    t = [Target({"speed": 200.0}, perforation_radius=2e-3, absorbed_energy=12.0),
+         Target({"speed": 300.0}, absorbed_energy=20.0, energy_sigma=0.5)]
+    rows = sigmas(t, 5e-4)
+    assert [(i, m, s) for i, m, _, s in rows][1:] == [(0, "absorbed_energy", pytest.approx(0.6)),
+                                                      (1, "absorbed_energy", 0.5)]
+    with pytest.raises(ValueError, match=r"absorbed_energy = -1.0: must be >= 0 \(joules\)"):
+        Target({"speed": 200.0}, absorbed_energy=-1.0)
+    with pytest.raises(ValueError, match="absorbed_energy = 0.0 without energy_sigma: give energy_sigma"):
+        sigmas([Target({"speed": 200.0}, absorbed_energy=0.0)], 5e-4)
 
 
 def _lm_loop(residual, z, opt, iters):
@@ -326,4 +336,7 @@ def test_optimizer_defaults_follow_the_residual_model(tmp_path):
     p.write_text(body.replace("perforation_radius = 2e-3", "ejected_fraction = 0.03\nejected_sigma = 1e-3").format(extra=""))
     t = load_spec(p).targets[0]
     assert (t.ejected_fraction, t.ejected_sigma, t.perforation_radius) == (0.03, 1e-3, None)
+    p.write_text(body.replace("perforation_radius = 2e-3", "absorbed_energy = 14.5\nenergy_sigma = 0.2").format(extra=""))
+    t = load_spec(p).targets[0]
+    assert (t.absorbed_energy, t.energy_sigma, t.perforation_radius) == (14.5, 0.2, None)
 
