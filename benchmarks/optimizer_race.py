@@ -80,7 +80,8 @@ def twin_targets(spec, ref, truth: dict | None = None) -> list:
     fwd = ref.sized_for(runs)
     out = fwd.check(fwd.map({key: jnp.asarray([r[key] for r in runs]) for key in runs[0]}))
     radii = np.asarray(out.perforation_radius).reshape(len(spec.targets), k).mean(axis=1)
-    return [inverse.Target(t.overrides, perforation_radius=float(r), label=t.label) for t, r in zip(spec.targets, radii)]
+    return [inverse.Target(t.overrides, perforation_radius=float(r), label=t.label)
+            for t, r in zip(spec.targets, radii)]
 
 
 def calibrate_as_file(spec, fwd, ref, targets, init, max_iter, callback=None) -> inverse.Result:
@@ -239,7 +240,8 @@ def _plot(data, path):
         ax.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
         ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     axes[0].legend(fontsize=8)
-    fig.suptitle(f"{Path(data['file']).name}: best point so far, median and range over {len(data['starts'])} starts", fontsize=9)
+    fig.suptitle(f"{Path(data['file']).name}: best point so far, median and range over {len(data['starts'])} starts",
+                 fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

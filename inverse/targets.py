@@ -12,8 +12,8 @@ kinetic energy it lost); benchmarks/ensemble_floor.py measures what each adds (d
 
 An omitted radius uncertainty defaults to the metric's resolution on the lattice: one lattice column
 (area a^2) more or less open changes r = sqrt(n a^2 / pi) by a^2 / (2 pi r).  An omitted deflection
-uncertainty defaults to 5 % of the measured value (so does an energy's), that of a fraction to one node in N.  With an
-impact-point ensemble, an omitted sigma is at least the ensemble's standard error
+uncertainty defaults to 5 % of the measured value (so does an energy's), that of a fraction to one
+node in N.  With an impact-point ensemble, an omitted sigma is at least the ensemble's standard error
 (`inverse.calibrate.Objective.set_model_scatter`).  They weight the residuals (r_pred - r_meas) / sigma.
 """
 
@@ -71,6 +71,11 @@ class Target:
             if v is not None and not (_number(f"{where}: {name}", v) >= 0 and (unbounded or v <= 1)):
                 raise ValueError(f"{where}: {name} = {v!r}: must be >= 0" + ("" if unbounded else " and <= 1")
                                  + f" ({unit})")
+        for name in ENERGIES:  # their default sigma is relative: it needs a value > 0
+            sig = SIGMA_FIELD[name]
+            if getattr(self, name) is not None and getattr(self, sig) is None and not getattr(self, name) > 0:
+                raise ValueError(f"{where}: {name} = {getattr(self, name)!r} without {sig}: give {sig} (J); the "
+                                 "default, 5 % of the value, needs a value > 0")
         for name in SIGMA_FIELD.values():
             v = getattr(self, name)
             if v is not None and not (_number(f"{where}: {name}", v) > 0):
@@ -102,10 +107,7 @@ def sigmas(targets: Sequence[Target], spacing: float, nodes: int | None = None) 
                     s = spacing**2 / (2 * math.pi * value) if value > 0 else spacing / math.sqrt(math.pi)
                 elif metric == "back_face_deflection":
                     s = 0.05 * value if value > 0 else 0.01 * spacing
-                elif metric in ENERGIES:
-                    if not value > 0:
-                        raise ValueError(f"target {i + 1}: {metric} = {value!r} without {sig}: give {sig} (J); "
-                                         "the default, 5 % of the value, needs a value > 0")
+                elif metric in ENERGIES:  # > 0: Target checks it
                     s = 0.05 * value
                 elif nodes is None:
                     raise ValueError(f"target {i + 1}: {metric} without {sig} needs the node count (nodes=) for "
