@@ -19,10 +19,12 @@ speeds (200, 300, 400 m/s) and six (200 ... 400 in steps of 40), with the CPU ti
     python benchmarks/ensemble_floor.py                       # 227 runs of 800 steps, ~65 min here
     python benchmarks/ensemble_floor.py --analyse             # only the tables, from the saved runs
     python benchmarks/ensemble_floor.py --speeds 200 300 400  # only the three speeds (111 runs)
+    python benchmarks/ensemble_floor.py --speeds 200 300 400 --steps 400 --set target.radius=0.006 \
+        --set clamp.0.radius=0.005 --out benchmarks/ensemble_floor_reduced.json  # the tests' reduced plate
 
 Besides the radius every run records the other observables of item 3 (`other_observables`): the
 back-face deflection, ejected fraction, mean damage, damaged-zone radius, absorbed energy and the
-reaction-force history (the indenter's work per quarter of the run).
+reaction-force history (the indenter's work after every checkpointed chunk, windowed where it is done).
 
 Runs are saved after each batch to ``--out`` (default benchmarks/ensemble_floor.json) and skipped when
 found there, so an interrupted measurement goes on where it stopped; a saved run that lacks an
@@ -60,9 +62,11 @@ def key(s00, alpha, speed) -> str:
     return f"{s00:.6g},{alpha:.6g},{speed:g}"
 
 
-def measure(path: Path, speeds, steps: int | None) -> dict:
-    data = json.loads(path.read_text()) if path.exists() else {"runs": {}}
-    sim = pdjax.setup(pdjax.load_scene("plate-impact", ["material.alpha=0.25"]))
+def measure(path: Path, speeds, steps: int | None, overrides=()) -> dict:
+    data = json.loads(path.read_text()) if path.exists() else {"runs": {}, "set": list(overrides)}
+    if data.get("set", []) != list(overrides):
+        raise SystemExit(f"{path}: measured with --set {data.get('set', [])}, not {list(overrides)}; give another --out")
+    sim = pdjax.setup(pdjax.load_scene("plate-impact", ["material.alpha=0.25", *overrides]))
     fwd = make_forward(sim, steps=steps, damage="sharp", temperatures=Temperatures(0.0, 0.0, 0.0))
     data["steps"], data["nodes"] = fwd.steps, sim.n_nodes
     center = np.asarray(fwd.params.indenter_center)
@@ -109,30 +113,41 @@ def measure(path: Path, speeds, steps: int | None) -> dict:
 
 
 def recorded(run) -> bool:
-    return "other" in run and all(o in run["other"] for o in OBSERVABLES[1:] + ("work_windows",))
+    return "other" in run and all(o in run["other"] for o in OBSERVABLES[1:] + ("work_history",))
 
 
 def other_observables(fwd, out) -> dict:
     """Per run, for item 3 of issue 11: back-face deflection (m), ejected fraction
     (`pdjax.metrics.ejected_fraction`), mean damage, the damaged zone's radius sqrt(n a^2 / pi)
     over the n lattice columns holding a node with damage >= 1/2 (m), the absorbed energy (J, the
-    indenter's work) and the reaction-force history as the work done in each of WINDOWS windows
-    (J; the reaction force's impulse in the window times the speed), split at the history steps
-    nearest the quarters of the run (``work_steps``)."""
+    indenter's work) and the reaction-force history: the indenter's work after every checkpointed
+    chunk (J, ``work_history``, at the steps ``history_steps``), whose differences are the reaction
+    force's impulse per chunk times the speed.  `work_windows` cuts it where the work is done."""
     x0, spacing, thickness, axis = fwd._geometry.value
     u = np.asarray(out.u, np.float64)
     dmg = np.asarray(out.damage, np.float64)
     col = metrics._columns(x0, spacing, axis)
     zone = [np.sqrt(np.unique(col[d >= 0.5 - metrics.DAMAGE_ROUNDOFF]).size * spacing ** 2 / np.pi) for d in dmg]
-    steps = fwd.history_steps
-    idx = [int(np.argmin(np.abs(steps - fwd.steps * (j + 1) / WINDOWS))) for j in range(WINDOWS)]
-    hist = np.asarray(out.energy_history, np.float64)
-    cuts = np.concatenate([np.zeros((len(hist), 1)), hist[:, idx]], axis=1)
     return {"back_face_deflection": np.asarray(out.back_face_deflection, np.float64).tolist(),
             "ejected_fraction": [metrics.ejected_fraction(x0, x0 + ui.T, thickness, axis) for ui in u],
             "mean_damage": np.mean(dmg, axis=1).tolist(), "damaged_zone_radius": [float(z) for z in zone],
             "absorbed_energy": np.asarray(out.absorbed_energy, np.float64).tolist(),
-            "work_windows": np.diff(cuts, axis=1).tolist(), "work_steps": [0] + steps[idx].tolist()}
+            "work_history": np.asarray(out.energy_history, np.float64).tolist(),
+            "history_steps": np.asarray(fwd.history_steps).tolist()}
+
+
+def work_windows(truth) -> tuple[np.ndarray, list[int]]:
+    """The history's windows at one speed: the checkpointed chunks in which the members' mean work at the
+    truth is at least 1 % of its final value.  The plate is perforated early: at 200-400 m/s all the work
+    is done by step 84-140 of 800, in 3-5 chunks of 28 steps, so quarters of the run, or even of the
+    first 200 steps, would leave windows empty (their noise covariance singular).  Returns the chunks'
+    end indices into ``history_steps`` (the same windows serve every point at that speed, as a target's
+    would be fixed) and the steps that bound them."""
+    hist = np.asarray(truth["other"]["work_history"], np.float64)[1:]
+    steps = np.asarray(truth["other"]["history_steps"])
+    per = np.diff(np.concatenate([np.zeros((len(hist), 1)), hist], axis=1), axis=1).mean(axis=0)
+    idx = np.flatnonzero(per >= 0.01 * hist.mean(axis=0)[-1])[:MAX_WINDOWS]
+    return idx, [int(steps[idx[0] - 1]) if idx[0] > 0 else 0] + steps[idx].tolist()
 
 
 def plane(pts, r):
@@ -210,17 +225,25 @@ def analyse(data: dict, speeds) -> None:
 
 OBSERVABLES = ("perforation_radius", "back_face_deflection", "ejected_fraction", "mean_damage", "damaged_zone_radius",
                "absorbed_energy")
-WINDOWS = 4  # the reaction-force history, as the work done in each quarter of the run
-HISTORY = tuple(f"work in quarter {j + 1}" for j in range(WINDOWS))
+MAX_WINDOWS = 8  # the reaction-force history: the work done in each chunk that does work (`work_windows`)
+HISTORY = tuple(f"work in window {j + 1}" for j in range(MAX_WINDOWS))
 
 
-def _values(run, name, members):
-    """[members] values of observable ``name`` at the offsets of one saved batch (None if not recorded)."""
+def _values(run, name, members, cuts=None):
+    """[members] values of observable ``name`` at the offsets of one saved batch (None if not recorded);
+    the history's windows end at the indices ``cuts`` (`work_windows`)."""
     if name == "perforation_radius":
         return np.asarray(run["offsets"][:members])
     if name in HISTORY:
-        w = run.get("other", {}).get("work_windows")
-        return None if w is None else np.asarray(w, np.float64)[1:1 + members, HISTORY.index(name)]
+        h = run.get("other", {}).get("work_history")
+        if h is None or cuts is None:
+            return None
+        j = HISTORY.index(name)
+        if j >= len(cuts):
+            return None
+        h = np.asarray(h, np.float64)[1:1 + members]
+        w = np.diff(np.concatenate([np.zeros((len(h), 1)), h], axis=1), axis=1)
+        return w[:, cuts[j]]
     if name not in run.get("other", {}):
         return None
     return np.asarray(run["other"][name][1:1 + members])
@@ -233,44 +256,86 @@ def analyse_observables(data: dict, speeds) -> None:
     has the observables recorded at all of its speeds (runs measured before one was recorded lack it)."""
     runs, pts = data["runs"], [(S00, ALPHA)] + list(SIDE)
     names = OBSERVABLES + HISTORY
-    have = {v: [o for o in names if all(_values(runs[key(s, a, v)], o, 1) is not None for s, a in pts)]
-            for v in speeds if all(key(s, a, v) in runs for s, a in pts)}
+    speeds = [v for v in speeds if all(key(s, a, v) in runs for s, a in pts)]
+    cuts = {v: work_windows(runs[key(S00, ALPHA, v)]) if "work_history" in runs[key(S00, ALPHA, v)].get("other", {})
+            else (None, None) for v in speeds}
+    have = {v: [o for o in names if all(_values(runs[key(s, a, v)], o, 1, cuts[v][0]) is not None for s, a in pts)]
+            for v in speeds}
     have = {v: obs for v, obs in have.items() if len(obs) > 1}
     if not have:
         print("\nno speed has the other observables at all five points yet")
         return
-    B, S = {}, {}
+    B, S, n = {}, {}, {}
+    X = np.c_[np.ones(len(pts)), np.log(np.array(pts)[:, 0] / S00), np.array(pts)[:, 1] - ALPHA]
+    V = np.linalg.inv(X.T @ X)[1:, 1:]  # the plane's slope covariance per unit variance of a point
     for v, obs in have.items():
         truth = runs[key(S00, ALPHA, v)]
-        M = np.stack([_values(truth, o, truth["members"] - 1) for o in obs], axis=1)
-        S[v] = np.cov(M, rowvar=False)
-        means = np.array([[np.mean(_values(runs[key(s, a, v)], o, MEMBERS_SIDE)) for o in obs] for s, a in pts])
+        M = np.stack([_values(truth, o, truth["members"] - 1, cuts[v][0]) for o in obs], axis=1)
+        S[v], n[v] = np.cov(M, rowvar=False), len(M)
+        means = np.array([[np.mean(_values(runs[key(s, a, v)], o, MEMBERS_SIDE, cuts[v][0])) for o in obs]
+                          for s, a in pts])
         B[v] = plane(pts, means)[0]  # [observables, 2]
     print("\nother observables; per speed: sd of one member, d/d ln s00, d/d alpha (SI units)")
     for v, obs in have.items():
         print(f"  {v:g} m/s: " + "; ".join(f"{o} sd {np.sqrt(S[v][i, i]):.3g}, slopes {B[v][i, 0]:+.3g} {B[v][i, 1]:+.3g}"
                                            for i, o in enumerate(obs)))
-    history = f"reaction-force history (work in {WINDOWS} quarters)"
+    for v in have:
+        if cuts[v][1] is not None:
+            print(f"  {v:g} m/s: the history's windows: the chunks of steps "
+                  + ", ".join(f"{a}-{b}" for a, b in zip(cuts[v][1][:-1], cuts[v][1][1:])))
+    history = "reaction-force history (work per chunk)"
     groups = [(o, [o]) for o in OBSERVABLES] + [(history, list(HISTORY))]
     groups += [(f"perforation_radius + {o}", [OBSERVABLES[0], *g]) for o, g in groups[1:]]
     groups.append(("all scalars", list(OBSERVABLES)))
+    groups.append(("all scalars + history", list(OBSERVABLES + HISTORY)))
     for name, vs in SETS.items():
-        common = [o for o in names if all(v in have and o in have[v] for v in vs)]
-        if len(common) < 2:
+        if not all(v in have for v in vs):
             continue
-        print(f"\n| observables, {name}, K = 4 offsets | s00 (1 sigma) | alpha (1 sigma) |\n|---|---|---|")
+        print(f"\n| observables, {name}, K = 4 offsets | s00, alpha (1 sigma) | without the corrections |\n|---|---|---|")
         for label, grp in groups:
-            if not all(o in common for o in grp):
+            # a group is scored where each of its scalars is recorded at every speed (the history's windows
+            # are per speed: those that do work there)
+            if not all(o in have[v] for v in vs for o in grp if o not in HISTORY):
                 continue
-            F = 0.0
+            if any(o in HISTORY for o in grp) and not all(any(o in have[v] for o in HISTORY) for v in vs):
+                continue
+            F, raw, why = 0.0, 0.0, None
             for v in vs:
-                ix = [have[v].index(o) for o in grp]
-                F = F + B[v][ix].T @ np.linalg.inv(S[v][np.ix_(ix, ix)] / 4) @ B[v][ix]
-            try:
-                cov = np.linalg.inv(F)
-                print(f"| {label} | {100 * np.sqrt(cov[0, 0]):.1f} % | {np.sqrt(cov[1, 1]):.3f} |")
-            except np.linalg.LinAlgError:
-                print(f"| {label} | singular | singular |")
+                ix = [have[v].index(o) for o in grp if o in have[v]]
+                f, b, r0, why = _fisher(B[v][ix], S[v][np.ix_(ix, ix)], n[v], V)
+                if why:
+                    break
+                F, raw = F + f - b, raw + r0
+            if why:
+                print(f"| {label} | {why} | |")
+                continue
+            cells = []
+            for M in (F, raw):
+                w, _ = np.linalg.eigh(M)
+                if w.min() <= 0:  # the slopes' noise explains the information: say what the diagonal would give
+                    alone = [f"{100 / np.sqrt(M[0, 0]):.1f} %" if M[0, 0] > 0 else "-",
+                             f"{1 / np.sqrt(M[1, 1]):.3f}" if M[1, 1] > 0 else "-"]
+                    cells.append(f"not resolved (each with the other known: {alone[0]}, {alone[1]})")
+                    continue
+                cov = np.linalg.inv(M)
+                cells.append(f"{100 * np.sqrt(cov[0, 0]):.1f} %, {np.sqrt(cov[1, 1]):.3f}")
+            print(f"| {label} | " + " | ".join(cells) + " |")
+
+
+def _fisher(B, S, n: int, V, k: int = MEMBERS_SIDE):
+    """One speed's Fisher information of the mean of k members for observables with estimated slopes B
+    [p, 2] and noise covariance S [p, p] from n members, and its bias: (F, bias, None), or (0, 0, why) when
+    n members cannot estimate p observables' covariance.  S^-1 is scaled by (n - p - 2) / (n - 1), which
+    makes it unbiased (Hartlap et al. 2007: an inverse of an estimated covariance is biased high, the more
+    so the more observables).  The slopes come from a plane through means of k members, so they carry noise
+    of covariance (S / k) x V (V the plane's slope covariance per unit variance), which adds p V to
+    E[k B^T S^-1 B]; F - bias is the unbiased estimate.  Also returns the uncorrected k B^T S^-1 B.  Without both, a dozen correlated history windows
+    from 16 members give floors 10x too small."""
+    p = len(B)
+    if n - p - 2 <= 0:
+        return 0.0, 0.0, 0.0, f"{p} observables: more than {n} members can estimate"
+    raw = k * B.T @ np.linalg.inv(S) @ B
+    return (n - p - 2) / (n - 1) * raw, p * V, raw, None
 
 
 def analyse_coverage(data: dict, vs=SETS["3 speeds"], k: int = 4) -> None:
@@ -325,9 +390,10 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=Path(__file__).with_name("ensemble_floor.json"))
     ap.add_argument("--speeds", type=float, nargs="+", default=list(SPEEDS))
     ap.add_argument("--steps", type=int, default=None, help="default: the scene's run.steps (800)")
+    ap.add_argument("--set", action="append", default=[], help="scene override (another plate: another --out)")
     ap.add_argument("--analyse", action="store_true", help="no runs: the tables from --out")
     args = ap.parse_args(argv)
-    data = json.loads(args.out.read_text()) if args.analyse else measure(args.out, args.speeds, args.steps)
+    data = json.loads(args.out.read_text()) if args.analyse else measure(args.out, args.speeds, args.steps, args.set)
     analyse(data, list(args.speeds))
     analyse_observables(data, list(args.speeds))
     analyse_coverage(data)
