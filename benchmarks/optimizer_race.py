@@ -90,7 +90,8 @@ def calibrate_as_file(spec, fwd, ref, targets, init, max_iter, callback=None) ->
     return inverse.calibrate(fwd, targets, init, inverse.levenberg_marquardt(min_step=opt.get("min_step", 0.0)),
                              bounds=spec.bounds or None, max_iter=max_iter, jacobian_every=opt["jacobian_every"],
                              roughness=opt["roughness"], rank=opt.get("rank", "auto"), callback=callback,
-                             reference=ref, impact_points=spec.impact_points)
+                             reference=ref, impact_points=spec.impact_points,
+                             uncertainty=opt.get("uncertainty", "auto"))
 
 
 def run_gradient(spec, fwd, ref, targets, init, max_iter):

@@ -41,6 +41,7 @@ from inverse import transforms
 from inverse.optimizers import fit_trend, levenberg_marquardt, local_trends
 from inverse.targets import METRICS, SIGMA_FIELD, Target, check_consistent, sigmas
 from inverse.targets import thetas as target_thetas
+from inverse.uncertainty import probe_long_axis
 from pdjax.forward import PARAMETERS, Forward
 
 
@@ -64,7 +65,8 @@ class Iteration:
     improved: bool
     wall_s: float
     note: str = ""
-    jacobian: str = "automatic differentiation"  # or "fitted" (the trend through the points seen, no derivative run)
+    jacobian: str = "automatic differentiation"  # or "fitted" (the trend through the points seen, no derivative
+    # run), or "probe" (`calibrate`'s uncertainty probes, reported to the callback only)
     best_params: dict[str, float] = field(default_factory=dict)
 
 
@@ -292,7 +294,8 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
               max_iter: int = 20, tol: float = 1e-3, loss_tol: float = 0.0, jacobian: str = "forward",
               jacobian_every: int = 1, roughness: float = 0.02, rank: str = "auto",
               callback: Callable[[Iteration], None] | None = None, size_contact: bool = True,
-              reference: Forward | None = None, impact_points: int | str = "scene") -> Result:
+              reference: Forward | None = None, impact_points: int | str = "scene",
+              uncertainty: str = "auto") -> Result:
     """Fit the parameters named in ``init`` (starting there) to ``targets``.
 
     optimizer: an optax transformation (default `levenberg_marquardt()`); bounds: {name: (lower,
@@ -329,7 +332,14 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     scene's own impact point) ranks by the loss computed, as for a target measured at the very impact
     point the model runs (a centred LAMMPS run): the model then repeats the target's own lattice
     realisation, its jumps are not noise, and an exact zero of the loss is the answer.
-    roughness = 0 keeps the last derivative unchanged between derivative runs and ranks by the loss."""
+    roughness = 0 keeps the last derivative unchanged between derivative runs and ranks by the loss.
+
+    uncertainty: "linear" (the Gauss-Newton covariance above), "probe" (that covariance, then checked
+    against the loss along its long axis by `inverse.uncertainty.probe_long_axis`: 2 or more extra
+    residual-only runs, each as dear as an iteration, and the axis widened to where the loss has risen
+    by 2) or "auto" (default: "probe" when the points are ranked by the trend, i.e. with an ensemble,
+    where the linearised covariance missed twins' truths by 4-5 sigma along the valley of the reduced
+    plate; benchmarks/twin_coverage.py).  ``settings["uncertainty"]`` records the probes."""
     if not init:
         raise ValueError("init is empty: name the parameters to calibrate with their starting values, "
                          "e.g. {'s00': 0.0044, 'alpha': 0.175}")
@@ -346,6 +356,9 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     if rank not in ("auto", "trend", "loss"):
         raise ValueError(f"rank = {rank!r}: must be 'auto', 'trend' (the fitted trend's loss) or 'loss' (the loss "
                          "computed at each point)")
+    if uncertainty not in ("auto", "linear", "probe"):
+        raise ValueError(f"uncertainty = {uncertainty!r}: must be 'auto', 'linear' (the Gauss-Newton covariance) or "
+                         "'probe' (that covariance widened along its long axis where the loss says so)")
     if not roughness >= 0:
         raise ValueError(f"roughness = {roughness!r}: must be >= 0 (optimiser coordinates; 0: no trend fit)")
     names = sorted(init)
@@ -471,6 +484,10 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     loss, zb, J, r, pred, rm = best
     theta = {n: float(v) for n, v in transforms.to_physical(zb, bnd).items()}
     cov = _covariance(J, rm if by_trend else r, zb, bnd, names)
+    probed = {"rule": "linear"}
+    if uncertainty == "probe" or (uncertainty == "auto" and by_trend):
+        probed = _probe(obj, zb, cov, loss, bnd, names, size_contact, callback, theta)
+        cov = probed.pop("covariance")
     stderr = {n: float(math.sqrt(cov[i, i])) if np.isfinite(cov[i, i]) and cov[i, i] >= 0 else math.inf
               for i, n in enumerate(names)}
     return Result(names=names, params=theta, stderr=stderr, covariance=cov, loss=loss,
@@ -485,6 +502,8 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
                             "gradient": obj.forward.config.damage_gradient, "jacobian": jacobian,
                             "jacobian_every": jacobian_every, "roughness": roughness,
                             "rank": "trend" if by_trend else "loss", "trend_loss": trend_loss,
+                            "jacobian_prior": None if prior is None else np.asarray(prior).tolist(),
+                            "uncertainty": probed,
                             "covariance_jacobian": "fitted trend" if fitted else "automatic differentiation",
                             "width": float(obj.forward.params.damage_width),
                             "bounds": {n: list(b) for n, b in bnd.items()},
@@ -498,6 +517,47 @@ def _ensemble_settings(obj: Objective, members) -> dict:
     return {"members": obj.k, "centers": np.asarray(obj.centers).tolist(),
             "measurement_sigma": obj.sigma.tolist(), "model_stderr": obj.model_sigma.tolist(),
             "members_at_best": np.asarray(members).tolist()}
+
+
+def _probe(obj: Objective, zb, cov, best_loss: float, bnd, names, size_contact: bool, callback=None,
+           best_params=None) -> dict:
+    """`inverse.uncertainty.probe_long_axis` on ``cov`` (physical units) at the best point ``zb``, with
+    the residual-only sharp runs of ``obj``: the covariance it gives and what the probes saw.  Each probe
+    is reported to ``callback`` as an `Iteration` with ``jacobian="probe"`` and iteration -1 (it is not
+    one of the fit's iterations, and not in its history)."""
+    d = transforms.jacobian_diag(zb, bnd)
+    D = np.array([float(d[k]) for k in names])
+    zf = np.array([float(zb[k]) for k in names])
+    seen = []
+
+    def loss(z):
+        t1 = time.perf_counter()
+        zz = dict(zip(names, map(float, z)))
+        ev = obj.evaluate(zz, jacobian=False)
+        if size_contact and bool(ev.overflow):
+            obj.resize({n: float(v) for n, v in transforms.to_physical(zz, bnd).items()}, again=True)
+            ev = obj.evaluate(zz, jacobian=False)
+        r = np.asarray(ev.residuals)
+        ok = bool(ev.finite) and not bool(ev.overflow) and np.all(np.isfinite(r))
+        seen.append(np.asarray(ev.predictions).tolist())
+        v = 0.5 * float(r @ r) if ok else math.inf
+        if callback is not None:
+            callback(Iteration(iteration=-1, params={n: float(x) for n, x in transforms.to_physical(zz, bnd).items()},
+                               loss=v, grad_norm=math.nan, predictions=seen[-1], improved=False,
+                               wall_s=time.perf_counter() - t1, jacobian="probe", best_params=best_params,
+                               note=f"uncertainty probe {len(seen)} along the covariance's long axis: loss rise "
+                                    f"{v - best_loss:.3g} (2 at 2 sigma if the linearised covariance held)"))
+        return v
+
+    t0 = time.perf_counter()
+    pr = probe_long_axis(loss, zf, np.asarray(cov) / np.outer(D, D), best_loss)
+    phys = [{n: float(v) for n, v in transforms.to_physical(dict(zip(names, map(float, z))), bnd).items()}
+            for _, z, _ in pr.probes]
+    return {"rule": "probe", "covariance": np.outer(D, D) * pr.cz, "stretch": pr.stretch, "closed": list(pr.closed),
+            "linear_stderr": {n: float(math.sqrt(cov[i, i])) for i, n in enumerate(names)},
+            "probes": [{"sigmas": s, "params": th, "rise": rise, "predictions": pred}
+                       for (s, _, rise), th, pred in zip(pr.probes, phys, seen)],
+            "wall_s": time.perf_counter() - t0}
 
 
 def _wave_speed(fwd: Forward) -> float:

@@ -75,6 +75,10 @@ def run_calibration(path: str, overrides: list[str], max_iter: int | None = None
 
     def progress(h):
         ps = "  ".join(f"{n} {h.params[n]:.6g}" for n in names)
+        if h.jacobian == "probe":
+            print(f"probe     loss {h.loss:10.4g}  {ps}  {h.wall_s:6.1f} s (total {time.perf_counter() - t0:6.1f} s)  "
+                  f"{h.note}", flush=True)
+            return
         tag = "" if h.improved else "  (no improvement)"
         print(f"iter {h.iteration:3d}  loss {h.loss:10.4g}  {ps}  |grad| {h.grad_norm:9.3g}  "
               f"{h.wall_s:6.1f} s (total {time.perf_counter() - t0:6.1f} s){tag}{'  ' + h.note if h.note else ''}",
@@ -85,8 +89,7 @@ def run_calibration(path: str, overrides: list[str], max_iter: int | None = None
                         max_iter=opt["max_iter"], tol=opt.get("tol", 1e-3), loss_tol=opt.get("loss_tol", 0.0),
                         jacobian=spec.jacobian, jacobian_every=opt["jacobian_every"],
                         roughness=opt.get("roughness", 0.02), rank=opt["rank"], callback=None if quiet else progress,
-                        reference=ref,
-                        impact_points=spec.impact_points)
+                        reference=ref, impact_points=spec.impact_points, uncertainty=opt["uncertainty"])
     except (CalibrationError, ForwardError, ValueError, KeyError) as e:
         print(f"pdjax: calibration stopped: {e.args[0] if e.args else e}", file=sys.stderr)
         return 3

@@ -64,6 +64,15 @@ def summary(result, truth: Mapping[str, float] | None = None) -> str:
             err = result.params[n] - truth[n]
             s += f"   (true {truth[n]:g}: error {err:+.3g}" + (f", {100 * err / truth[n]:+.2f} %)" if truth[n] else ")")
         lines.append(s)
+    unc = result.settings.get("uncertainty", {})
+    if unc.get("rule") == "probe":
+        if unc["stretch"] > 1.0:
+            lines.append(f"  the loss along the covariance's long axis rose by 2 only {unc['stretch']:.2g}x as far as the "
+                         f"linearised sigmas say ({len(unc['probes'])} probe runs): sigmas widened along it"
+                         + ("" if all(unc["closed"]) else "; the valley stays open past the last probe, so they are "
+                            "lower bounds"))
+        else:
+            lines.append(f"  {len(unc['probes'])} probe runs confirm the linearised sigmas along the covariance's long axis")
     ens = result.settings.get("impact_points", {})
     if ens.get("members", 1) > 1:
         lines.append(f"  the model's values are means over {ens['members']} impact points; each sigma is the measurement's "

@@ -32,6 +32,8 @@
                                            # residuals = "smooth")
     rank = "auto"                          # points ranked by the "trend"'s loss or the "loss" computed
                                            # (auto: trend with an impact-point ensemble)
+    uncertainty = "auto"                   # "linear" covariance, or "probe" its long axis with the loss
+                                           # (auto: probe when ranked by the trend)
 
     [output]                               # optional; default <file stem>-history.json and .png
     history = "fit-history.json"
@@ -72,8 +74,9 @@ TOP = {"scene", "set", "steps", "residual_steps", "gradient", "jacobian", "resid
        "optimizer", "output", "truth", "target"}
 TARGET_FIELDS = set(METRICS) | set(SIGMA_FIELD.values()) | {"label"}
 OPTIMIZER_FIELDS = {"method", "learning_rate", "damping", "max_step", "max_iter", "tol", "loss_tol", "jacobian_every",
-                    "roughness", "min_step", "rank"}
+                    "roughness", "min_step", "rank", "uncertainty"}
 RANKS = ("auto", "trend", "loss")
+UNCERTAINTIES = ("auto", "linear", "probe")
 METHODS = ("levenberg-marquardt", "adam", "sgd")
 DEFAULT_IMPACT_POINTS = 4  # benchmarks/ensemble_floor.py: precision per CPU-second (docs/calibration.md)
 MAX_IMPACT_POINTS = 64
@@ -227,6 +230,9 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
             raise SpecError(f"{where}: optimizer.{k} = {mi!r}: must be an integer >= 0")
     if opt.setdefault("rank", "auto") not in RANKS:
         raise SpecError(f"{where}: optimizer.rank = {opt['rank']!r}: must be one of {', '.join(RANKS)}")
+    if opt.setdefault("uncertainty", "auto") not in UNCERTAINTIES:
+        raise SpecError(f"{where}: optimizer.uncertainty = {opt['uncertainty']!r}: must be one of "
+                        f"{', '.join(UNCERTAINTIES)}")
     for k in ("learning_rate", "damping", "max_step", "min_step", "tol", "loss_tol", "roughness"):
         if k in opt:
             opt[k] = _num(f"{where}: optimizer.{k}", opt[k], positive=k in ("learning_rate", "max_step"))

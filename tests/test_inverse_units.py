@@ -13,6 +13,7 @@ from inverse import transforms
 from inverse.optimizers import fit_trend, levenberg_marquardt, local_trends
 from inverse.spec import SpecError, default_steps, load_spec
 from inverse.targets import Target, sigmas
+from inverse.uncertainty import probe_long_axis
 
 
 def test_transforms_round_trip_and_stay_inside_bounds():
@@ -231,6 +232,55 @@ def test_levenberg_marquardt_follows_the_callers_ranking():
     np.testing.assert_allclose(np.asarray(s_new.best_params), np.asarray(z1))
 
 
+def _quadratic(cov_true, best=0.3):
+    """A loss whose exact covariance is cov_true: best + 0.5 z^T cov_true^-1 z, and a record of its calls."""
+    P = np.linalg.inv(cov_true)
+    calls = []
+
+    def loss(z):
+        calls.append(np.asarray(z))
+        return best + 0.5 * float(z @ P @ z)
+    return loss, calls
+
+
+def test_probes_keep_a_covariance_the_loss_confirms_and_never_narrow():
+    cov = np.array([[0.04, 0.01], [0.01, 0.01]])
+    loss, calls = _quadratic(cov)
+    pr = probe_long_axis(loss, np.zeros(2), cov, 0.3)
+    assert pr.stretch == 1.0 and pr.closed == (True, True) and len(calls) == 2  # rise 2 at +-2 sigma exactly
+    assert np.allclose(pr.cz, cov)
+    loss, calls = _quadratic(cov / 4)  # the loss is steeper than the covariance says: kept, not narrowed
+    pr = probe_long_axis(loss, np.zeros(2), cov, 0.3)
+    assert pr.stretch == 1.0 and np.allclose(pr.cz, cov) and len(calls) == 2
+
+
+def test_probes_widen_the_long_axis_to_the_loss_and_keep_the_others():
+    w, U = np.array([0.01, 0.04]), np.array([[1.0, 1.0], [-1.0, 1.0]]) / math.sqrt(2)
+    cov = U @ np.diag(w) @ U.T
+    true = U @ np.diag([0.01, 9 * 0.04]) @ U.T  # the long axis is 3x longer than the linearisation says
+    loss, calls = _quadratic(true)
+    pr = probe_long_axis(loss, np.zeros(2), cov, 0.3)
+    # rises 0.22, 0.89, 3.6 at 2, 4, 8 sigma: sqrt(rise) is linear in the step, so the crossing is exact
+    assert [abs(s) for s, _, _ in pr.probes] == [2, 4, 8, 2, 4, 8]
+    assert pr.stretch == pytest.approx(3.0) and pr.closed == (True, True)
+    assert np.allclose(pr.cz, true)
+    # a one-sided valley: the farther crossing sets the axis
+    loss1, _ = _quadratic(true)
+    pr = probe_long_axis(lambda z: loss1(z) if z @ U[:, 1] > 0 else 0.3 + 50 * float(z @ z), np.zeros(2), cov, 0.3)
+    assert pr.stretch == pytest.approx(3.0) and len(pr.probes) == 4
+
+
+def test_probes_report_an_open_valley_and_take_failed_runs_as_steep():
+    cov = np.diag([0.04, 0.01])
+    pr = probe_long_axis(lambda z: 0.3, np.zeros(2), cov, 0.3, max_stretch=8.0)  # flat: never rises
+    assert pr.closed == (False, False) and pr.stretch == 8.0 and len(pr.probes) == 8  # 2, 4, 8, 16 each side
+    assert np.allclose(pr.cz, np.diag([0.04 * 64, 0.01]))
+    pr = probe_long_axis(lambda z: math.nan, np.zeros(2), cov, 0.3)  # every run blew up: the valley ends there
+    assert pr.stretch == 1.0 and pr.closed == (True, True) and np.allclose(pr.cz, cov)
+    pr = probe_long_axis(lambda z: 0.3, np.zeros(2), np.full((2, 2), np.inf), 0.3)  # nothing to probe
+    assert pr.probes == [] and pr.stretch == 1.0
+
+
 def test_levenberg_marquardt_clips_its_step():
     res = lambda z: jnp.stack([z[0] - 100.0, z[1]])
     opt = levenberg_marquardt(damping=0.0, max_step=0.5)
@@ -277,6 +327,8 @@ def test_spec_reads_a_calibration_file(tmp_path):
     (("[[target]]", "[optimizer]\njacobian_every = 0.5\n[[target]]"), "optimizer.jacobian_every = 0.5"),
     (("[[target]]", "[optimizer]\nroughness = -1\n[[target]]"), "optimizer.roughness = -1"),
     (("[[target]]", "[optimizer]\nrank = \"best\"\n[[target]]"), "optimizer.rank = 'best': must be one of auto, trend, loss"),
+    (("[[target]]", "[optimizer]\nuncertainty = \"bootstrap\"\n[[target]]"),
+     "optimizer.uncertainty = 'bootstrap': must be one of auto, linear, probe"),
     (("^", 'gradient = "exact"\n'), "gradient = 'exact'"),  # ^: put in front
     (("^", 'residuals = "lammps"\n'), "residuals = 'lammps'"),
     (("^", 'residual_steps = "final"\n'), "residual_steps = 'final': must be 'end'"),
