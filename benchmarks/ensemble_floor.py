@@ -65,7 +65,8 @@ def key(s00, alpha, speed) -> str:
 def measure(path: Path, speeds, steps: int | None, overrides=()) -> dict:
     data = json.loads(path.read_text()) if path.exists() else {"runs": {}, "set": list(overrides)}
     if data.get("set", []) != list(overrides):
-        raise SystemExit(f"{path}: measured with --set {data.get('set', [])}, not {list(overrides)}; give another --out")
+        raise SystemExit(f"{path}: measured with --set {data.get('set', [])}, not {list(overrides)}; "
+                         "give another --out")
     sim = pdjax.setup(pdjax.load_scene("plate-impact", ["material.alpha=0.25", *overrides]))
     fwd = make_forward(sim, steps=steps, damage="sharp", temperatures=Temperatures(0.0, 0.0, 0.0))
     data["steps"], data["nodes"] = fwd.steps, sim.n_nodes
@@ -291,7 +292,8 @@ def analyse_observables(data: dict, speeds) -> None:
     for name, vs in SETS.items():
         if not all(v in have for v in vs):
             continue
-        print(f"\n| observables, {name}, K = 4 offsets | s00, alpha (1 sigma) | without the corrections |\n|---|---|---|")
+        print(f"\n| observables, {name}, K = 4 offsets | s00, alpha (1 sigma) | without the corrections |\n"
+              "|---|---|---|")
         for label, grp in groups:
             # a group is scored where each of its scalars is recorded at every speed (the history's windows
             # are per speed: those that do work there)
@@ -324,13 +326,13 @@ def analyse_observables(data: dict, speeds) -> None:
 
 def _fisher(B, S, n: int, V, k: int = MEMBERS_SIDE):
     """One speed's Fisher information of the mean of k members for observables with estimated slopes B
-    [p, 2] and noise covariance S [p, p] from n members, and its bias: (F, bias, None), or (0, 0, why) when
-    n members cannot estimate p observables' covariance.  S^-1 is scaled by (n - p - 2) / (n - 1), which
+    [p, 2] and noise covariance S [p, p] from n members, its bias and the uncorrected k B^T S^-1 B:
+    (F, bias, raw, None), or (0, 0, 0, why) when n members cannot estimate p observables' covariance.  S^-1 is scaled by (n - p - 2) / (n - 1), which
     makes it unbiased (Hartlap et al. 2007: an inverse of an estimated covariance is biased high, the more
     so the more observables).  The slopes come from a plane through means of k members, so they carry noise
     of covariance (S / k) x V (V the plane's slope covariance per unit variance), which adds p V to
-    E[k B^T S^-1 B]; F - bias is the unbiased estimate.  Also returns the uncorrected k B^T S^-1 B.  Without both, a dozen correlated history windows
-    from 16 members give floors 10x too small."""
+    E[k B^T S^-1 B]; F - bias is the unbiased estimate.  Without both, a dozen correlated history
+    windows from 16 members claim alpha's floor 3x too small (0.001 against 0.003, full plate)."""
     p = len(B)
     if n - p - 2 <= 0:
         return 0.0, 0.0, 0.0, f"{p} observables: more than {n} members can estimate"

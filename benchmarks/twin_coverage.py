@@ -232,9 +232,10 @@ def analyse(data: dict) -> None:
         sc = [inside(t["params"], rescore(t, rule), t["names"], t["truth"]) for t in have]
         sd = np.array([np.sqrt(np.diag(rescore(t, rule))) for t in have])
         s00 = np.array([t["params"]["s00"] for t in have])
-        print(f"| {rule} | {sum(x['sigmas']['s00'] <= 2 for x in sc)}/{n} | {sum(x['sigmas']['alpha'] <= 2 for x in sc)}/{n} "
-              f"| {sum(x['inside'] for x in sc)}/{n} | {sum(x['joint'] for x in sc)}/{n} | "
-              f"{np.median(100 * sd[:, t_names.index('s00')] / s00):.2f}, {np.median(sd[:, t_names.index('alpha')]):.4f} |")
+        ins = [sum(x["sigmas"][k] <= 2 for x in sc) for k in ("s00", "alpha")]
+        med = (np.median(100 * sd[:, t_names.index("s00")] / s00), np.median(sd[:, t_names.index("alpha")]))
+        print(f"| {rule} | {ins[0]}/{n} | {ins[1]}/{n} | {sum(x['inside'] for x in sc)}/{n} | "
+              f"{sum(x['joint'] for x in sc)}/{n} | {med[0]:.2f}, {med[1]:.4f} |")
     if any("probe" in t for t in twins):
         print("\n| twin | loss at the reported point | at the truth (0.5 x Mahalanobis^2 predicts) | probes: "
               "sigmas along the long axis, loss rise | stretch |\n|---|---|---|---|---|")
@@ -248,7 +249,8 @@ def analyse(data: dict) -> None:
     es = np.array([100 * (t["params"]["s00"] / t["truth"]["s00"] - 1) for t in twins])
     ea = np.array([t["params"]["alpha"] - t["truth"]["alpha"] for t in twins])
     if n:
-        print(f"error over the twins: s00 rms {np.sqrt(np.mean(es ** 2)):.2f} %, alpha rms {np.sqrt(np.mean(ea ** 2)):.4f}; "
+        print(f"error over the twins: s00 rms {np.sqrt(np.mean(es ** 2)):.2f} %, "
+              f"alpha rms {np.sqrt(np.mean(ea ** 2)):.4f}; "
               f"within the goal (3 %, 0.03): {int(np.sum((np.abs(es) <= 3) & (np.abs(ea) <= 0.03)))}/{n}; "
               f"median wall {np.median([t['wall_s'] for t in twins]):.0f} s")
 

@@ -67,12 +67,13 @@ def summary(result, truth: Mapping[str, float] | None = None) -> str:
     unc = result.settings.get("uncertainty", {})
     if unc.get("rule") == "probe":
         if unc["stretch"] > 1.0:
-            lines.append(f"  the loss along the covariance's long axis rose by 2 only {unc['stretch']:.2g}x as far as the "
-                         f"linearised sigmas say ({len(unc['probes'])} probe runs): sigmas widened along it"
+            lines.append(f"  the loss along the covariance's long axis rose by 2 only {unc['stretch']:.2g}x as far "
+                         f"as the linearised sigmas say ({len(unc['probes'])} probe runs): sigmas widened along it"
                          + ("" if all(unc["closed"]) else "; the valley stays open past the last probe, so they are "
                             "lower bounds"))
         else:
-            lines.append(f"  {len(unc['probes'])} probe runs confirm the linearised sigmas along the covariance's long axis")
+            lines.append(f"  {len(unc['probes'])} probe runs confirm the linearised sigmas along the covariance's "
+                         "long axis")
     ens = result.settings.get("impact_points", {})
     if ens.get("members", 1) > 1:
         lines.append(f"  the model's values are means over {ens['members']} impact points; each sigma is the measurement's "
