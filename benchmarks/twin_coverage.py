@@ -120,9 +120,12 @@ def _row_sigmas(t: dict, d, loss):
 def rescore(t: dict, rule: str) -> np.ndarray:
     """The covariance (physical units) that ``rule`` gives at the twin's reported point, from its saved points:
     "reported" (the fit's own: the trend through the points within 3 x roughness, the prior weighing one
-    point), "prior" (the smooth model's Jacobian at the start, inflated by the trend's chi^2), "wide"
-    (the same trend with a kernel 3 x as wide), "profile" (the reported one, each sigma widened to half the
-    extent of the points whose trend loss is within 2 of the best, the 2-sigma profile along the valley)."""
+    point), "probe" (that one widened by `inverse.uncertainty.probe_long_axis`, from ``--probe``),
+    "prior" (the smooth model's Jacobian at the start, inflated by the trend's chi^2), "smooth" (its
+    Jacobian at the reported point, from ``--smooth-at-best``), "corrected" (the trend's information less
+    what the noise in its fitted slopes adds), "wide" (the same trend with a kernel 3 x as wide),
+    "profile" (the reported one, each sigma widened to half the extent of the points whose trend loss
+    is within 2 of the best).  NaN where a rule's data was not computed for this twin."""
     names = t["names"]
     z, r, bnd = _points(t)
     rough, prior = t["roughness"], np.array(t["jacobian_prior"])
@@ -177,20 +180,27 @@ NOISE = 0.5  # a point's residual noise variance in sigma units: the model's hal
 # targets having given no sigma (their measurement sigma is then the model's standard error)
 
 
-def smooth_at_best(spec, fwd, ref, t: dict) -> list:
-    """The smooth model's Jacobian of the twin's weighted residuals at its reported point (one derivative
-    run, at the same sigmas as the fit): the trend's slope without the sharp radius's rough part."""
+def _objective(spec, t: dict, forward, reference=None):
+    """The saved twin's objective again (its targets, the fit's sigmas, the file's impact points), its
+    contact lists sized at the reported point, and the bounds."""
     import inverse
 
     names = t["names"]
     bnd = transforms.bounds_for(names, {n: tuple(b) for n, b in t["bounds"].items()})
     targets = [inverse.Target(tg.overrides, perforation_radius=r, label=tg.label)
                for tg, r in zip(spec.targets, t["targets"])]
-    obj = inverse.Objective(fwd, targets, names, bnd, reference=ref, impact_points=spec.impact_points)
+    obj = inverse.Objective(forward, targets, names, bnd, reference=reference, impact_points=spec.impact_points)
     pts = [q for q in t["points"] if math.isfinite(q["loss"])]
     d = np.array([q["predictions"] for q in pts]) - np.array(t["measured"])
     obj.sigma, obj.model_sigma = _row_sigmas(t, d, np.array([q["loss"] for q in pts])), np.zeros(len(d[0]))
     obj.resize(t["params"])
+    return obj, bnd
+
+
+def smooth_at_best(spec, fwd, ref, t: dict) -> list:
+    """The smooth model's Jacobian of the twin's weighted residuals at its reported point (one derivative
+    run, at the same sigmas as the fit): the trend's slope without the sharp radius's rough part."""
+    obj, bnd = _objective(spec, t, fwd, ref)
     ev = obj.evaluate(transforms.to_unconstrained(t["params"], bnd), jacobian=True)
     return np.asarray(ev.jacobian).tolist()
 
@@ -225,17 +235,18 @@ def analyse(data: dict) -> None:
     print("\n| uncertainty rule (same fits) | s00 inside 2 sigma | alpha inside 2 sigma | both | joint 95 % | "
           "median 1 sigma s00 %, alpha |\n|---|---|---|---|---|---|")
     for rule in RULES:
-        have = [t for t in twins if not np.any(np.isnan(rescore(t, rule)))]  # "smooth": only where computed
-        if not have:
+        covs = [(t, rescore(t, rule)) for t in twins]
+        covs = [(t, c) for t, c in covs if not np.any(np.isnan(c))]  # "probe", "smooth": only where computed
+        if not covs:
             continue
-        n = len(have)
-        sc = [inside(t["params"], rescore(t, rule), t["names"], t["truth"]) for t in have]
-        sd = np.array([np.sqrt(np.diag(rescore(t, rule))) for t in have])
-        s00 = np.array([t["params"]["s00"] for t in have])
+        m = len(covs)
+        sc = [inside(t["params"], c, t["names"], t["truth"]) for t, c in covs]
+        sd = np.array([np.sqrt(np.diag(c)) for _, c in covs])
+        s00 = np.array([t["params"]["s00"] for t, _ in covs])
         ins = [sum(x["sigmas"][k] <= 2 for x in sc) for k in ("s00", "alpha")]
         med = (np.median(100 * sd[:, t_names.index("s00")] / s00), np.median(sd[:, t_names.index("alpha")]))
-        print(f"| {rule} | {ins[0]}/{n} | {ins[1]}/{n} | {sum(x['inside'] for x in sc)}/{n} | "
-              f"{sum(x['joint'] for x in sc)}/{n} | {med[0]:.2f}, {med[1]:.4f} |")
+        print(f"| {rule} | {ins[0]}/{m} | {ins[1]}/{m} | {sum(x['inside'] for x in sc)}/{m} | "
+              f"{sum(x['joint'] for x in sc)}/{m} | {med[0]:.2f}, {med[1]:.4f} |")
     if any("probe" in t for t in twins):
         print("\n| twin | loss at the reported point | at the truth (0.5 x Mahalanobis^2 predicts) | probes: "
               "sigmas along the long axis, loss rise | stretch |\n|---|---|---|---|---|")
@@ -245,14 +256,11 @@ def analyse(data: dict) -> None:
                 print(f"| {i} | {t['loss']:.3g} | {pr['truth_loss']:.3g} ({0.5 * t['mahalanobis2']:.3g}) | "
                       + ", ".join(f"{q['sigmas']:+g}: {q['rise']:.3g}" for q in pr["probes"])
                       + f" | {pr['stretch']:.2f}{'' if all(pr['closed']) else ' (open)'} |")
-    n = len(twins)
     es = np.array([100 * (t["params"]["s00"] / t["truth"]["s00"] - 1) for t in twins])
     ea = np.array([t["params"]["alpha"] - t["truth"]["alpha"] for t in twins])
-    if n:
-        print(f"error over the twins: s00 rms {np.sqrt(np.mean(es ** 2)):.2f} %, "
-              f"alpha rms {np.sqrt(np.mean(ea ** 2)):.4f}; "
-              f"within the goal (3 %, 0.03): {int(np.sum((np.abs(es) <= 3) & (np.abs(ea) <= 0.03)))}/{n}; "
-              f"median wall {np.median([t['wall_s'] for t in twins]):.0f} s")
+    print(f"error over the twins: s00 rms {np.sqrt(np.mean(es ** 2)):.2f} %, alpha rms {np.sqrt(np.mean(ea ** 2)):.4f}; "
+          f"within the goal (3 %, 0.03): {int(np.sum((np.abs(es) <= 3) & (np.abs(ea) <= 0.03)))}/{n}; "
+          f"median wall {np.median([t['wall_s'] for t in twins]):.0f} s")
 
 
 def probe(spec, ref, t: dict) -> dict:
@@ -260,20 +268,11 @@ def probe(spec, ref, t: dict) -> dict:
     `inverse.calibrate._probe` on the saved covariance at the reported point, with the fit's targets and
     sigmas, and one more run at the twin's truth (its loss: 0.5 x the Mahalanobis distance squared if
     the covariance were right)."""
-    import inverse
     from inverse.calibrate import _probe
 
-    names = t["names"]
-    bnd = transforms.bounds_for(names, {n: tuple(b) for n, b in t["bounds"].items()})
-    targets = [inverse.Target(tg.overrides, perforation_radius=r, label=tg.label)
-               for tg, r in zip(spec.targets, t["targets"])]
-    obj = inverse.Objective(ref, targets, names, bnd, impact_points=spec.impact_points)
-    pts = [q for q in t["points"] if math.isfinite(q["loss"])]
-    d = np.array([q["predictions"] for q in pts]) - np.array(t["measured"])
-    obj.sigma, obj.model_sigma = _row_sigmas(t, d, np.array([q["loss"] for q in pts])), np.zeros(len(d[0]))
-    obj.resize(t["params"])
+    obj, bnd = _objective(spec, t, ref)
     out = _probe(obj, transforms.to_unconstrained(t["params"], bnd), np.asarray(t["covariance"], float), t["loss"],
-                 bnd, names, True)
+                 bnd, t["names"], True)
     out["covariance"] = out["covariance"].tolist()
     obj.resize(t["truth"])
     r = np.asarray(obj.evaluate(transforms.to_unconstrained(t["truth"], bnd), jacobian=False).residuals)
@@ -288,8 +287,9 @@ def main(argv=None):
     ap.add_argument("--twins", type=int, default=12)
     ap.add_argument("--out", type=Path, default=Path("twin_coverage.json"))
     ap.add_argument("--analyse", type=Path, default=None, help="print the table of a saved JSON, run nothing")
-    ap.add_argument("--probe", action="store_true", help="only add, per saved twin, the sharp losses at its truth "
-                    "and at +-2 sigma along the reported covariance's long axis (3 runs of the ensemble) to --out")
+    ap.add_argument("--probe", action="store_true", help="only add, per saved twin, what uncertainty = 'probe' "
+                    "gives (2-8 runs of the ensemble along the reported covariance's long axis) and the loss at its "
+                    "truth (one more) to --out")
     ap.add_argument("--smooth-at-best", action="store_true", help="only add the smooth model's Jacobian at each "
                     "saved twin's reported point (the 'smooth' rule of the table) to --out")
     args = ap.parse_args(argv)

@@ -41,7 +41,7 @@ from inverse import transforms
 from inverse.optimizers import fit_trend, levenberg_marquardt, local_trends
 from inverse.targets import METRICS, SIGMA_FIELD, Target, check_consistent, sigmas
 from inverse.targets import thetas as target_thetas
-from inverse.uncertainty import probe_long_axis
+from inverse.uncertainty import UNCERTAINTIES, probe_long_axis
 from pdjax.forward import PARAMETERS, Forward
 
 
@@ -356,7 +356,7 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     if rank not in ("auto", "trend", "loss"):
         raise ValueError(f"rank = {rank!r}: must be 'auto', 'trend' (the fitted trend's loss) or 'loss' (the loss "
                          "computed at each point)")
-    if uncertainty not in ("auto", "linear", "probe"):
+    if uncertainty not in UNCERTAINTIES:
         raise ValueError(f"uncertainty = {uncertainty!r}: must be 'auto', 'linear' (the Gauss-Newton covariance) or "
                          "'probe' (that covariance widened along its long axis where the loss says so)")
     if not roughness >= 0:
@@ -528,35 +528,34 @@ def _probe(obj: Objective, zb, cov, best_loss: float, bnd, names, size_contact: 
     d = transforms.jacobian_diag(zb, bnd)
     D = np.array([float(d[k]) for k in names])
     zf = np.array([float(zb[k]) for k in names])
-    seen = []
+    seen = []  # (parameters, predictions) of each probe
 
     def loss(z):
         t1 = time.perf_counter()
         zz = dict(zip(names, map(float, z)))
+        th = {n: float(x) for n, x in transforms.to_physical(zz, bnd).items()}
         ev = obj.evaluate(zz, jacobian=False)
         if size_contact and bool(ev.overflow):
-            obj.resize({n: float(v) for n, v in transforms.to_physical(zz, bnd).items()}, again=True)
+            obj.resize(th, again=True)
             ev = obj.evaluate(zz, jacobian=False)
         r = np.asarray(ev.residuals)
         ok = bool(ev.finite) and not bool(ev.overflow) and np.all(np.isfinite(r))
-        seen.append(np.asarray(ev.predictions).tolist())
+        seen.append((th, np.asarray(ev.predictions).tolist()))
         v = 0.5 * float(r @ r) if ok else math.inf
         if callback is not None:
-            callback(Iteration(iteration=-1, params={n: float(x) for n, x in transforms.to_physical(zz, bnd).items()},
-                               loss=v, grad_norm=math.nan, predictions=seen[-1], improved=False,
-                               wall_s=time.perf_counter() - t1, jacobian="probe", best_params=best_params,
+            callback(Iteration(iteration=-1, params=th, loss=v, grad_norm=math.nan, predictions=seen[-1][1],
+                               improved=False, wall_s=time.perf_counter() - t1, jacobian="probe",
+                               best_params=best_params,
                                note=f"uncertainty probe {len(seen)} along the covariance's long axis: loss rise "
                                     f"{v - best_loss:.3g} (2 at 2 sigma if the linearised covariance held)"))
         return v
 
     t0 = time.perf_counter()
     pr = probe_long_axis(loss, zf, np.asarray(cov) / np.outer(D, D), best_loss)
-    phys = [{n: float(v) for n, v in transforms.to_physical(dict(zip(names, map(float, z))), bnd).items()}
-            for _, z, _ in pr.probes]
     return {"rule": "probe", "covariance": np.outer(D, D) * pr.cz, "stretch": pr.stretch, "closed": list(pr.closed),
             "linear_stderr": {n: float(math.sqrt(cov[i, i])) for i, n in enumerate(names)},
             "probes": [{"sigmas": s, "params": th, "rise": rise, "predictions": pred}
-                       for (s, _, rise), th, pred in zip(pr.probes, phys, seen)],
+                       for (s, _, rise), (th, pred) in zip(pr.probes, seen)],
             "wall_s": time.perf_counter() - t0}
 
 

@@ -67,6 +67,7 @@ import optax
 
 from inverse.optimizers import levenberg_marquardt
 from inverse.targets import METRICS, SIGMA_FIELD, Target
+from inverse.uncertainty import UNCERTAINTIES
 from pdjax.forward import PARAMETERS
 from pdjax.scene import Scene, SceneError, builtin_scenes, load_scene
 
@@ -76,7 +77,6 @@ TARGET_FIELDS = set(METRICS) | set(SIGMA_FIELD.values()) | {"label"}
 OPTIMIZER_FIELDS = {"method", "learning_rate", "damping", "max_step", "max_iter", "tol", "loss_tol", "jacobian_every",
                     "roughness", "min_step", "rank", "uncertainty"}
 RANKS = ("auto", "trend", "loss")
-UNCERTAINTIES = ("auto", "linear", "probe")
 METHODS = ("levenberg-marquardt", "adam", "sgd")
 DEFAULT_IMPACT_POINTS = 4  # benchmarks/ensemble_floor.py: precision per CPU-second (docs/calibration.md)
 MAX_IMPACT_POINTS = 64

@@ -17,6 +17,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
+UNCERTAINTIES = ("auto", "linear", "probe")  # calibrate(uncertainty=...), optimizer.uncertainty in a file
 RISE = 2.0  # the loss a 2-sigma step costs: 0.5 x 2^2
 STEPS = 2.0  # the first probe, in sigmas along the long axis
 
