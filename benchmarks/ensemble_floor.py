@@ -125,6 +125,8 @@ def other_observables(fwd, out) -> dict:
     chunk (J, ``work_history``, at the steps ``history_steps``), whose differences are the reaction
     force's impulse per chunk times the speed.  `work_windows` cuts it where the work is done."""
     x0, spacing, thickness, axis = fwd._geometry.value
+    # the history at the ends of the forward's chunks (28 steps at 800), the resolution the saved runs have
+    steps = np.unique(np.append(np.arange(fwd.chunk, fwd.steps + 1, fwd.chunk), fwd.steps))
     u = np.asarray(out.u, np.float64)
     dmg = np.asarray(out.damage, np.float64)
     col = metrics._columns(x0, spacing, axis)
@@ -133,8 +135,8 @@ def other_observables(fwd, out) -> dict:
             "ejected_fraction": [metrics.ejected_fraction(x0, x0 + ui.T, thickness, axis) for ui in u],
             "mean_damage": np.mean(dmg, axis=1).tolist(), "damaged_zone_radius": [float(z) for z in zone],
             "absorbed_energy": np.asarray(out.absorbed_energy, np.float64).tolist(),
-            "work_history": np.asarray(out.energy_history, np.float64).tolist(),
-            "history_steps": np.asarray(fwd.history_steps).tolist()}
+            "work_history": np.asarray(out.energy_history, np.float64)[:, steps - 1].tolist(),
+            "history_steps": steps.tolist()}
 
 
 def work_windows(truth) -> tuple[np.ndarray, list[int]]:

@@ -69,9 +69,15 @@ def errors(theta: dict, truth: dict) -> tuple[float, float]:
     return 100 * abs(theta["s00"] / truth["s00"] - 1), abs(theta["alpha"] - truth["alpha"])
 
 
-def twin_targets(spec, ref, truth: dict | None = None) -> list:
+HISTORY_SHARE = 0.01  # a history target's windows run while each does at least this share of the work
+
+
+def twin_targets(spec, ref, truth: dict | None = None, history_every: int = 0, history_end: int | None = None) -> list:
     """The file's targets with the sharp model's radii at ``truth`` (default the file's [truth]), each
-    the mean over impact points K+1..2K (the model's own ensemble uses 1..K)."""
+    the mean over impact points K+1..2K (the model's own ensemble uses 1..K).  With ``history_every``
+    > 0 each also gives that mean's absorbed-energy history, at every ``history_every``-th step while
+    a window does at least 1 % of the final work (as benchmarks/ensemble_floor.work_windows cuts it)
+    and no later than ``history_end`` (the smooth model's horizon)."""
     k = spec.impact_points
     k = 1 if k == "scene" else k
     centers = ref.impact_centers(2 * k)[k:]
@@ -80,8 +86,18 @@ def twin_targets(spec, ref, truth: dict | None = None) -> list:
     fwd = ref.sized_for(runs)
     out = fwd.check(fwd.map({key: jnp.asarray([r[key] for r in runs]) for key in runs[0]}))
     radii = np.asarray(out.perforation_radius).reshape(len(spec.targets), k).mean(axis=1)
-    return [inverse.Target(t.overrides, perforation_radius=float(r), label=t.label)
-            for t, r in zip(spec.targets, radii)]
+    work = np.asarray(out.energy_history, np.float64).reshape(len(spec.targets), k, -1).mean(axis=1)
+    targets = []
+    for t, r, w in zip(spec.targets, radii, work):
+        extra = {}
+        if history_every:
+            steps = np.arange(history_every, min(len(w), history_end or len(w)) + 1, history_every)
+            per = np.diff(np.concatenate([[0.0], w[steps - 1]]))
+            keep = np.flatnonzero(per >= HISTORY_SHARE * w[-1])
+            steps = steps[:keep[-1] + 1] if len(keep) else steps[:1]
+            extra = {"absorbed_energy_history": w[steps - 1].tolist(), "history_steps": steps.tolist()}
+        targets.append(inverse.Target(t.overrides, perforation_radius=float(r), label=t.label, **extra))
+    return targets
 
 
 def calibrate_as_file(spec, fwd, ref, targets, init, max_iter, callback=None) -> inverse.Result:

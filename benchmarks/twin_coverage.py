@@ -15,6 +15,9 @@ reported covariance is inside the 95 % ellipse (chi^2 with 2 degrees of freedom,
     python benchmarks/twin_coverage.py examples/twin.toml --set target.radius=0.006 \\
         --set clamp.0.radius=0.005 --set run.steps=400 --twins 12     # the reduced plate, ~3 min a twin here
     python benchmarks/twin_coverage.py --analyse benchmarks/twin_coverage_reduced.json
+    python benchmarks/twin_coverage.py examples/twin.toml --set target.radius=0.006 \\
+        --set clamp.0.radius=0.005 --set run.steps=400 --twins 12 --history-every 28 \\
+        --out benchmarks/twin_coverage_history_reduced.json   # radii and absorbed-energy histories
 
 Twins are saved after each one to ``--out`` and skipped when found there (same file, settings and truth),
 so an interrupted measurement goes on where it stopped.  Prints one line per twin and the coverage with a
@@ -81,17 +84,21 @@ def binomial_ci(k: int, n: int) -> tuple[float, float]:
     return c - h, c + h
 
 
-def run_twin(spec, fwd, ref, truth: dict) -> dict:
+def run_twin(spec, fwd, ref, truth: dict, history_every: int = 0) -> dict:
     t0 = time.perf_counter()
-    targets = twin_targets(spec, ref, truth)
+    targets = twin_targets(spec, ref, truth, history_every, history_end=min(fwd.steps, ref.steps))
     t_targets = time.perf_counter() - t0
     res = calibrate_as_file(spec, fwd, ref, targets, spec.init, spec.optimizer["max_iter"])
+    history = [{"absorbed_energy_history": list(t.absorbed_energy_history), "history_steps": list(t.history_steps)}
+               if t.history_steps else {} for t in targets]
     return {"truth": truth, "targets": [t.perforation_radius for t in targets], "targets_s": t_targets,
+            **({"history_targets": history} if history_every else {}),
             "params": res.params, "stderr": res.stderr, "covariance": np.asarray(res.covariance).tolist(),
             "names": res.names, "converged": res.converged, "reason": res.reason, "wall_s": res.wall_s,
             "iterations": res.iterations, "loss": res.loss, "trend_loss": res.settings.get("trend_loss"),
             "row_sigmas": [s for *_, s in res.rows], "measured": [v for _, _, v, _ in res.rows],
             "jacobian_prior": res.settings.get("jacobian_prior"), "roughness": res.settings["roughness"],
+            "uncertainty": res.settings.get("uncertainty"),
             "bounds": res.settings["bounds"],
             "points": [{"params": h.params, "predictions": h.predictions, "loss": h.loss} for h in res.history],
             **inside(res.params, res.covariance, res.names, truth)}
@@ -187,8 +194,9 @@ def _objective(spec, t: dict, forward, reference=None):
 
     names = t["names"]
     bnd = transforms.bounds_for(names, {n: tuple(b) for n, b in t["bounds"].items()})
-    targets = [inverse.Target(tg.overrides, perforation_radius=r, label=tg.label)
-               for tg, r in zip(spec.targets, t["targets"])]
+    history = t.get("history_targets", [{}] * len(t["targets"]))
+    targets = [inverse.Target(tg.overrides, perforation_radius=r, label=tg.label, **h)
+               for tg, r, h in zip(spec.targets, t["targets"], history)]
     obj = inverse.Objective(forward, targets, names, bnd, reference=reference, impact_points=spec.impact_points)
     pts = [q for q in t["points"] if math.isfinite(q["loss"])]
     d = np.array([q["predictions"] for q in pts]) - np.array(t["measured"])
@@ -290,6 +298,8 @@ def main(argv=None):
     ap.add_argument("--probe", action="store_true", help="only add, per saved twin, what uncertainty = 'probe' "
                     "gives (2-8 runs of the ensemble along the reported covariance's long axis) and the loss at its "
                     "truth (one more) to --out")
+    ap.add_argument("--history-every", type=int, default=0, help="each target also gives its absorbed-energy "
+                    "history at every N-th step while a window does >= 1 %% of the work (0: radii only)")
     ap.add_argument("--smooth-at-best", action="store_true", help="only add the smooth model's Jacobian at each "
                     "saved twin's reported point (the 'smooth' rule of the table) to --out")
     args = ap.parse_args(argv)
@@ -304,11 +314,13 @@ def main(argv=None):
     fwd, ref = build_models(spec)
     if ref is None:
         raise SystemExit(f"{args.file}: residuals = 'smooth': the twins' targets come from the sharp model")
-    data = {"file": args.file, "set": args.set, "impact_points": spec.impact_points, "twins": []}
+    data = {"file": args.file, "set": args.set, "impact_points": spec.impact_points,
+            "history_every": args.history_every, "twins": []}
     if args.out.exists():
         old = json.loads(args.out.read_text())
-        if (old["file"], old["set"]) != (data["file"], data["set"]):
-            raise SystemExit(f"{args.out}: saved for {old['file']} {old['set']}; give another --out")
+        if (old["file"], old["set"], old.get("history_every", 0)) != (data["file"], data["set"], args.history_every):
+            raise SystemExit(f"{args.out}: saved for {old['file']} {old['set']} with history_every "
+                             f"{old.get('history_every', 0)}; give another --out")
         data["twins"] = old["twins"]
     if args.probe:
         for i, t in enumerate(data["twins"]):
@@ -335,7 +347,7 @@ def main(argv=None):
             if data["twins"][i]["truth"] != truth:
                 raise SystemExit(f"{args.out}: twin {i} has another truth than this run's; give another --out")
             continue
-        t = run_twin(spec, fwd, ref, truth)
+        t = run_twin(spec, fwd, ref, truth, args.history_every)
         data["twins"].append(t)
         args.out.write_text(json.dumps(data, indent=1, default=float))
         print(f"twin {i}: truth s00 {truth['s00']:.5f} alpha {truth['alpha']:.3f}; estimate {t['params']['s00']:.5f} "

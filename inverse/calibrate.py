@@ -39,7 +39,8 @@ from jax.flatten_util import ravel_pytree
 
 from inverse import transforms
 from inverse.optimizers import fit_trend, levenberg_marquardt, local_trends
-from inverse.targets import METRICS, SIGMA_FIELD, Target, check_consistent, sigmas
+from inverse.targets import METRICS, SERIES, SIGMA_FIELD, Target, check_consistent, history_bounds, \
+    last_history_step, sigmas
 from inverse.targets import thetas as target_thetas
 from inverse.uncertainty import UNCERTAINTIES, probe_long_axis
 from pdjax.forward import PARAMETERS, Forward
@@ -165,6 +166,12 @@ class Objective:
         if reference is not None and reference.model.n != forward.model.n:
             raise ValueError(f"reference has {reference.model.n} nodes and forward {forward.model.n}: they must "
                              "discretise the same scene")
+        last = last_history_step(self.targets)
+        for model, what in ((forward, "forward"), (reference, "reference")):
+            if model is not None and model.steps < last:
+                raise ValueError(f"an energy history reaches step {last} (history_steps), past the {what}'s "
+                                 f"{model.steps} steps: build it with steps >= {last} (a calibration file's "
+                                 "`steps` and `residual_steps`), or give the history up to that step")
         self.centers = _impact_centers(forward, impact_points, self.names, self.keys)
         self.k = 1 if self.centers is None else len(self.centers)
         self.resolution = np.asarray([s for *_, s in self.rows])  # the measurement sigmas, given or default
@@ -188,17 +195,29 @@ class Objective:
         return batch
 
     def _compile(self):
-        idx = jnp.asarray([i for i, *_ in self.rows])
-        used = sorted({m for _, m, _, _ in self.rows}, key=METRICS.index)  # only these are gathered
-        which = jnp.asarray([used.index(m) for _, m, _, _ in self.rows])
+        scalar = [(i, m) for i, m, _, _ in self.rows if m not in SERIES]  # the history's rows come last
+        idx = jnp.asarray([i for i, _ in scalar], jnp.int32)
+        used = sorted({m for _, m in scalar}, key=METRICS.index)  # only these are gathered
+        which = jnp.asarray([used.index(m) for _, m in scalar], jnp.int32)
+        hist_idx = jnp.asarray([i for i, m, _, _ in self.rows if m in SERIES], jnp.int32)
+        windows = history_bounds(self.targets)  # (step before, step after) per history row
+        lo = jnp.asarray([a for a, _ in windows], jnp.int32)
+        hi = jnp.asarray([b for _, b in windows], jnp.int32)
         meas = jnp.asarray([v for *_, v, _ in self.rows])
         bounds, mode, n_targets = self.bounds, self.mode, len(self.targets)
 
         def errors(zflat, unravel, fwd, batch):
             theta = transforms.to_physical(unravel(zflat), bounds)
             out = fwd.map(batch, theta)  # every target and impact point in one batched run
-            per_target = jnp.stack([getattr(out, m).reshape(n_targets, -1) for m in used])  # [metrics, targets, K]
-            members = per_target[which, idx]  # [rows, impact points]
+            members = []
+            if used:
+                per_target = jnp.stack([getattr(out, m).reshape(n_targets, -1) for m in used])  # [metrics, targets, K]
+                members.append(per_target[which, idx])  # [rows, impact points]
+            if windows:  # the work in each window: W(after) - W(before), with W(0) = 0
+                w = out.energy_history.reshape(n_targets, -1, fwd.steps)
+                w = jnp.concatenate([jnp.zeros_like(w[..., :1]), w], axis=-1)  # [targets, K, 1 + steps]: by step
+                members.append(w[hist_idx, :, hi] - w[hist_idx, :, lo])
+            members = jnp.concatenate(members)
             pred = jnp.mean(members, axis=1)
             return pred - meas, (pred, members, out)
 
@@ -232,7 +251,8 @@ class Objective:
     def set_model_scatter(self, members) -> np.ndarray:
         """Set ``model_sigma`` from the members' predictions [m, K] (`Evaluation.members`): the standard
         error of a K-member mean, s / sqrt(K), with s^2 the members' variance pooled over the targets
-        (per metric: K - 1 degrees of freedom per target are few, the scatter is alike across them).
+        (per metric: K - 1 degrees of freedom per target are few, the scatter is alike across them), an
+        energy history's row by row (its windows' scatter is not alike).
         One impact point has no spread to measure: 0.
 
         A row whose target gave no sigma takes the same standard error as its measurement sigma (at
@@ -244,7 +264,9 @@ class Objective:
         if self.k > 1:
             for metric in {m for _, m, _, _ in self.rows}:
                 rows = [i for i, (_, m, _, _) in enumerate(self.rows) if m == metric]
-                se[rows] = math.sqrt(float(np.mean(np.var(members[rows], axis=1, ddof=1))) / self.k)
+                var = np.var(members[rows], axis=1, ddof=1)
+                # a history's windows differ in scatter by 1000x (elastic loading against breaking): row by row
+                se[rows] = np.sqrt((var if metric in SERIES else np.mean(var)) / self.k)
         self.model_sigma = se
         self.sigma = np.where(self.given, self.resolution, np.maximum(self.resolution, se))
         return se

@@ -7,7 +7,7 @@ from typing import Mapping
 
 import numpy as np
 
-from inverse.targets import ENERGIES, LENGTHS
+from inverse.targets import ENERGIES, LENGTHS, SERIES, row_names
 
 
 def plot_history(result, path: str | Path, truth: Mapping[str, float] | None = None) -> Path:
@@ -49,7 +49,7 @@ def _value(metric: str, v: float, width: int = 0) -> str:
     """A length in mm, an energy in J, a fraction as it is."""
     if metric in LENGTHS:
         return f"{v * 1e3:{width}.4f} mm"
-    return f"{v:{width}.5g} J " if metric in ENERGIES else f"{v:{width}.5f}   "
+    return f"{v:{width}.5g} J " if metric in ENERGIES or metric in SERIES else f"{v:{width}.5f}   "
 
 
 def summary(result, truth: Mapping[str, float] | None = None) -> str:
@@ -80,7 +80,8 @@ def summary(result, truth: Mapping[str, float] | None = None) -> str:
                      "and the standard error of that mean (" + ", ".join(
                          _value(m, e) for (_, m, _, _), e in zip(result.rows, ens["model_stderr"])) + ") in quadrature")
     lines.append("  target                      metric                 measured      fitted    (fit-meas)/sigma")
-    for (i, m, v, s), p in zip(result.rows, result.predictions):
+    what = row_names(result.targets, result.rows) if result.targets else [m for _, m, _, _ in result.rows]
+    for (i, m, v, s), p, name in zip(result.rows, result.predictions, what):
         label = result.targets[i].describe() if result.targets else str(i)
-        lines.append(f"  {label:27s} {m:22s} {_value(m, v, 8)} {_value(m, p, 8)}   {(p - v) / s:+.2f}")
+        lines.append(f"  {label:27s} {name:22s} {_value(m, v, 8)} {_value(m, p, 8)}   {(p - v) / s:+.2f}")
     return "\n".join(lines)

@@ -47,6 +47,9 @@
     perforation_radius = 3.25e-3           # metres; and/or back_face_deflection (m), ejected_fraction,
                                            # mean_damage (fractions; their sigmas ejected_sigma,
                                            # damage_sigma), absorbed_energy (J; energy_sigma)
+    absorbed_energy_history = [0.18, 2.2, 6.4]  # optional: the indenter's work so far (J) at each of
+    history_steps = [28, 56, 84]           # these time steps (of the scene's dt); one residual per
+                                           # window between them (history_sigma: J, one or a list)
     radius_sigma = 2e-5                    # optional uncertainties (metres); an omitted radius_sigma
                                            # is the model's own: its ensemble's standard error (at
                                            # least one lattice column, inverse.targets.sigmas)
@@ -66,14 +69,14 @@ from typing import Any
 import optax
 
 from inverse.optimizers import levenberg_marquardt
-from inverse.targets import METRICS, SIGMA_FIELD, Target
+from inverse.targets import METRICS, SIGMA_FIELD, Target, last_history_step
 from inverse.uncertainty import UNCERTAINTIES
 from pdjax.forward import PARAMETERS
 from pdjax.scene import Scene, SceneError, builtin_scenes, load_scene
 
 TOP = {"scene", "set", "steps", "residual_steps", "gradient", "jacobian", "residuals", "impact_points", "parameters",
        "optimizer", "output", "truth", "target"}
-TARGET_FIELDS = set(METRICS) | set(SIGMA_FIELD.values()) | {"label"}
+TARGET_FIELDS = set(METRICS) | set(SIGMA_FIELD.values()) | {"label", "history_steps"}
 OPTIMIZER_FIELDS = {"method", "learning_rate", "damping", "max_step", "max_iter", "tol", "loss_tol", "jacobian_every",
                     "roughness", "min_step", "rank", "uncertainty"}
 RANKS = ("auto", "trend", "loss")
@@ -256,6 +259,17 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
         except (KeyError, ValueError) as e:
             raise SpecError(f"{tw}: {e.args[0] if e.args else e}") from None
 
+    last = last_history_step(targets)  # a model that stops earlier has no value for the last window
+    limits = [("steps", steps)] if steps is not None else []
+    if residuals == "sharp":
+        limits.append(("residual_steps", residual_steps) if isinstance(residual_steps, int)
+                      else ("run.steps", scene.run["steps"]))
+    for name, n in limits:
+        if n < last:
+            raise SpecError(f"{where}: {name} = {n}: an energy history reaches step {last} (history_steps), and the "
+                            f"model must run that far; set {name} >= {last}"
+                            + (" (--set run.steps=N)" if name == "run.steps" else ""))
+
     out = raw.get("output", {})
     bad = sorted(set(out) - {"history", "plot"})
     if bad:
@@ -280,7 +294,7 @@ def default_steps(scene: Scene, targets: list[Target]) -> int:
     if speeds and len(speeds) < len(targets) and scene.indenter is not None:
         speeds.append(math.hypot(*scene.indenter["velocity"]))
     if speeds and scene.indenter is not None and scene.indenter["shape"] == "sphere":
-        return hole_steps(scene, min(speeds))
+        return max(hole_steps(scene, min(speeds)), last_history_step(targets))
     return scene.run["steps"]
 
 
@@ -288,11 +302,14 @@ def residual_horizon(spec: Spec) -> tuple[int, list[int]]:
     """(steps the sharp model starts from, the earliest step each target's hole can count as settled)
     of ``spec.residual_steps``: 'settled' and 'end' start from the scene's run.steps (the cap), a
     number from itself.  A hole is not final before the sphere has cleared the plate (`hole_steps`
-    at the target's speed, margin 1); without a sphere, from step 0."""
+    at the target's speed, margin 1; without a sphere, from step 0), nor before the last step of the
+    target's energy history."""
     from pdjax.forward import hole_steps
 
     rs, scene = spec.residual_steps, spec.scene
     cap = rs if isinstance(rs, int) else scene.run["steps"]
+    history = [t.history_steps[-1] if t.history_steps else 0 for t in spec.targets]  # settled runs must reach it
     if scene.indenter is None or scene.indenter["shape"] != "sphere":
-        return cap, [0] * len(spec.targets)
-    return cap, [hole_steps(scene, t.overrides.get("speed"), margin=1.0) for t in spec.targets]
+        return cap, history
+    return cap, [max(hole_steps(scene, t.overrides.get("speed"), margin=1.0), h)
+                 for t, h in zip(spec.targets, history)]

@@ -67,9 +67,9 @@ class Outcome(NamedTuple):
     damage [N]: per node (mu-weighted with smooth damage); u, v [3, N]: final displacement, velocity;
     kinetic_energy (J); absorbed_energy (J): the work the indenter did on the body, what a projectile
     whose speed barely changes would lose (the integral of the reaction force times the speed; the
-    energy balance of tests/test_energy.py); energy_history [chunks]: that work after each checkpointed
-    chunk, at `Forward.history_steps` (its differences are the reaction force's impulse per chunk times
-    the speed); finite (bool): no NaN/inf in the final state; overflow (bool): the contact
+    energy balance of tests/test_energy.py); energy_history [steps]: that work after every step
+    (index s - 1 for step s, `Forward.history_steps`; its differences are the reaction force's
+    impulse per step times the speed); finite (bool): no NaN/inf in the final state; overflow (bool): the contact
     list ran out of room (the run is then invalid, see `Forward.sized_for`); contact_need [5]: the
     capacities it needed (`pdjax.neighbor.ContactList`); contact_builds: how often it was built."""
 
@@ -120,26 +120,25 @@ def _simulate(model: Model, p: Params, v0, *, config: Config, steps: int, chunk:
         step = jax.checkpoint(step)
 
     def steps_of(n):
-        def run(state: State, model: Model, p: Params) -> State:
-            return jax.lax.scan(lambda s, _: (step(s, model, p), None), state, None, length=n)[0]
+        def run(state: State, model: Model, p: Params):
+            def one(s, _):
+                s = step(s, model, p)
+                return s, s.indenter_work
+            return jax.lax.scan(one, state, None, length=n)
         return run
 
     state = integrator.initial_state(model, config, p, v0)
     n_chunks, rest = divmod(steps, chunk)
-    works = []  # the indenter's work after each chunk: the reaction-force history at the chunks' resolution
+    works = []  # the indenter's work after every step: the reaction-force history (a scalar a step costs nothing)
     if n_chunks:
         block = steps_of(chunk)
         if remat in ("nested", "chunk"):
             block = jax.checkpoint(block)
-
-        def chunk_of(s, _):
-            s = block(s, model, p)
-            return s, s.indenter_work
-        state, w = jax.lax.scan(chunk_of, state, None, length=n_chunks)
-        works.append(w)
+        state, w = jax.lax.scan(lambda s, _: block(s, model, p), state, None, length=n_chunks)
+        works.append(w.reshape(-1))
     if rest:
-        state = steps_of(rest)(state, model, p)
-        works.append(state.indenter_work[None])
+        state, w = steps_of(rest)(state, model, p)
+        works.append(w)
     live = integrator.live_bonds(config, integrator.bonds_of(config, state), model.family, p)
     dmg = breakage.damage(live, model.family)
     m = metric(state.u, dmg)
@@ -223,8 +222,8 @@ class Forward:
 
     @property
     def history_steps(self) -> np.ndarray:
-        """The steps at which `Outcome.energy_history` is taken: the end of each checkpointed chunk."""
-        return np.unique(np.append(np.arange(self.chunk, self.steps + 1, self.chunk), self.steps))
+        """The steps at which `Outcome.energy_history` is taken: every step, 1..steps."""
+        return np.arange(1, self.steps + 1)
 
     def impact_centers(self, k: int) -> np.ndarray:
         """[k, 3] indenter centres (m) at the first ``k`` sub-lattice offsets of `pdjax.impact_points`

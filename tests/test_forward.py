@@ -127,12 +127,15 @@ def test_sharp_forward_is_the_integrator_run(sim):
     np.testing.assert_allclose(np.asarray(out.u), np.asarray(st.u), rtol=0, atol=1e-15)
     live = np.asarray(st.intact)
     np.testing.assert_allclose(np.asarray(out.damage), np.asarray(pdjax.terms.breakage.damage(live, sim.model.family)))
-    # the absorbed energy is the integrator's indenter work, after every chunk and at the end
-    assert list(fwd.history_steps) == [9, 18, 27, 36, 40]
-    st9 = integrator.make_chunk(cfg, 9)(integrator.initial_state(sim.model, cfg, sim.params), sim.model, sim.params)
+    # the absorbed energy is the integrator's indenter work, after every step (inside the chunks of 9 and
+    # in the last 4 steps, which are not a whole chunk) and at the end
+    assert list(fwd.history_steps) == list(range(1, 41)) and out.energy_history.shape == (40,)
+    for n in (1, 9, 13, 38):
+        st_n = integrator.make_chunk(cfg, n)(integrator.initial_state(sim.model, cfg, sim.params), sim.model,
+                                            sim.params)
+        assert float(out.energy_history[n - 1]) == float(st_n.indenter_work)
     assert float(st.indenter_work) > 0
     assert float(out.absorbed_energy) == float(st.indenter_work) == float(out.energy_history[-1])
-    assert float(out.energy_history[0]) == float(st9.indenter_work)
     assert np.all(np.diff(np.asarray(out.energy_history)) > 0)  # the plate resists the indenter all along
 
 

@@ -1,4 +1,5 @@
-"""The impact-point ensemble (issue 11): the offsets, the ensemble-mean objective and its sigma, the file key.
+"""The impact-point ensemble (issue 11): the offsets, the ensemble-mean objective and its sigma, the file key,
+and the energy-history rows (the ensemble's mean work per window).
 
 Scene: the reduced plate of tests/test_inverse.py (985 nodes, alpha 0.25, smooth damage w = 0.3, 80
 steps), float64.
@@ -171,6 +172,38 @@ def test_calibration_weighs_by_the_ensemble_and_records_it(fwd):
     np.testing.assert_allclose(used, np.hypot(np.asarray(ens["measurement_sigma"]), ens["model_stderr"]), rtol=1e-12)
     assert abs(res.params["s00"] / S00 - 1) < 0.02, res.params
     assert "means over 3 impact points" in inverse.report.summary(res)
+
+
+def test_an_energy_history_predicts_the_work_in_each_window(fwd):
+    """History rows: the ensemble mean of the indenter's work between the target's steps, their
+    Jacobian the mean's derivative (central differences), their ensemble scatter row by row."""
+    b = transforms.bounds_for(["s00"])
+    targets = [inverse.Target({"speed": SPEEDS[0]}, perforation_radius=1e-3, absorbed_energy_history=[0.1, 0.5, 1.0],
+                              history_steps=[15, 40, 77]),
+               inverse.Target({"speed": SPEEDS[1]}, absorbed_energy_history=[1.0], history_steps=[80])]
+    obj = inverse.Objective(fwd, targets, ["s00"], b, impact_points=K)
+    z = transforms.to_unconstrained({"s00": S00}, b)
+    ev = obj.evaluate(z)
+    centers = fwd.impact_centers(K)
+    out = fwd.map({"speed": jnp.repeat(jnp.asarray(SPEEDS), K), "indenter_center": jnp.tile(centers, (2, 1))},
+                  {"s00": S00})
+    w = np.asarray(out.energy_history)  # [2K, 80]: after steps 1..80
+    a, c = w[:K], w[K:]
+    expect = np.stack([np.asarray(out.perforation_radius)[:K], a[:, 14], a[:, 39] - a[:, 14], a[:, 76] - a[:, 39],
+                       c[:, 79]])
+    np.testing.assert_allclose(np.asarray(ev.members), expect, rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(ev.predictions), expect.mean(axis=1), rtol=1e-12)
+    assert np.all(expect[1:].mean(axis=1) > 0) and np.all(np.ptp(expect[2:], axis=1) > 0)
+    h = 1e-5
+    fd = (np.asarray(obj.evaluate({"s00": z["s00"] + h}, jacobian=False).residuals)
+          - np.asarray(obj.evaluate({"s00": z["s00"] - h}, jacobian=False).residuals)) / (2 * h)
+    np.testing.assert_allclose(np.asarray(ev.jacobian[:, 0]), fd, rtol=1e-3)
+    assert np.all(np.abs(np.asarray(ev.jacobian[2:, 0])) > 0)  # breaking windows depend on s00
+    se = obj.set_model_scatter(expect)
+    np.testing.assert_allclose(se[1:], np.sqrt(np.var(expect[1:], axis=1, ddof=1) / K), rtol=1e-12)
+    late = inverse.Target({"speed": SPEEDS[0]}, absorbed_energy_history=[1.0], history_steps=[81])
+    with pytest.raises(ValueError, match="energy history reaches step 81 .* past the forward's 80 steps"):
+        inverse.Objective(fwd, [late], ["s00"], b, impact_points=K)
 
 
 def test_impact_points_errors(fwd):

@@ -200,9 +200,12 @@ def test_cli_calibrate_writes_history_and_plot(tmp_path, capsys):
 
 def test_cli_calibrate_reads_settled_sharp_residuals(tmp_path, capsys):
     """residuals = "sharp" (the default) with residual_steps = "settled": the sharp model runs until each
-    target's radius held, capped at the scene's run.steps, and the header says over how many steps."""
+    target's radius held, capped at the scene's run.steps, and the header says over how many steps.
+    The first target also gives an energy history: two more rows, one per window."""
     p = tmp_path / "fit.toml"
     text = TOML.format(s00=0.006).replace('residuals = "smooth"', 'residual_steps = "settled"')
+    text = text.replace('label = "300 m/s"', 'label = "300 m/s"\nabsorbed_energy_history = [0.5, 2.0]\n'
+                        'history_steps = [20, 50]')
     p.write_text(text.replace('"damage.width=0.3"]', '"damage.width=0.3", "run.steps=200"]'))
     rc = main(["calibrate", str(p), "--max-iter", "0", "--history", str(tmp_path / "h.json"),
                "--plot", str(tmp_path / "h.png")])
@@ -215,6 +218,9 @@ def test_cli_calibrate_reads_settled_sharp_residuals(tmp_path, capsys):
     assert h["settings"]["residual_steps"] == int(m.group(1)) <= 200 and h["settings"]["steps"] == 60
     assert h["settings"]["residuals"] == "sharp"
     assert f"residuals of the sharp model over {m.group(1)} steps, Jacobian of the smooth one over 60" in out
+    assert [r["metric"] for r in h["rows"]] == ["perforation_radius"] * 2 + ["absorbed_energy_history"] * 2
+    assert [r["measured"] for r in h["rows"][2:]] == [0.5, 1.5]
+    assert re.search(r"300 m/s +work, steps 0-20 +0\.5 J +[0-9.]+ J", out) and "work, steps 20-50" in out, out
 
 
 def test_cli_calibrate_reports_bad_files(tmp_path, capsys):

@@ -10,9 +10,11 @@ import optax
 import pytest
 
 from inverse import transforms
+from inverse.calibrate import Result
+from inverse.report import summary
 from inverse.optimizers import fit_trend, levenberg_marquardt, local_trends
-from inverse.spec import SpecError, default_steps, load_spec
-from inverse.targets import Target, sigmas
+from inverse.spec import SpecError, default_steps, load_spec, residual_horizon
+from inverse.targets import Target, history_bounds, last_history_step, row_names, sigmas
 from inverse.uncertainty import probe_long_axis
 
 
@@ -83,6 +85,61 @@ def test_target_checks_and_default_sigmas():
         Target({"speed": 200.0}, absorbed_energy=-1.0)
     with pytest.raises(ValueError, match="absorbed_energy = 0.0 without energy_sigma: give energy_sigma"):
         sigmas([Target({"speed": 200.0}, absorbed_energy=0.0)], 5e-4)
+
+
+def test_an_energy_history_gives_one_row_per_window():
+    h = Target({"speed": 200.0}, absorbed_energy_history=[0.2, 2.2, 6.4], history_steps=[28, 56, 84], label="h")
+    t = [h, Target({"speed": 300.0}, perforation_radius=2e-3),
+         Target({"speed": 400.0}, absorbed_energy_history=[1.0, -0.5], history_steps=[10, 30], history_sigma=[0.1, 0.2])]
+    rows = sigmas(t, 5e-4)
+    # after every other metric, target by target; the work done in each window (from step 0), default
+    # sigma 0.1 % of the series' largest |value|, given sigmas window by window
+    assert [(i, m) for i, m, _, _ in rows] == [(1, "perforation_radius")] + [(0, "absorbed_energy_history")] * 3 + [
+        (2, "absorbed_energy_history")] * 2
+    np.testing.assert_allclose([v for _, _, v, _ in rows[1:]], [0.2, 2.0, 4.2, 1.0, -1.5], rtol=1e-12)
+    np.testing.assert_allclose([s for *_, s in rows[1:]], [6.4e-3] * 3 + [0.1, 0.2], rtol=1e-12)
+    assert h.windows() == [(0, 28), (28, 56), (56, 84)] and h.history_steps == (28, 56, 84)
+    assert row_names(t, rows) == ["perforation_radius", "work, steps 0-28", "work, steps 28-56", "work, steps 56-84",
+                                  "work, steps 0-10", "work, steps 10-30"]
+    assert history_bounds(t) == [(0, 28), (28, 56), (56, 84), (0, 10), (10, 30)] and last_history_step(t) == 84
+    one = sigmas([Target({"speed": 200.0}, absorbed_energy_history=[1.0, 3.0], history_steps=[5, 9],
+                         history_sigma=0.05)], 5e-4)
+    assert [s for *_, s in one] == [0.05, 0.05]
+
+
+def test_the_summary_names_each_history_window():
+    t = [Target({"speed": 200.0}, perforation_radius=2e-3, absorbed_energy_history=[0.2, 2.2], history_steps=[28, 56],
+                label="200 m/s")]
+    rows = sigmas(t, 5e-4)
+    res = Result(names=["s00"], params={"s00": 0.006}, stderr={"s00": 1e-4}, covariance=np.eye(1), loss=1.0,
+                 predictions=[2.1e-3, 0.25, 1.9], rows=rows, history=[], converged=True, reason="test", wall_s=1.0,
+                 targets=t)
+    lines = summary(res).splitlines()[-3:]
+    assert lines[0].split()[:3] == ["200", "m/s", "perforation_radius"]
+    assert lines[1].split()[2:] == ["work,", "steps", "0-28", "0.2", "J", "0.25", "J", f"{0.05 / 2.2e-3:+.2f}"]
+    assert lines[2].split()[2:] == ["work,", "steps", "28-56", "2", "J", "1.9", "J", f"{-0.1 / 2.2e-3:+.2f}"]
+
+
+@pytest.mark.parametrize("fields, match", [
+    ({"absorbed_energy_history": [1.0, 2.0]}, "absorbed_energy_history needs history_steps"),
+    ({"history_steps": [5]}, "history_steps = \\[5\\] without absorbed_energy_history"),
+    ({"absorbed_energy_history": [1.0, 2.0], "history_steps": [5]},
+     "history_steps = \\[5\\]: must be a list of 2 steps"),
+    ({"absorbed_energy_history": [1.0, 2.0], "history_steps": [5, 5]}, "history_steps\\[1\\] = 5: must be larger"),
+    ({"absorbed_energy_history": [1.0, 2.0], "history_steps": [0, 5]}, "history_steps\\[0\\] = 0: must be a positive"),
+    ({"absorbed_energy_history": [1.0, 2.0], "history_steps": [5, 7.5]}, "history_steps\\[1\\] = 7.5"),
+    ({"absorbed_energy_history": "1 2", "history_steps": [5, 7]}, "absorbed_energy_history = '1 2': must be a list"),
+    ({"absorbed_energy_history": [], "history_steps": []}, "absorbed_energy_history = \\[\\]: must be a list"),
+    ({"absorbed_energy_history": [1.0, math.inf], "history_steps": [5, 7]}, "absorbed_energy_history\\[1\\] = inf"),
+    ({"absorbed_energy_history": [1.0, 2.0], "history_steps": [5, 7], "history_sigma": [0.1]},
+     "history_sigma = \\[0.1\\]: must be one number .* or a list of 2"),
+    ({"absorbed_energy_history": [1.0, 2.0], "history_steps": [5, 7], "history_sigma": [0.1, 0.0]},
+     "history_sigma\\[1\\] = 0.0: must be > 0"),
+    ({"absorbed_energy_history": [1.0, 2.0], "history_steps": [5, 7], "history_sigma": -1.0}, "history_sigma = -1.0"),
+])
+def test_energy_history_errors_name_the_field(fields, match):
+    with pytest.raises(ValueError, match="target 'x': " + match):
+        Target({"speed": 200.0}, label="x", **fields)
 
 
 def _lm_loop(residual, z, opt, iters):
@@ -334,6 +391,10 @@ def test_spec_reads_a_calibration_file(tmp_path):
     (("^", 'residual_steps = "final"\n'), "residual_steps = 'final': must be 'end'"),
     (("^", 'residual_steps = 0\n'), "residual_steps = 0"),
     (("^", 'residuals = "smooth"\nresidual_steps = 400\n'), "residual_steps = 400 needs residuals = 'sharp'"),
+    (("perforation_radius = 2.3e-3", "absorbed_energy_history = [1.0]\nhistory_steps = [900]"),
+     r"run.steps = 800: an energy history reaches step 900 .* set run.steps >= 900 \(--set run.steps=N\)"),
+    (("perforation_radius = 2.3e-3", "absorbed_energy_history = [1.0]\nhistory_sted = [90]"),
+     "target 1: unknown field 'history_sted'"),
     (("s00 = { init = 0.0044 }", "s00 = { init = -0.0044 }"),
      r"parameters.s00.init = -0.0044: must lie strictly inside its bounds \(0, inf\)"),
     (("s00 = { init = 0.0044 }", "s00 = { init = 0.0044, lower = 0.005, upper = 0.001 }"),
@@ -345,6 +406,19 @@ def test_spec_errors_name_the_field(tmp_path, change, match):
     p.write_text(text)
     with pytest.raises(SpecError, match=match):
         load_spec(p)
+
+
+def test_spec_runs_the_models_through_an_energy_history(tmp_path):
+    p = tmp_path / "fit.toml"
+    history = "perforation_radius = 2.3e-3\nabsorbed_energy_history = [0.2, 1.5]\nhistory_steps = [40, 90]"
+    p.write_text(GOOD.replace("perforation_radius = 2.3e-3", history))
+    s = load_spec(p)
+    assert s.targets[0].history_steps == (40, 90) and s.targets[0].absorbed_energy_history == (0.2, 1.5)
+    assert default_steps(s.scene, s.targets) >= 90 and residual_horizon(s)[1] == [max(90, residual_horizon(s)[1][0])]
+    for line, name in (("steps = 50", "steps = 50"), ("residual_steps = 60", "residual_steps = 60")):
+        p.write_text(line + "\n" + GOOD.replace("perforation_radius = 2.3e-3", history))
+        with pytest.raises(SpecError, match=f"{name}: an energy history reaches step 90 .* set {name.split()[0]} >= 90"):
+            load_spec(p)
 
 
 def test_spec_needs_targets_and_parameters(tmp_path):
