@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
 import sys
 import time
 
@@ -27,6 +29,17 @@ def build_models(spec):
 
 def run_calibration(path: str, overrides: list[str], max_iter: int | None = None, history: str | None = None,
                     plot: str | None = None, quiet: bool = False) -> int:
+    """``pdjax calibrate``: 0 fitted, 2 bad input, 3 the fit stopped.  Under `pdjax.distributed` every
+    process runs it and only the first prints to stdout and writes the history and the plot."""
+    from pdjax.distributed import is_primary
+
+    if is_primary():
+        return _calibration(path, overrides, max_iter, history, plot, quiet, write=True)
+    with open(os.devnull, "w") as null, contextlib.redirect_stdout(null):
+        return _calibration(path, overrides, max_iter, history, plot, True, write=False)
+
+
+def _calibration(path, overrides, max_iter, history, plot, quiet, write: bool) -> int:
     from inverse.calibrate import CalibrationError, calibrate
     from inverse.report import plot_history, summary
     from inverse.spec import SpecError, load_spec, residual_horizon
@@ -96,6 +109,7 @@ def run_calibration(path: str, overrides: list[str], max_iter: int | None = None
     print(summary(res, spec.truth))
     res.settings["scene"] = spec.scene.name
     res.settings["truth"] = spec.truth
-    print(f"  history: {res.save(history_path)}")
-    print(f"  plot: {plot_history(res, plot_path, spec.truth)}")
+    if write:
+        print(f"  history: {res.save(history_path)}")
+        print(f"  plot: {plot_history(res, plot_path, spec.truth)}")
     return 0

@@ -104,6 +104,14 @@ def _cmd_metrics(args) -> int:
 def _cmd_calibrate(args) -> int:
     from inverse.cli import run_calibration
 
+    if args.distributed or args.coordinator or args.num_processes is not None or args.process_id is not None:
+        from pdjax.distributed import DistributedError, initialize
+
+        try:
+            initialize(args.coordinator, args.num_processes, args.process_id)
+        except DistributedError as e:
+            print(f"pdjax: error: {e}", file=sys.stderr)
+            return 2
     return run_calibration(args.targets, args.set, max_iter=args.max_iter, history=args.history, plot=args.plot)
 
 
@@ -129,6 +137,12 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--max-iter", type=int, help="iteration limit (overrides optimizer.max_iter)")
     c.add_argument("--history", help="history file (JSON); default <targets stem>-history.json")
     c.add_argument("--plot", help="plot of loss and parameters (PNG); default <targets stem>.png")
+    c.add_argument("--distributed", action="store_true", help="one of several processes (jax.distributed): from "
+                   "PDJAX_COORDINATOR, PDJAX_NUM_PROCESSES, PDJAX_PROCESS_ID, or a cluster JAX detects (SLURM); "
+                   "the batch is split over every process's devices, the first process writes the output")
+    c.add_argument("--coordinator", metavar="HOST:PORT", help="with --distributed: process 0's address")
+    c.add_argument("--num-processes", type=int, help="with --distributed: how many processes")
+    c.add_argument("--process-id", type=int, help="with --distributed: this process's id, 0..N-1")
     args = ap.parse_args(argv)
     if args.cmd is None:
         ap.print_help()

@@ -40,6 +40,7 @@ every 50 steps and describes round-off-scale wiggles of a rough landscape, not i
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping, NamedTuple, Sequence
@@ -48,7 +49,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jax.sharding import PartitionSpec as P
+
 from pdjax import integrator, smooth_metrics
+from pdjax.devices import DEVICE_AXIS, batch_mesh, padded_size
 from pdjax.model import Config, Model, Params, State
 from pdjax.runner import Runner
 from pdjax.terms import breakage
@@ -155,6 +159,13 @@ def _simulate(model: Model, p: Params, v0, *, config: Config, steps: int, chunk:
                    finite=finite, overflow=overflow, contact_need=need, contact_builds=builds)
 
 
+@functools.partial(jax.jit, static_argnames="vectorize")
+def _map(fwd: "Forward", theta, batch, vectorize: bool) -> Outcome:
+    """`Forward.map` compiled as one program, called or traced, on one device or split over several:
+    the same program whichever, so a split batch equals the unsplit one bit for bit."""
+    return fwd._map(theta, batch, vectorize)
+
+
 class _Host:
     """Host-side data carried as static metadata, compared by identity (NumPy arrays do not hash)."""
 
@@ -186,6 +197,7 @@ class Forward:
     _geometry: _Host = dataclasses.field(repr=False, compare=False)
     _fn_batched: Callable = dataclasses.field(repr=False, compare=False, default=None)
     _sized: Any = dataclasses.field(repr=False, compare=False, default=None)  # _sizing_key of the last sizing
+    mesh: Any = None  # `pdjax.devices.batch_mesh`: the devices map splits its batch over (None: one device)
 
     def __call__(self, theta: Mapping[str, Any] | None = None) -> Outcome:
         return self._fn(self.model, self.full_params(theta or {}), self.v0)
@@ -200,6 +212,8 @@ class Forward:
         the batched gathers of the bond arrays make vmap 1.7x slower than lax.map (3 members, plate-impact,
         2 cores).  Under vmap the members share the contact list's rebuild decisions, so its rebuild stays
         a branch (``jax.vmap(forward)`` would turn it into a select that rebuilds at every step).
+        With several devices (``mesh``: `make_forward`'s ``devices``, `on`) the batch is split over
+        them (`pdjax.devices`), with the same result bit for bit (tests/test_devices.py).
         grad, jacfwd and jit apply to it as to the forward."""
         theta = dict(theta or {})
         clash = sorted(set(theta) & set(batch))
@@ -209,10 +223,29 @@ class Forward:
             return jax.tree_util.tree_map(lambda x: x[None], self(theta))
         if vectorize is None:
             vectorize = jax.default_backend() != "cpu"
+        return _map(self, theta, {k: jnp.asarray(v) for k, v in batch.items()}, bool(vectorize))
+
+    def _map(self, theta, batch, vectorize: bool) -> Outcome:
+        if self.mesh is None:
+            return self._local(self.model, self.params, self.v0, theta, batch, vectorize)
+        # split over the devices: pad with copies of the last member (their runs are dropped; under vmap
+        # they repeat its rebuild decisions, so they change nothing) and run each share there
+        n = len(next(iter(batch.values())))
+        pad = padded_size(n, self.mesh) - n
+        batch = {k: jnp.concatenate([v, jnp.repeat(v[-1:], pad, axis=0)]) for k, v in batch.items()}
+        shard, whole = P(DEVICE_AXIS), P()
+        run = jax.shard_map(lambda m, p, v0, th, b: self._local(m, p, v0, th, b, vectorize), mesh=self.mesh,
+                            in_specs=(whole, whole, whole, whole, shard), out_specs=shard, check_vma=False)
+        out = run(self.model, self.params, self.v0, theta, batch)
+        return jax.tree_util.tree_map(lambda x: x[:n], out)
+
+    def _local(self, model, params, v0, theta, batch, vectorize: bool) -> Outcome:
+        """The runs of ``batch`` on one device: side by side (vmap, sharing rebuild decisions) or one
+        after the other (lax.map)."""
+        full = lambda b: merge(params, {**theta, **b}, self.direction, self.config)
         if vectorize:
-            run = lambda b: self._fn_batched(self.model, self.full_params({**theta, **b}), self.v0)
-            return jax.vmap(run, axis_name=BATCH_AXIS)(dict(batch))
-        return jax.lax.map(lambda b: self._fn(self.model, self.full_params({**theta, **b}), self.v0), dict(batch))
+            return jax.vmap(lambda b: self._fn_batched(model, full(b), v0), axis_name=BATCH_AXIS)(batch)
+        return jax.lax.map(lambda b: self._fn(model, full(b), v0), batch)
 
     def value(self, key: str):
         """The scene's value of parameter ``key`` (``speed``: the norm of the indenter velocity)."""
@@ -248,11 +281,16 @@ class Forward:
         return out
 
     def replace(self, **changes) -> "Forward":
-        """A copy with other settings (config, steps, chunk, remat, temperatures), recompiled."""
+        """A copy with other settings (config, steps, chunk, remat, temperatures, mesh), recompiled."""
         kw = dict(config=self.config, steps=self.steps, chunk=self.chunk, remat=self.remat,
-                  temperatures=self.temperatures)
+                  temperatures=self.temperatures, mesh=self.mesh)
         kw.update(changes)
         return _build(self.model, self.params, self.direction, self.v0, self._geometry, **kw)
+
+    def on(self, devices: Sequence[Any] | str | None) -> "Forward":
+        """A copy whose `map` splits its batch over ``devices`` (`pdjax.devices.batch_mesh`: a list of
+        jax devices, "auto" for all of them, None for one device)."""
+        return self.replace(mesh=batch_mesh(devices))
 
     def sized_for(self, thetas: Sequence[Mapping[str, Any]], margin: float = 1.5, *,
                   again: bool = False) -> "Forward":
@@ -428,7 +466,8 @@ def _extent(scene, ax: int) -> tuple[float, float]:
     return float(x0[:, ax].min()), float(x0[:, ax].max())
 
 
-def _build(model, params, direction, v0, geometry, *, config, steps, chunk, remat, temperatures) -> Forward:
+def _build(model, params, direction, v0, geometry, *, config, steps, chunk, remat, temperatures,
+           mesh=None) -> Forward:
     if remat not in ("nested", "chunk", "none"):
         raise ValueError(f"remat = {remat!r}: must be 'nested' (chunks and steps checkpointed), 'chunk' or 'none'")
     if not (isinstance(steps, int) and steps > 0):
@@ -441,20 +480,23 @@ def _build(model, params, direction, v0, geometry, *, config, steps, chunk, rema
         return jax.jit(lambda m, p, v: _simulate(m, p, v, config=cfg, steps=steps, chunk=min(chunk, steps),
                                                  remat=remat, metric=metric))
 
-    batched = dataclasses.replace(config, rebuild_axis=BATCH_AXIS) if config.contact else config
+    # a batch under vmap rebuilds its contact lists together: over the devices too, when it is split
+    shared = BATCH_AXIS if mesh is None else (BATCH_AXIS, DEVICE_AXIS)
+    batched = dataclasses.replace(config, rebuild_axis=shared) if config.contact else config
     return Forward(model=model, params=params, config=config, steps=steps, chunk=min(chunk, steps), remat=remat,
                    direction=direction, v0=v0, temperatures=temperatures, _fn=compiled(config), _geometry=geometry,
-                   _fn_batched=compiled(batched))
+                   _fn_batched=compiled(batched), mesh=mesh)
 
 
 jax.tree_util.register_dataclass(Forward, data_fields=["model", "params", "v0"],
                                  meta_fields=["config", "steps", "chunk", "remat", "direction", "temperatures", "_fn",
-                                              "_geometry", "_fn_batched", "_sized"])
+                                              "_geometry", "_fn_batched", "_sized", "mesh"])
 
 
 def make_forward(sim, *, steps: int | None = None, chunk: int | None = None, remat: str = "nested",
                  damage: str | None = None, alpha: bool | None = None, gradient: str = "full",
-                 temperatures: smooth_metrics.Temperatures | None = None) -> Forward:
+                 temperatures: smooth_metrics.Temperatures | None = None,
+                 devices: Sequence[Any] | str | None = "auto") -> Forward:
     """The simulation ``sim`` (from `pdjax.setup`) as a pure function of its parameters.
 
     steps: number of time steps (default the scene's run.steps); chunk: steps per checkpointed chunk
@@ -465,7 +507,8 @@ def make_forward(sim, *, steps: int | None = None, chunk: int | None = None, rem
     alpha = 0 it costs a soft minimum per node and step for nothing); gradient: 'full' (the exact
     derivative of the smooth model) or 'frozen' (breaking differentiated at a frozen stretch history,
     bounded over long horizons, see the module doc); temperatures: of the smooth metrics (default the
-    scene's [metrics] temperatures)."""
+    scene's [metrics] temperatures); devices: what `Forward.map` splits its batch over
+    (`pdjax.devices`: "auto", every device of jax.devices(), when there are several; None: one)."""
     scene = sim.scene
     steps = scene.run["steps"] if steps is None else steps
     chunk = max(1, int(round(math.sqrt(steps)))) if chunk is None else chunk
@@ -485,4 +528,4 @@ def make_forward(sim, *, steps: int | None = None, chunk: int | None = None, rem
                                                   smooth_metrics.Temperatures._fields}) if temperatures is None else temperatures
     geometry = _Host((sim.x0, float(sim.model.spacing), float(scene.thickness), int(scene.impact_axis)))
     return _build(sim.model, sim.params, direction, v0, geometry, config=config, steps=steps, chunk=chunk,
-                  remat=remat, temperatures=temperatures)
+                  remat=remat, temperatures=temperatures, mesh=batch_mesh(devices))

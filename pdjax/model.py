@@ -45,7 +45,7 @@ class Config:
     indenter_side: int = -1  # plane: +1 for side lo (pushes up the axis), -1 for side hi
     damage: str = "sharp"  # or "smooth" (pdjax.terms.smooth_breakage), with Params.damage_width
     damage_gradient: str = "full"  # or "frozen": smooth breaking differentiated at a frozen stretch
-    rebuild_axis: Optional[str] = None  # vmap axis sharing contact-list rebuilds (pdjax.forward.Forward.map)
+    rebuild_axis: Optional[str | tuple] = None  # vmap (and device) axes sharing contact-list rebuilds (Forward.map)
 
 
 @partial(jax.tree_util.register_dataclass,

@@ -34,6 +34,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from pdjax.space import norm2
 
@@ -93,7 +94,8 @@ class ContactList(NamedTuple):
         return (self.rows, self.fast_rows) if self.fast.shape[0] else (self.rows,)
 
 
-_ROWS = jnp.array([(dy, dz) for dy in (-1, 0, 1) for dz in (-1, 0, 1)], dtype=jnp.int64)
+# numpy, not jnp: importing pdjax must not start a JAX backend (jax.distributed.initialize comes first)
+_ROWS = np.array([(dy, dz) for dy in (-1, 0, 1) for dz in (-1, 0, 1)], dtype=np.int64)
 _NO_CELL = jnp.iinfo(jnp.int64).max  # key of a fast node: sorts last, no cell row reaches it
 
 
