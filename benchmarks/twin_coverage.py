@@ -45,6 +45,7 @@ from inverse import transforms  # noqa: E402
 from inverse.calibrate import _covariance  # noqa: E402
 from inverse.cli import build_models  # noqa: E402
 from inverse.optimizers import fit_trend, local_trends  # noqa: E402
+from inverse.uncertainty import ensemble_covariance, wider  # noqa: E402
 from inverse.spec import load_spec  # noqa: E402
 from pdjax.impact_points import halton  # noqa: E402
 
@@ -128,6 +129,8 @@ def rescore(t: dict, rule: str) -> np.ndarray:
     """The covariance (physical units) that ``rule`` gives at the twin's reported point, from its saved points:
     "reported" (the fit's own: the trend through the points within 3 x roughness, the prior weighing one
     point), "probe" (that one widened by `inverse.uncertainty.probe_long_axis`, from ``--probe``),
+    "ensemble" (the probe's, or the reported one, widened where the members' correlated noise says so,
+    `inverse.uncertainty.ensemble_covariance`, from ``--members``),
     "prior" (the smooth model's Jacobian at the start, inflated by the trend's chi^2), "smooth" (its
     Jacobian at the reported point, from ``--smooth-at-best``), "corrected" (the trend's information less
     what the noise in its fitted slopes adds), "wide" (the same trend with a kernel 3 x as wide),
@@ -144,6 +147,21 @@ def rescore(t: dict, rule: str) -> np.ndarray:
         return np.asarray(t["probe"]["covariance"], float) if "probe" in t else np.full((len(names),) * 2, np.nan)
     b = int(np.argmin(np.sum((z - zbf) ** 2, axis=1)))
     C, Js = local_trends(z, r, prior, rough)
+    if rule == "ensemble":  # what the fit reported, widened by the members' correlated noise (--members)
+        if "near_members" not in t:
+            return np.full((len(names), len(names)), np.nan)
+        base = rescore(t, "probe") if "probe" in t else np.asarray(t["covariance"], float)
+        pts = [q for q in t["points"] if math.isfinite(q["loss"])]
+        sig = _row_sigmas(t, np.array([q["predictions"] for q in pts]) - np.array(t["measured"]),
+                          np.array([q["loss"] for q in pts]))
+        dev = np.stack([(np.array(q["members"]) - np.mean(q["members"], axis=1, keepdims=True)) / sig[:, None]
+                        for q in t["near_members"]])
+        b = int(np.argmin(np.sum((z - zbf) ** 2, axis=1)))
+        _, Js = local_trends(z, r, prior, rough)
+        cz = ensemble_covariance(Js[b], dev, dev.shape[2], np.ones(len(sig), bool), np.zeros(len(sig)))
+        dd = transforms.jacobian_diag(zb, bnd)
+        D = np.array([float(dd[k]) for k in names])
+        return wider(base, np.outer(D, D) * cz)
     if rule == "prior":
         return _covariance(prior, C[b], zb, bnd, names)
     if rule == "smooth":
@@ -182,7 +200,7 @@ def rescore(t: dict, rule: str) -> np.ndarray:
     raise ValueError(rule)
 
 
-RULES = ("reported", "probe", "prior", "smooth", "corrected", "wide", "profile")
+RULES = ("reported", "probe", "ensemble", "prior", "smooth", "corrected", "wide", "profile")
 NOISE = 0.5  # a point's residual noise variance in sigma units: the model's half of a row's variance, the
 # targets having given no sigma (their measurement sigma is then the model's standard error)
 
@@ -271,6 +289,26 @@ def analyse(data: dict) -> None:
           f"median wall {np.median([t['wall_s'] for t in twins]):.0f} s")
 
 
+def near_members(spec, ref, t: dict, n: int) -> list:
+    """The members (each impact point's predictions) at the ``n`` saved points nearest the reported one
+    within 3 x roughness (the reported point first), one residual run each: the noise samples of the
+    "ensemble" rule, as `inverse.calibrate` takes them from its own points."""
+    names = t["names"]
+    z, _, bnd = _points(t)
+    zb = transforms.to_unconstrained(t["params"], bnd)
+    dist = np.sqrt(np.sum((z - np.array([float(zb[k]) for k in names])) ** 2, axis=1))
+    pts = [q for q in t["points"] if math.isfinite(q["loss"])]
+    order = [int(i) for i in np.argsort(dist) if dist[i] <= 3.0 * t["roughness"] + 1e-12][:n] or [int(np.argmin(dist))]
+    obj, bnd = _objective(spec, t, ref)
+    out = []
+    for i in order:
+        th = pts[i]["params"]
+        obj.resize(th)
+        ev = obj.evaluate(transforms.to_unconstrained(th, bnd), jacobian=False)
+        out.append({"params": th, "members": np.asarray(ev.members).tolist()})
+    return out
+
+
 def probe(spec, ref, t: dict) -> dict:
     """What ``uncertainty = "probe"`` does at the end of a fit, on a twin saved without it: the same
     `inverse.calibrate._probe` on the saved covariance at the reported point, with the fit's targets and
@@ -300,6 +338,8 @@ def main(argv=None):
                     "truth (one more) to --out")
     ap.add_argument("--history-every", type=int, default=0, help="each target also gives its absorbed-energy "
                     "history at every N-th step while a window does >= 1 %% of the work (0: radii only)")
+    ap.add_argument("--members", type=int, default=0, help="only add, per saved twin, the members at its N saved "
+                    "points nearest the reported one (N residual runs; the 'ensemble' rule) to --out")
     ap.add_argument("--smooth-at-best", action="store_true", help="only add the smooth model's Jacobian at each "
                     "saved twin's reported point (the 'smooth' rule of the table) to --out")
     args = ap.parse_args(argv)
@@ -330,6 +370,16 @@ def main(argv=None):
                 pr = t["probe"]
                 print(f"twin {i}: loss {t['loss']:.3g} at the reported point, {pr['truth_loss']:.3g} at the truth; "
                       f"{len(pr['probes'])} probes, stretch {pr['stretch']:.3g}, closed {pr['closed']}", flush=True)
+        analyse(data)
+        return
+    if args.members:
+        for i, t in enumerate(data["twins"]):
+            if "near_members" not in t:
+                t0 = time.perf_counter()
+                t["near_members"] = near_members(spec, ref, t, args.members)
+                args.out.write_text(json.dumps(data, indent=1, default=float))
+                print(f"twin {i}: members at {len(t['near_members'])} points in {time.perf_counter() - t0:.0f} s",
+                      flush=True)
         analyse(data)
         return
     if args.smooth_at_best:

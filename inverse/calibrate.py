@@ -42,7 +42,7 @@ from inverse.optimizers import fit_trend, levenberg_marquardt, local_trends
 from inverse.targets import METRICS, SERIES, SIGMA_FIELD, Target, check_consistent, history_bounds, \
     last_history_step, sigmas
 from inverse.targets import thetas as target_thetas
-from inverse.uncertainty import UNCERTAINTIES, probe_long_axis
+from inverse.uncertainty import UNCERTAINTIES, ensemble_covariance, probe_long_axis, wider
 from pdjax.forward import PARAMETERS, Forward
 
 
@@ -361,7 +361,11 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     residual-only runs, each as dear as an iteration, and the axis widened to where the loss has risen
     by 2) or "auto" (default: "probe" when the points are ranked by the trend, i.e. with an ensemble,
     where the linearised covariance missed twins' truths by 4-5 sigma along the valley of the reduced
-    plate; benchmarks/twin_coverage.py).  ``settings["uncertainty"]`` records the probes."""
+    plate; benchmarks/twin_coverage.py).  ``settings["uncertainty"]`` records the probes.  With an
+    impact-point ensemble, the covariance is first widened wherever the members' own noise says the
+    fit knows less (`inverse.uncertainty.ensemble_covariance`: the rows' noise with its correlations,
+    measured from the members at the points within 3 x roughness of the best, or at the best alone),
+    ``settings["uncertainty"]["ensemble"]`` its sigmas."""
     if not init:
         raise ValueError("init is empty: name the parameters to calibrate with their starting values, "
                          "e.g. {'s00': 0.0044, 'alpha': 0.175}")
@@ -506,12 +510,18 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     loss, zb, J, r, pred, rm = best
     theta = {n: float(v) for n, v in transforms.to_physical(zb, bnd).items()}
     cov = _covariance(J, rm if by_trend else r, zb, bnd, names)
+    linear = _stderr(cov, names)
+    ens = _ensemble(obj, points, zb, J, roughness if by_trend else 0.0, bnd, names)
+    if ens is not None:  # the members' correlated noise, where it says the fit knows less
+        cov = wider(cov, ens["covariance"])
     probed = {"rule": "linear"}
     if uncertainty == "probe" or (uncertainty == "auto" and by_trend):
         probed = _probe(obj, zb, cov, loss, bnd, names, size_contact, callback, theta)
         cov = probed.pop("covariance")
-    stderr = {n: float(math.sqrt(cov[i, i])) if np.isfinite(cov[i, i]) and cov[i, i] >= 0 else math.inf
-              for i, n in enumerate(names)}
+    probed["linear_stderr"] = linear
+    if ens is not None:
+        probed["ensemble"] = {k: v for k, v in ens.items() if k != "covariance"}
+    stderr = _stderr(cov, names)
     return Result(names=names, params=theta, stderr=stderr, covariance=cov, loss=loss,
                   predictions=[float(p) for p in pred],
                   rows=[(i, m, v, float(sg)) for (i, m, v, _), sg in zip(obj.rows, obj.sigmas)],
@@ -539,6 +549,32 @@ def _ensemble_settings(obj: Objective, members) -> dict:
     return {"members": obj.k, "centers": np.asarray(obj.centers).tolist(),
             "measurement_sigma": obj.sigma.tolist(), "model_stderr": obj.model_sigma.tolist(),
             "members_at_best": np.asarray(members).tolist()}
+
+
+def _stderr(cov, names) -> dict[str, float]:
+    return {n: float(math.sqrt(cov[i, i])) if np.isfinite(cov[i, i]) and cov[i, i] >= 0 else math.inf
+            for i, n in enumerate(names)}
+
+
+def _ensemble(obj: Objective, points, zb, J, radius: float, bnd, names) -> dict | None:
+    """`inverse.uncertainty.ensemble_covariance` at the best point ``zb`` (physical units), from the
+    members of the points within ``radius`` of it in the optimiser's coordinates (the best alone with
+    radius 0), with the sigmas the fit ended with; None with one impact point."""
+    if obj.k < 2 or not points:
+        return None
+    zf = np.asarray(ravel_pytree(zb)[0])
+    near = [q for q in points if np.sum((q[0] - zf) ** 2) <= radius ** 2 + 1e-30] or \
+        [min(points, key=lambda q: np.sum((q[0] - zf) ** 2))]
+    sig = obj.sigmas
+    dev = np.stack([(q[4] - q[4].mean(axis=1, keepdims=True)) / sig[:, None] for q in near])
+    cz = ensemble_covariance(J, dev, obj.k, ~obj.given, (obj.sigma / sig) ** 2)
+    if cz is None:
+        return None
+    d = transforms.jacobian_diag(zb, bnd)
+    D = np.array([float(d[k]) for k in names])
+    cov = np.outer(D, D) * cz
+    return {"covariance": cov, "stderr": _stderr(cov, names), "points": len(near),
+            "dof": len(near) * (obj.k - 1)}
 
 
 def _probe(obj: Objective, zb, cov, best_loss: float, bnd, names, size_contact: bool, callback=None,

@@ -65,6 +65,11 @@ def summary(result, truth: Mapping[str, float] | None = None) -> str:
             s += f"   (true {truth[n]:g}: error {err:+.3g}" + (f", {100 * err / truth[n]:+.2f} %)" if truth[n] else ")")
         lines.append(s)
     unc = result.settings.get("uncertainty", {})
+    ens = unc.get("ensemble")
+    if ens and any(ens["stderr"][n] > unc["linear_stderr"][n] * (1 + 1e-9) for n in result.names):
+        lines.append(f"  the impact points' scatter, correlated between rows ({ens['dof']} degrees of freedom at "
+                     f"{ens['points']} points), widens the linearised sigmas (" + ", ".join(
+                         f"{n} {unc['linear_stderr'][n]:.2g} -> {ens['stderr'][n]:.2g}" for n in result.names) + ")")
     if unc.get("rule") == "probe":
         if unc["stretch"] > 1.0:
             lines.append(f"  the loss along the covariance's long axis rose by 2 only {unc['stretch']:.2g}x as far "

@@ -8,6 +8,13 @@ truth lay 4-5 reported sigmas away had as low a loss at the truth as at the esti
 +- 2 sigma along the long axis, and where the loss has not risen by 2 (0.5 x 2^2, what a 2-sigma step
 costs if the covariance is right) it doubles the step until it has or a cap is reached, then widens that
 axis to the farther of the two crossings.  It only widens: a covariance the probes confirm is kept.
+
+The Gauss-Newton covariance also assumes that the rows' noise is independent, each with its sigma.
+The rows of an impact-point ensemble are not: a member (one impact point) whose lattice breaks early
+has a larger hole at every speed and more work in one window of its energy history and less in the
+next.  `ensemble_covariance` measures the noise from the members themselves, correlations included,
+and gives the covariance of the least-squares point under it (the sandwich A J^T S J A, A = (J^T J)^-1);
+`wider` keeps the wider of two covariances in every direction.
 """
 
 from __future__ import annotations
@@ -73,3 +80,44 @@ def probe_long_axis(loss: Callable[[np.ndarray], float], z: np.ndarray, cz: np.n
     w = w.copy()
     w[-1] = (stretch * sd) ** 2
     return Probes(U @ np.diag(w) @ U.T, probes, stretch, tuple(closed))
+
+
+def ensemble_covariance(J: np.ndarray, deviations: np.ndarray, k: int, own: np.ndarray,
+                        measured: np.ndarray) -> np.ndarray | None:
+    """The covariance (the optimiser's coordinates) of the least-squares point of weighted residuals
+    with Jacobian ``J`` [m, n] under the noise the ensemble shows: A (J^T S J) A with A = (J^T J)^-1.
+
+    deviations [p, m, K]: at p points near the estimate, each member's value minus the members' mean,
+    divided by the row's sigma (the noise of one member, alike at nearby points: p (K - 1) degrees of
+    freedom); k: the members in the model's mean.  S, the weighted residuals' noise covariance, is the
+    model's k-member mean (the members' covariance / k, correlations between rows kept), plus the
+    measurement's: for a row whose sigma was not given (``own`` True) the same again, the measurement
+    being taken as one more k-member realisation (as `inverse.calibrate.Objective.set_model_scatter`
+    sets its sigma), for the others ``measured`` [m], their given sigma^2 over the row's sigma^2
+    (independent).  None when no member deviates (one impact point) or J^T J is singular."""
+    J, d = np.asarray(J, float), np.asarray(deviations, float)
+    own = np.asarray(own, bool)
+    if d.ndim != 3 or d.shape[0] == 0 or d.shape[2] < 2:
+        return None
+    jtj = J.T @ J
+    if not np.all(np.isfinite(jtj)) or np.linalg.cond(jtj) > 1e14:
+        return None
+    A = np.linalg.inv(jtj)
+    dof = d.shape[0] * (d.shape[2] - 1)
+    g = np.einsum("mn,pmk->pkn", J, d)  # each member's deviation seen through the fit
+    g_own = np.einsum("mn,pmk->pkn", J * own[:, None], d)
+    middle = (np.einsum("pkn,pkl->nl", g, g) + np.einsum("pkn,pkl->nl", g_own, g_own)) / (dof * k)
+    middle += J.T @ (np.where(own, 0.0, np.asarray(measured, float))[:, None] * J)
+    return A @ middle @ A
+
+
+def wider(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest covariance of the form a + P (P positive semidefinite) that is at least b in every
+    direction: a plus the positive part of b - a.  Its ellipse holds both."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if not np.all(np.isfinite(b)):
+        return a
+    if not np.all(np.isfinite(a)):
+        return a
+    w, U = np.linalg.eigh(0.5 * ((b - a) + (b - a).T))
+    return a + U @ np.diag(np.maximum(w, 0.0)) @ U.T

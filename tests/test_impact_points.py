@@ -172,6 +172,12 @@ def test_calibration_weighs_by_the_ensemble_and_records_it(fwd):
     np.testing.assert_allclose(used, np.hypot(np.asarray(ens["measurement_sigma"]), ens["model_stderr"]), rtol=1e-12)
     assert abs(res.params["s00"] / S00 - 1) < 0.02, res.params
     assert "means over 3 impact points" in inverse.report.summary(res)
+    # the members' own noise at the best point (K - 1 degrees of freedom) checks the linearised sigma,
+    # which it can only widen
+    unc = res.settings["uncertainty"]
+    assert unc["ensemble"]["points"] == 1 and unc["ensemble"]["dof"] == K - 1, unc
+    assert res.stderr["s00"] == pytest.approx(max(unc["linear_stderr"]["s00"], unc["ensemble"]["stderr"]["s00"]),
+                                              rel=1e-12)
 
 
 def test_an_energy_history_predicts_the_work_in_each_window(fwd):

@@ -15,7 +15,7 @@ from inverse.report import summary
 from inverse.optimizers import fit_trend, levenberg_marquardt, local_trends
 from inverse.spec import SpecError, default_steps, load_spec, residual_horizon
 from inverse.targets import Target, history_bounds, last_history_step, row_names, sigmas
-from inverse.uncertainty import probe_long_axis
+from inverse.uncertainty import ensemble_covariance, probe_long_axis, wider
 
 
 def test_transforms_round_trip_and_stay_inside_bounds():
@@ -336,6 +336,38 @@ def test_probes_report_an_open_valley_and_take_failed_runs_as_steep():
     assert pr.stretch == 1.0 and pr.closed == (True, True) and np.allclose(pr.cz, cov)
     pr = probe_long_axis(lambda z: 0.3, np.zeros(2), np.full((2, 2), np.inf), 0.3)  # nothing to probe
     assert pr.probes == [] and pr.stretch == 1.0
+
+
+def test_ensemble_covariance_is_the_sandwich_of_the_members_noise():
+    rng = np.random.default_rng(3)
+    m, n, k, p = 6, 2, 4, 4000
+    J = rng.normal(size=(m, n))
+    A = np.linalg.inv(J.T @ J)
+    # independent member noise whose k-member means, twice over (model and measurement), have unit
+    # variance: the sigmas are right and the sandwich is (J^T J)^-1 itself
+    d = rng.normal(scale=math.sqrt(k / 2), size=(p, m, k))
+    d -= d.mean(axis=2, keepdims=True)
+    own = np.ones(m, bool)
+    np.testing.assert_allclose(ensemble_covariance(J, d, k, own, np.zeros(m)), A, rtol=0.05)
+    # the same noise, perfectly correlated across rows 0-2: the sandwich sees it, (J^T J)^-1 does not
+    c = d.copy()
+    c[:, 1] = c[:, 2] = c[:, 0]
+    v = np.zeros((m, m))
+    v[np.ix_([0, 1, 2], [0, 1, 2])] = 1.0
+    v[[3, 4, 5], [3, 4, 5]] = 1.0
+    np.testing.assert_allclose(ensemble_covariance(J, c, k, own, np.zeros(m)), A @ J.T @ v @ J @ A, rtol=0.05)
+    # a given sigma: its measured share is independent, the model's half stays correlated
+    meas = np.where(own, 0.0, 0.5)
+    half = ensemble_covariance(J, d, k, np.zeros(m, bool), np.full(m, 0.5))
+    np.testing.assert_allclose(half, A, rtol=0.05)
+    assert ensemble_covariance(J, d[:, :, :1], 1, own, meas) is None  # one member: no scatter to see
+    # wider: the smallest widening of a that holds b
+    a, b = np.diag([1.0, 4.0]), np.array([[3.0, 0.0], [0.0, 1.0]])
+    np.testing.assert_allclose(wider(a, b), np.diag([3.0, 4.0]))
+    np.testing.assert_allclose(wider(a, 0.5 * a), a)
+    w = wider(a, np.array([[2.0, 1.5], [1.5, 2.0]]))
+    assert np.all(np.linalg.eigvalsh(w - a) >= -1e-12)
+    assert np.all(np.linalg.eigvalsh(w - np.array([[2.0, 1.5], [1.5, 2.0]])) >= -1e-12)
 
 
 def test_levenberg_marquardt_clips_its_step():
