@@ -58,8 +58,9 @@ def main(argv=None) -> int:
         t1 = time.perf_counter()
         outs[label] = jax.block_until_ready(f.map(batch, vectorize=args.vectorize))
         times[label] = time.perf_counter() - t1
-        print(f"{label}: {times[label]:.2f} s ({1e3 * times[label] / (args.members * args.steps):.2f} ms per member-step;"
-              f" first call with compilation {first:.1f} s)", flush=True)
+        per = 1e3 * times[label] / (args.members * args.steps)
+        print(f"{label}: {times[label]:.2f} s ({per:.2f} ms per member-step; first call with compilation "
+              f"{first:.1f} s)", flush=True)
     a, b = outs.values()
     same = all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(a, b))
     ratio = times["1 device"] / times[f"{args.devices} devices"]

@@ -362,34 +362,18 @@ def main(argv=None):
             raise SystemExit(f"{args.out}: saved for {old['file']} {old['set']} with history_every "
                              f"{old.get('history_every', 0)}; give another --out")
         data["twins"] = old["twins"]
-    if args.probe:
+    extra = {"probe": lambda t: probe(spec, ref, t), "near_members": lambda t: near_members(spec, ref, t, args.members),
+             "smooth_jacobian": lambda t: smooth_at_best(spec, fwd, ref, t)}
+    key = "probe" if args.probe else "near_members" if args.members else "smooth_jacobian" if args.smooth_at_best \
+        else None
+    if key:  # add one measurement to every saved twin that lacks it, saving after each
         for i, t in enumerate(data["twins"]):
-            if "probe" not in t:
-                t["probe"] = probe(spec, ref, t)
-                args.out.write_text(json.dumps(data, indent=1, default=float))
-                pr = t["probe"]
-                print(f"twin {i}: loss {t['loss']:.3g} at the reported point, {pr['truth_loss']:.3g} at the truth; "
-                      f"{len(pr['probes'])} probes, stretch {pr['stretch']:.3g}, closed {pr['closed']}", flush=True)
-        analyse(data)
-        return
-    if args.members:
-        for i, t in enumerate(data["twins"]):
-            if "near_members" not in t:
+            if key not in t:
                 t0 = time.perf_counter()
-                t["near_members"] = near_members(spec, ref, t, args.members)
+                t[key] = extra[key](t)
+                t[f"{key}_s"] = time.perf_counter() - t0
                 args.out.write_text(json.dumps(data, indent=1, default=float))
-                print(f"twin {i}: members at {len(t['near_members'])} points in {time.perf_counter() - t0:.0f} s",
-                      flush=True)
-        analyse(data)
-        return
-    if args.smooth_at_best:
-        for i, t in enumerate(data["twins"]):
-            if "smooth_jacobian" not in t:
-                t0 = time.perf_counter()
-                t["smooth_jacobian"] = smooth_at_best(spec, fwd, ref, t)
-                t["smooth_jacobian_s"] = time.perf_counter() - t0
-                args.out.write_text(json.dumps(data, indent=1, default=float))
-                print(f"twin {i}: smooth Jacobian at the reported point in {t['smooth_jacobian_s']:.0f} s", flush=True)
+                print(f"twin {i}: {key} in {t[f'{key}_s']:.0f} s", flush=True)
         analyse(data)
         return
     for i, truth in enumerate(truths(spec.truth, args.twins)):

@@ -611,7 +611,6 @@ def _probe(obj: Objective, zb, cov, best_loss: float, bnd, names, size_contact: 
     t0 = time.perf_counter()
     pr = probe_long_axis(loss, zf, np.asarray(cov) / np.outer(D, D), best_loss)
     return {"rule": "probe", "covariance": np.outer(D, D) * pr.cz, "stretch": pr.stretch, "closed": list(pr.closed),
-            "linear_stderr": {n: float(math.sqrt(cov[i, i])) for i, n in enumerate(names)},
             "probes": [{"sigmas": s, "params": th, "rise": rise, "predictions": pred}
                        for (s, _, rise), (th, pred) in zip(pr.probes, seen)],
             "wall_s": time.perf_counter() - t0}

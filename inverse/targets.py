@@ -23,8 +23,9 @@ An omitted radius uncertainty defaults to the metric's resolution on the lattice
 (area a^2) more or less open changes r = sqrt(n a^2 / pi) by a^2 / (2 pi r).  An omitted deflection
 uncertainty defaults to 5 % of the measured value (so does an energy's), that of a fraction to one
 node in N, that of a window of the energy history to 0.1 % of the series' largest value (the members
-of an ensemble agree to 2e-5 of it on the elastic loading, and their spread, which joins it, is 0.3-1.5 %
-of it in the windows of breaking: benchmarks/ensemble_floor.json).  With an impact-point ensemble, an omitted sigma is at least the ensemble's standard error
+of an ensemble agree to 2e-5 of it on the elastic loading, and their spread, which joins it, is
+0.3-1.5 % of it in the windows of breaking: benchmarks/ensemble_floor.json).  With an impact-point
+ensemble, an omitted sigma is at least the ensemble's standard error
 (`inverse.calibrate.Objective.set_model_scatter`).  They weight the residuals (r_pred - r_meas) / sigma.
 """
 
@@ -204,16 +205,8 @@ def _history_rows(i: int, t: Target) -> list[tuple[int, str, float, float]]:
 
 def row_names(targets: Sequence[Target], rows) -> list[str]:
     """What each residual row measures, for printing: the metric, a history window with its steps."""
-    seen: dict[int, int] = {}
-    names = []
-    for i, m, *_ in rows:
-        if m in SERIES:
-            k = seen[i] = seen.get(i, -1) + 1
-            a, b = targets[i].windows()[k]
-            names.append(f"work, steps {a}-{b}")
-        else:
-            names.append(m)
-    return names
+    windows = iter(history_bounds(targets))  # the history rows' windows, in row order
+    return [f"work, steps {'-'.join(map(str, next(windows)))}" if m in SERIES else m for _, m, *_ in rows]
 
 
 def history_bounds(targets: Sequence[Target]) -> list[tuple[int, int]]:

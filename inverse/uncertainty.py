@@ -115,9 +115,7 @@ def wider(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The smallest covariance of the form a + P (P positive semidefinite) that is at least b in every
     direction: a plus the positive part of b - a.  Its ellipse holds both."""
     a, b = np.asarray(a, float), np.asarray(b, float)
-    if not np.all(np.isfinite(b)):
-        return a
-    if not np.all(np.isfinite(a)):
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
         return a
     w, U = np.linalg.eigh(0.5 * ((b - a) + (b - a).T))
     return a + U @ np.diag(np.maximum(w, 0.0)) @ U.T

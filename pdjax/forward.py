@@ -73,8 +73,8 @@ class Outcome(NamedTuple):
     whose speed barely changes would lose (the integral of the reaction force times the speed; the
     energy balance of tests/test_energy.py); energy_history [steps]: that work after every step
     (index s - 1 for step s, `Forward.history_steps`; its differences are the reaction force's
-    impulse per step times the speed); finite (bool): no NaN/inf in the final state; overflow (bool): the contact
-    list ran out of room (the run is then invalid, see `Forward.sized_for`); contact_need [5]: the
+    impulse per step times the speed); finite (bool): no NaN/inf in the final state; overflow
+    (bool): the contact list ran out of room (the run is then invalid, see `Forward.sized_for`); contact_need [5]: the
     capacities it needed (`pdjax.neighbor.ContactList`); contact_builds: how often it was built."""
 
     perforation_radius: jnp.ndarray

@@ -41,8 +41,8 @@ CHECK = textwrap.dedent("""
     for vec in (False, True):
         a = one.map(batch, {"s00": 0.006}, vectorize=vec)
         b = two.map(batch, {"s00": 0.006}, vectorize=vec)
-        report[f"map vectorize={vec}"] = {f: float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64))))
-                                          for f, x, y in zip(a._fields, a, b)}
+        diff = lambda x, y: float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64))))
+        report[f"map vectorize={vec}"] = {f: diff(x, y) for f, x, y in zip(a._fields, a, b)}
         report[f"shape vectorize={vec}"] = [list(np.shape(x)) == list(np.shape(y)) for x, y in zip(a, b)]
     jac = lambda f: jax.jacfwd(lambda s: f.map(batch, {"s00": s}).perforation_radius)(0.006)
     ja, jb = jac(one), jac(two)
@@ -146,7 +146,8 @@ def test_two_processes_calibrate_as_one(tmp_path):
 
 @pytest.mark.parametrize("args, match", [
     (["--coordinator", "localhost:1234"], "coordinator given but not PDJAX_NUM_PROCESSES, PDJAX_PROCESS_ID"),
-    (["--coordinator", "localhost", "--num-processes", "2", "--process-id", "0"], "coordinator = 'localhost': must be host:port"),
+    (["--coordinator", "localhost", "--num-processes", "2", "--process-id", "0"],
+     "coordinator = 'localhost': must be host:port"),
     (["--coordinator", "localhost:1", "--num-processes", "2", "--process-id", "2"], "process_id = 2: must be in 0..1"),
 ])
 def test_distributed_settings_are_checked(tmp_path, args, match, capsys):
