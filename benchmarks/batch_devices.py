@@ -14,7 +14,6 @@ process on the same batch (the plate-impact scene, sharp damage, alpha 0.25, spe
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
@@ -30,9 +29,9 @@ def main(argv=None) -> int:
     ap.add_argument("--set", action="append", default=[], help="scene override (as pdjax run --set)")
     ap.add_argument("--vectorize", action="store_true", help="members side by side (vmap) on each device")
     args = ap.parse_args(argv)
-    if "cpu" in os.environ.get("JAX_PLATFORMS", "cpu"):
-        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
-                                   f" --xla_force_host_platform_device_count={args.devices}").strip()
+    from pdjax.devices import first_devices
+
+    devices = first_devices(args.devices)
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -40,13 +39,11 @@ def main(argv=None) -> int:
     import pdjax
     from pdjax.forward import make_forward
 
-    if len(jax.devices()) < args.devices:
-        raise SystemExit(f"{len(jax.devices())} devices, not {args.devices}")
     sim = pdjax.setup(pdjax.load_scene("plate-impact", ["material.alpha=0.25"] + args.set))
     speeds = np.linspace(200.0, 400.0, args.members)
     one = make_forward(sim, steps=args.steps, damage="sharp", devices=None)
     one = one.sized_for([{"speed": float(v)} for v in speeds])
-    split = one.on(jax.devices()[:args.devices])
+    split = one.on(devices)
     batch = {"speed": jnp.asarray(speeds)}
     print(f"plate-impact ({sim.n_nodes} nodes), {args.members} members x {args.steps} steps, sharp, float64; "
           f"{jax.devices()[0].platform}, lax.map" + (" / vmap" if args.vectorize else ""), flush=True)

@@ -15,6 +15,9 @@ spacing, so it stays at the same fraction of the stability limit).  Each in floa
   (bond ends x steps / s);
 - gradient: ``jax.grad`` of the smooth perforation radius w.r.t. (s00, alpha) through
   ``--grad-steps`` steps (`pdjax.forward.make_forward`, checkpointed), compile and run times;
+- the forward again with each other bond gather of ``--gathers`` (``run.gather = "rows"``: each
+  partner's three values in one read, against one gather per coordinate, CPU's best): its ms/step
+  and whether it gave the same displacements, so the device picks its layout by measurement (item 5);
 - peak device memory (``memory_stats()['peak_bytes_in_use']``, where the backend reports it) and the
   process's peak resident memory.
 
@@ -66,34 +69,50 @@ def _peak_device_bytes() -> float | None:
     return stats.get("peak_bytes_in_use")
 
 
-def measure(case: str, dtype: str, steps: int, grad_steps: int, gradient: bool) -> dict:
-    """One case in one dtype, in this process."""
+def forward_ms(sim, steps: int):
+    """(ms/step of ``steps`` steps after as many to compile, the first chunk's seconds, the runner)."""
     import jax
-    import jax.numpy as jnp
 
-    import pdjax
-    from pdjax.forward import make_forward
     from pdjax.runner import Runner
 
-    name, sets = scene_args(case)
-    t0 = time.perf_counter()
-    scene = pdjax.load_scene(name, sets + [f"run.dtype={dtype}"])
-    sim = pdjax.setup(scene)
-    out = {"case": case, "dtype": dtype, "device": str(jax.devices()[0]), "backend": jax.default_backend(),
-           "nodes": int(sim.n_nodes), "bond_ends": int(sim.n_bond_ends), "setup_s": time.perf_counter() - t0}
     runner = Runner(sim.model, sim.config, sim.params, sim.v0)
     state = runner.start()
     t1 = time.perf_counter()
     state = runner.advance(state, steps)  # compiles the chunk (and any reallocation)
     jax.block_until_ready(state.u)
-    out["forward_first_s"] = time.perf_counter() - t1
+    first = time.perf_counter() - t1
     t2 = time.perf_counter()
     state = runner.advance(state, steps)
     jax.block_until_ready(state.u)
-    run_s = time.perf_counter() - t2
-    out.update(ms_per_step=1e3 * run_s / steps, bond_updates_per_s=sim.n_bond_ends * steps / run_s,
+    return 1e3 * (time.perf_counter() - t2) / steps, first, runner, state
+
+
+def measure(case: str, dtype: str, steps: int, grad_steps: int, gradient: bool,
+            gathers: tuple = ("coordinates", "rows")) -> dict:
+    """One case in one dtype, in this process; the forward once per bond gather (`pdjax.terms.pmb.partners`,
+    issue 12 item 5: the layout the device favours), the first being the scene's default."""
+    import jax
+    import jax.numpy as jnp
+
+    import pdjax
+    from pdjax.forward import make_forward
+
+    name, sets = scene_args(case)
+    t0 = time.perf_counter()
+    sets = sets + [f"run.gather={gathers[0]}"]
+    scene = pdjax.load_scene(name, sets + [f"run.dtype={dtype}"])
+    sim = pdjax.setup(scene)
+    out = {"case": case, "dtype": dtype, "device": str(jax.devices()[0]), "backend": jax.default_backend(),
+           "nodes": int(sim.n_nodes), "bond_ends": int(sim.n_bond_ends), "setup_s": time.perf_counter() - t0}
+    ms, out["forward_first_s"], runner, state = forward_ms(sim, steps)
+    out.update(ms_per_step=ms, bond_updates_per_s=sim.n_bond_ends * steps / (1e-3 * ms * steps),
                forward_steps=steps, reallocations=runner.reallocations,
                finite=bool(jnp.all(jnp.isfinite(state.u))))
+    for gather in gathers[1:]:
+        other = pdjax.setup(pdjax.load_scene(name, sets + [f"run.dtype={dtype}", f"run.gather={gather}"]))
+        ms_g, _, _, state_g = forward_ms(other, steps)
+        out[f"ms_per_step_{gather}"] = ms_g
+        out[f"same_{gather}"] = bool(jnp.array_equal(state_g.u, state.u))  # the same numbers, read otherwise
     if gradient:
         smooth = pdjax.setup(pdjax.load_scene(name, sets + [f"run.dtype={dtype}", "damage.model=smooth",
                                                           "damage.width=0.1"]))
@@ -119,7 +138,7 @@ def _in_subprocess(case, dtype, args, platform: str | None) -> dict:
     if platform:
         env["JAX_PLATFORMS"] = platform
     cmd = [sys.executable, __file__, "--one", case, dtype, "--steps", str(args.steps), "--grad-steps",
-           str(args.grad_steps)] + (["--no-gradient"] if args.no_gradient else [])
+           str(args.grad_steps), "--gathers", *args.gathers] + (["--no-gradient"] if args.no_gradient else [])
     p = subprocess.run(cmd, capture_output=True, text=True, env=env)
     if p.returncode != 0:
         return {"case": case, "dtype": dtype, "error": p.stderr.strip().splitlines()[-1] if p.stderr.strip() else
@@ -133,7 +152,8 @@ def _row(r: dict, base: dict | None) -> str:
     g = (f"{r['grad_ms_per_step']:.2f} ({r['grad_compile_s']:.1f} s)" if "grad_ms_per_step" in r else "-")
     mem = f"{r['peak_device_gb']:.2f}" if r.get("peak_device_gb") is not None else "-"
     ratio = (f"{base['ms_per_step'] / r['ms_per_step']:.1f}x" if base and "ms_per_step" in base else "-")
-    return (f"| {r['case']} | {r['dtype']} | {r['nodes']} | {r['bond_ends']} | {r['ms_per_step']:.3f} | "
+    rows = f"{r['ms_per_step_rows']:.3f}" if "ms_per_step_rows" in r else "-"
+    return (f"| {r['case']} | {r['dtype']} | {r['nodes']} | {r['bond_ends']} | {r['ms_per_step']:.3f} | {rows} | "
             f"{r['bond_updates_per_s']:.3g} | {r['forward_first_s']:.1f} | {g} | {mem} | {r['peak_rss_gb']:.1f} | "
             f"{r['setup_s']:.1f} | {ratio} |")
 
@@ -145,6 +165,8 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=200, help="forward steps timed (after as many to compile)")
     ap.add_argument("--grad-steps", type=int, default=100, help="steps of the differentiated run")
     ap.add_argument("--no-gradient", action="store_true")
+    ap.add_argument("--gathers", nargs="+", default=["coordinates", "rows"], choices=["coordinates", "rows"],
+                    help="bond gathers the forward is timed with (run.gather), the first one also differentiated")
     ap.add_argument("--quick", action="store_true", help="the two small cases, 20 steps, 10 differentiated")
     ap.add_argument("--baseline", choices=["cpu", "none", "auto"], default="auto",
                     help="rerun the small cases on this machine's CPUs (auto: when the default backend is not cpu)")
@@ -153,7 +175,7 @@ def main(argv=None) -> int:
     ap.add_argument("--one", nargs=2, metavar=("CASE", "DTYPE"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.one:
-        print(json.dumps(measure(*args.one, args.steps, args.grad_steps, not args.no_gradient)))
+        print(json.dumps(measure(*args.one, args.steps, args.grad_steps, not args.no_gradient, tuple(args.gathers))))
         return 0
     if args.quick:
         args.cases, args.steps, args.grad_steps = [c for c in args.cases if c in SMALL], 20, 10
@@ -182,9 +204,9 @@ def main(argv=None) -> int:
                 r["cpu"] = _in_subprocess(case, dtype, args, "cpu")
             results.append(r)
             print(json.dumps(r), flush=True)
-    print("\n| case | dtype | nodes | bond ends | ms/step | bond updates/s | first chunk s | gradient ms/step "
-          "(compile) | peak device GB | peak RSS GB | set-up s | CPU / device per step |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("\n| case | dtype | nodes | bond ends | ms/step | ms/step, gather rows | bond updates/s | first chunk s | "
+          "gradient ms/step (compile) | peak device GB | peak RSS GB | set-up s | CPU / device per step |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in results:
         print(_row(r, r.get("cpu")))
     if args.json:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 from pathlib import Path
 
@@ -72,7 +73,7 @@ def load_value(key: str) -> float | None:
 
 def store_value(key: str, value: float) -> None:
     root = directory()
-    if root is None:
+    if root is None or not math.isfinite(value):  # a NaN is a bug to see again, not a result to keep
         return
     try:
         (root / "values").mkdir(parents=True, exist_ok=True)

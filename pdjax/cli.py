@@ -49,6 +49,15 @@ def _cmd_run(args) -> int:
     except SceneError as e:
         print(f"pdjax: error: {e}", file=sys.stderr)
         return 2
+    if args.devices != "1":
+        from pdjax import partition
+        from pdjax.devices import pick
+
+        try:
+            sim = partition.split(sim, pick(args.devices))
+        except ValueError as e:
+            print(f"pdjax: error: --devices: {e}", file=sys.stderr)
+            return 2
     c = sim.config
     terms = [t for t, on in (("bonds", c.bonds), ("breakage", c.breakage), ("s0-history", c.s0_history),
                              ("contact", c.contact), ("indenter", c.indenter), ("clamp", c.clamp)) if on]
@@ -57,6 +66,10 @@ def _cmd_run(args) -> int:
     print(f"scene {scene.name}: {sim.n_nodes} nodes, {sim.n_bond_ends} bond ends "
           f"({sim.n_bond_ends / sim.n_nodes:.2f} per node), {int(sim.clamped.sum())} clamped; "
           f"{scene.run['steps']} steps of {scene.run['dt']:g} s in {c.dtype}; terms: {', '.join(terms)}")
+    if c.nodes is not None:
+        dev = c.nodes.mesh.devices.flat[0].platform
+        print(f"  nodes split over {c.nodes.devices} {dev} devices, {c.nodes.total // c.nodes.devices} each"
+              + (f" ({c.nodes.total - c.nodes.n} inert padding nodes)" if c.nodes.total > c.nodes.n else ""))
     try:
         res = pdjax.run(sim, output=out, dump=dump, progress=not args.no_progress)
     except UnstableRunError as e:
@@ -126,6 +139,8 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--dump", help="also write a LAMMPS text dump (id type x y z c_damage)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument("--print-scene", action="store_true", help="print the scene (overrides applied) and exit")
+    r.add_argument("--devices", default="1", metavar="N|all",
+                   help="split the plate's nodes over the first N devices, or all (default 1); the same trajectory")
     sub.add_parser("scenes", help="list the built-in scenes")
     m = sub.add_parser("metrics", help="perforation radius, deflection, ejected fraction of an output file")
     m.add_argument("file")

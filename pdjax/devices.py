@@ -15,6 +15,7 @@ the result does not depend on how the batch was split.  The devices may span pro
 
 from __future__ import annotations
 
+import os
 from typing import Any, Sequence
 
 import jax
@@ -52,3 +53,37 @@ def padded_size(n: int, mesh: Mesh | None) -> int:
     """The batch size ``n`` rounded up to a multiple of the mesh's device count."""
     k = 1 if mesh is None else mesh.size
     return -(-n // k) * k
+
+
+def pick(count: int | str) -> list | None:
+    """The first ``count`` devices of the default backend (``"all"``: every one; 1: None, one device),
+    for command-line flags.  Asking for more than there are names what there is and, on a CPU, how
+    to get more (forced host devices share its cores: for tests, not speed)."""
+    have = jax.devices()
+    if count == "all":
+        return have if len(have) > 1 else None
+    try:
+        k = int(count)
+    except (TypeError, ValueError):
+        raise ValueError(f"devices = {count!r}: must be a whole number >= 1 or 'all'") from None
+    if k < 1:
+        raise ValueError(f"devices = {k}: must be >= 1 (or 'all')")
+    if k > len(have):
+        hint = (f"; on a CPU, XLA_FLAGS=--xla_force_host_platform_device_count={k} set before starting gives {k} "
+                "host devices (which share its cores)") if have[0].platform == "cpu" else ""
+        raise ValueError(f"devices = {k}: this process has {len(have)} {have[0].platform} device(s){hint}")
+    return have[:k] if k > 1 else None
+
+
+def first_devices(count: int) -> list:
+    """The first ``count`` devices for a benchmark of several devices; on a CPU (``JAX_PLATFORMS``
+    unset or cpu) forced host devices are asked for first (``XLA_FLAGS``), which works only before
+    the JAX backend has started.  Exits with a message when there are fewer."""
+    if "cpu" in os.environ.get("JAX_PLATFORMS", "cpu"):
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                                   f" --xla_force_host_platform_device_count={count}").strip()
+    have = jax.devices()
+    if len(have) < count:
+        raise SystemExit(f"{len(have)} devices, not {count} (on a CPU, start from a fresh process: the forced host "
+                         "devices must be asked for before JAX starts)")
+    return have[:count]

@@ -51,7 +51,7 @@ import numpy as np
 
 from jax.sharding import PartitionSpec as P
 
-from pdjax import integrator, smooth_metrics
+from pdjax import integrator, partition, smooth_metrics
 from pdjax.devices import DEVICE_AXIS, batch_mesh, padded_size
 from pdjax.model import Config, Model, Params, State
 from pdjax.runner import Runner
@@ -145,6 +145,10 @@ def _simulate(model: Model, p: Params, v0, *, config: Config, steps: int, chunk:
         works.append(w)
     live = integrator.live_bonds(config, integrator.bonds_of(config, state), model.family, p)
     dmg = breakage.damage(live, model.family)
+    if config.nodes is not None:  # a split plate: its padding nodes are left out (pdjax.partition)
+        real = config.nodes.real
+        state, dmg = state._replace(u=real(state.u), v=real(state.v)), real(dmg)
+        model = dataclasses.replace(model, volume=real(model.volume))
     m = metric(state.u, dmg)
     v2 = jnp.sum(state.v * state.v, axis=0)
     finite = jnp.all(jnp.isfinite(state.u)) & jnp.all(jnp.isfinite(state.v))
@@ -290,7 +294,11 @@ class Forward:
     def on(self, devices: Sequence[Any] | str | None) -> "Forward":
         """A copy whose `map` splits its batch over ``devices`` (`pdjax.devices.batch_mesh`: a list of
         jax devices, "auto" for all of them, None for one device)."""
-        return self.replace(mesh=batch_mesh(devices))
+        mesh = batch_mesh(devices)
+        if mesh is not None and self.config.nodes is not None:
+            raise ValueError("devices: this forward's nodes are split over devices (pdjax.partition.split); a batch "
+                             "can be split over devices only for an unsplit simulation")
+        return self.replace(mesh=mesh)
 
     def sized_for(self, thetas: Sequence[Mapping[str, Any]], margin: float = 1.5, *,
                   again: bool = False) -> "Forward":
@@ -523,9 +531,16 @@ def make_forward(sim, *, steps: int | None = None, chunk: int | None = None, rem
     vel = np.asarray(sim.params.indenter_velocity, np.float64)
     speed = float(np.linalg.norm(vel))
     direction = tuple(float(d) for d in (vel / speed if speed > 0 else np.zeros(3)))
-    v0 = None if sim.v0 is None else jnp.asarray(sim.v0.T, sim.model.x0.dtype)
+    v0 = None if sim.v0 is None else partition.pad_velocity(jnp.asarray(sim.v0.T, sim.model.x0.dtype), sim.config.nodes)
     temperatures = smooth_metrics.Temperatures(**{k: scene.metrics[f"{k}_temperature"] for k in
                                                   smooth_metrics.Temperatures._fields}) if temperatures is None else temperatures
     geometry = _Host((sim.x0, float(sim.model.spacing), float(scene.thickness), int(scene.impact_axis)))
+    mesh = batch_mesh(devices)
+    if sim.config.nodes is not None:  # the devices hold this plate's nodes already (pdjax.partition.split)
+        if mesh is not None and not isinstance(devices, str):
+            raise ValueError("devices: this simulation's nodes are split over devices (pdjax.partition.split), so a "
+                             "batch cannot be split over them too; pass devices=None, or split the batch of the "
+                             "unsplit simulation instead")
+        mesh = None
     return _build(sim.model, sim.params, direction, v0, geometry, config=config, steps=steps, chunk=chunk,
-                  remat=remat, temperatures=temperatures, mesh=batch_mesh(devices))
+                  remat=remat, temperatures=temperatures, mesh=mesh)

@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from pdjax import material, neighbor
+from pdjax.partition import constrain_state
 from pdjax.model import Config, Model, Params, State
 from pdjax.terms import breakage, contact, indenter, pmb, smooth_breakage
 
@@ -78,9 +79,9 @@ def bond_state(config: Config, x, u, fam):
     """(bond geometry, stretch): LAMMPS's absolute-position arithmetic in float64, the displacement
     form (exact in float32 too) otherwise."""
     if config.absolute_positions:
-        geom = pmb.geometry_absolute(x, fam)
+        geom = pmb.geometry_absolute(x, fam, config.bond_gather)
         return geom, pmb.stretch_absolute(geom, fam)
-    geom = pmb.geometry(u, fam)
+    geom = pmb.geometry(u, fam, config.bond_gather)
     return geom, pmb.stretch(geom, fam)
 
 
@@ -172,8 +173,9 @@ def make_step(config: Config) -> Callable[[State, Model, Params], State]:
         work = state.indenter_work
         if config.indenter:  # the moving penalty does work F . v_indenter on the body; trapezoid rule
             work = work + 0.5 * p.dt * jnp.dot(state.indenter_force + f_ind, p.indenter_velocity)
-        return _with_bonds(config, State(step=n, u=u, v=v, f=f, intact=None, s0=s0, contact=clist,
-                                         indenter_force=f_ind, indenter_work=work), bonds)
+        out = _with_bonds(config, State(step=n, u=u, v=v, f=f, intact=None, s0=s0, contact=clist,
+                                        indenter_force=f_ind, indenter_work=work), bonds)
+        return constrain_state(out, config.nodes)  # a split plate: each step keeps the layout it started with
 
     return step
 
@@ -196,8 +198,9 @@ def initial_state(model: Model, config: Config, p: Params, v0=None) -> State:
     if config.contact:
         clist = build_contact_list(model, config, u)._replace(builds=jnp.asarray(0, jnp.int32))
     f, bonds, s0, clist, f_ind = make_forces(config)(model, u, bonds, s0, clist, jnp.asarray(0, jnp.int32), p)
-    return _with_bonds(config, State(step=jnp.asarray(0, jnp.int32), u=u, v=v, f=f, intact=None, s0=s0,
-                                     contact=clist, indenter_force=f_ind, indenter_work=jnp.zeros((), dtype)), bonds)
+    state = _with_bonds(config, State(step=jnp.asarray(0, jnp.int32), u=u, v=v, f=f, intact=None, s0=s0,
+                                      contact=clist, indenter_force=f_ind, indenter_work=jnp.zeros((), dtype)), bonds)
+    return constrain_state(state, config.nodes)
 
 
 def _with_bonds(config: Config, state: State, bonds) -> State:

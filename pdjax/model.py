@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import partial
-from typing import NamedTuple, Optional
+from typing import Any, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -46,6 +46,8 @@ class Config:
     damage: str = "sharp"  # or "smooth" (pdjax.terms.smooth_breakage), with Params.damage_width
     damage_gradient: str = "full"  # or "frozen": smooth breaking differentiated at a frozen stretch
     rebuild_axis: Optional[str | tuple] = None  # vmap (and device) axes sharing contact-list rebuilds (Forward.map)
+    nodes: Any = None  # pdjax.partition.NodeSplit: the nodes split over devices (None: one device)
+    bond_gather: str = "coordinates"  # or "rows": how bond partners are read (pdjax.terms.pmb.partners)
 
 
 @partial(jax.tree_util.register_dataclass,

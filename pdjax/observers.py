@@ -28,6 +28,8 @@ def make_observer(config: Config) -> Callable[[State, Model, Params], dict]:
     """``observe(state, model, params) -> dict`` of scalar/vector observables and per-node damage."""
 
     tool = indenter.make(config.indenter_shape, config.indenter_axis, config.indenter_side)
+    # a split plate (pdjax.partition): its padding nodes have no volume, so only extents need them left out
+    real = (lambda a: a) if config.nodes is None else config.nodes.real
 
     @jax.jit
     def observe(state: State, model: Model, p: Params) -> dict:
@@ -59,8 +61,8 @@ def make_observer(config: Config) -> Callable[[State, Model, Params], dict]:
             ctr = indenter.center(state.step, p.dt, p.indenter_center, p.indenter_velocity)
             pen = tool.depth(x, ctr, p)
             e_ind = indenter.energy(pen, p.indenter_stiffness, vol)
-            penetration = jnp.max(pen)
-        ext = jnp.max(x, axis=1) - jnp.min(x, axis=1)
+            penetration = jnp.max(real(pen))
+        ext = jnp.max(real(x), axis=1) - jnp.min(real(x), axis=1)
         box = jnp.prod(ext * (1.0 + 2.0 * SHRINK_PAD))
         pressure = (2.0 * ke_density + virial) / (3.0 * box)
         broken = jnp.zeros((), jnp.int32)
@@ -82,7 +84,7 @@ def make_observer(config: Config) -> Callable[[State, Model, Params], dict]:
             "virial": virial,
             "max_speed": jnp.sqrt(jnp.max(v2)),
             "finite": jnp.all(jnp.isfinite(state.u)) & jnp.all(jnp.isfinite(state.v)),
-            "damage": breakage.damage(live, fam),
+            "damage": real(breakage.damage(live, fam)),
         }
 
     return observe

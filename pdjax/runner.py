@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pdjax import integrator
+from pdjax import integrator, partition
 from pdjax.model import Config, Model, Params, State
 from pdjax.observers import make_observer
 from pdjax.terms import pmb
@@ -142,4 +142,5 @@ class Runner:
         the largest needs so far carried over)."""
         lst = integrator.build_contact_list(self.model, self.config, state.u, state.contact.x_ref)
         old = state.contact
-        return state._replace(contact=lst._replace(builds=old.builds, need=jnp.maximum(lst.need, old.need)))
+        state = state._replace(contact=lst._replace(builds=old.builds, need=jnp.maximum(lst.need, old.need)))
+        return partition.place_state(state, self.config.nodes)  # a split plate: the layout its chunks compiled for

@@ -88,6 +88,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "arithmetic": ("choice:lammps,displacement", None, "bond geometry: lammps (from absolute positions, rounded "
                        "as LAMMPS rounds them; float64 only) or displacement (from reference bond + displacements); "
                        "default lammps in float64, displacement in float32"),
+        "gather": ("choice:coordinates,rows", "coordinates", "how bond partners are read: one gather per "
+                   "coordinate (fastest on CPU) or one per partner of its three values; the same numbers"),
     },
     "terms": {
         "bonds": ("bool", True, "PMB bond forces"),

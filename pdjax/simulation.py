@@ -16,7 +16,7 @@ from typing import Any, Callable
 import jax.numpy as jnp
 import numpy as np
 
-from pdjax import lattice, metrics
+from pdjax import lattice, metrics, partition
 from pdjax.bonds import Family, build_family
 from pdjax.model import Config, Model, Params, State
 from pdjax.output import dump as dump_io
@@ -131,7 +131,7 @@ def config_from_scene(scene: Scene, has_clamps: bool, n_nodes: int, tables: dict
                   cell_capacity=scene.contact["cell_capacity"], contact_rows=rows,
                   contact_fast=fast, contact_active=max(16, rows // 4),
                   contact_fast_active=max(8, fast // 8), contact_fast_auto=min(256, n_nodes // 16) if auto else 0,
-                  damage=scene.damage["model"], **shape)
+                  damage=scene.damage["model"], bond_gather=scene.run["gather"], **shape)
 
 
 def setup(scene: Scene) -> Simulation:
@@ -193,12 +193,13 @@ class RunResult:
 
 
 def _v0(sim: Simulation):
-    return None if sim.v0 is None else jnp.asarray(sim.v0.T, sim.model.x0.dtype)
+    return None if sim.v0 is None else partition.pad_velocity(jnp.asarray(sim.v0.T, sim.model.x0.dtype), sim.config.nodes)
 
 
 def _frame(sim: Simulation, state: State, obs: dict) -> tuple[dict, dict]:
-    u = np.asarray(state.u, np.float64).T
-    parts = {"position": sim.x0 + u, "velocity": np.asarray(state.v, np.float64).T,
+    n = sim.n_nodes  # a split plate's state has padding nodes after these (pdjax.partition)
+    u = np.asarray(state.u[:, :n], np.float64).T
+    parts = {"position": sim.x0 + u, "velocity": np.asarray(state.v[:, :n], np.float64).T,
              "damage": np.asarray(obs["damage"], np.float64)}
     scalars = {k: np.asarray(v) for k, v in obs.items() if k not in ("damage", "finite")}
     return parts, scalars

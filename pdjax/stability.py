@@ -67,7 +67,7 @@ class StepLimits:
 def silling_askari_dt(model: Model, p: Params) -> float:
     fam = model.family
     s = jnp.sum(fam.vol * material.bond_coefficients(model, p).c / fam.r0 * fam.mask, axis=-1)
-    return float(jnp.min(jnp.sqrt(2.0 * p.density / jnp.where(s > 0, s, jnp.inf))))
+    return float(jnp.min(jnp.where(s > 0, jnp.sqrt(2.0 * p.density / jnp.where(s > 0, s, 1.0)), jnp.inf)))  # no bonds: no limit
 
 
 def omega_max(model: Model, p: Params, iterations: int = 150, seed: int = 0) -> float:
@@ -94,7 +94,7 @@ def _power_iteration(model: Model, p: Params, iterations: int, seed: int):
     # 20x slower.  H = -V dF/du, so M^-1/2 H M^-1/2 w = -sqrt(V)/rho * F(w / sqrt(V)).
     k = material.bond_coefficients(model, p).c * fam.vlam * fam.inv_r0**3 * fam.mask
     root_v = jnp.sqrt(model.volume)
-    into = model.free / root_v
+    into = jnp.where(root_v > 0, model.free / jnp.where(root_v > 0, root_v, 1.0), 0.0)  # volume 0: padding
     out = -model.free * root_v / p.density
 
     def apply(w):

@@ -131,3 +131,22 @@ def test_contact_energy_of_one_pair():
     # node 0 is pushed to -x with 15 c V_1 |gap| / delta
     assert f[0, 0] == pytest.approx(-15 * C * 3e-10 * 0.1 * A / HORIZON, rel=1e-10)
     assert f[0, 1] == pytest.approx(15 * C * 1e-10 * 0.1 * A / HORIZON, rel=1e-10)
+
+
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+def test_both_bond_gathers_give_the_same_bits(dtype):
+    """run.gather = "rows" reads each partner's three values at once instead of one coordinate at a
+    time (a memory layout, issue 12 item 5): geometry, its absolute-position form and the energy's
+    gradient must be bit for bit those of the default."""
+    x0, vol, fam, rng = _body(shape=(5, 4, 3))
+    fam = type(fam)(*[None if a is None else (jnp.asarray(a, dtype) if np.issubdtype(np.asarray(a).dtype, np.floating)
+                                              else jnp.asarray(a)) for a in fam])
+    u = jnp.asarray(rng.normal(scale=2e-3 * A, size=(3, len(x0))), dtype)
+    x = jnp.asarray(x0.T, dtype) + u
+    for a, b in ((pmb.geometry(u, fam), pmb.geometry(u, fam, "rows")),
+                 (pmb.geometry_absolute(x, fam), pmb.geometry_absolute(x, fam, "rows"))):
+        for fa, fb in zip(a, b):
+            assert fa.dtype == dtype and np.array_equal(np.asarray(fa), np.asarray(fb))
+    grads = [jax.grad(lambda u, g=g: pmb.energy(pmb.stretch(pmb.geometry(u, fam, g), fam), fam, fam.mask,
+                                                vol.astype(dtype), C))(u) for g in ("coordinates", "rows")]
+    assert np.any(np.asarray(grads[0]) != 0) and np.array_equal(np.asarray(grads[0]), np.asarray(grads[1]))

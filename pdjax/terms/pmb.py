@@ -27,12 +27,21 @@ class BondGeometry(NamedTuple):
     inv_r: jnp.ndarray
 
 
-def geometry(u: jnp.ndarray, family: Family) -> BondGeometry:
-    """Bond vectors from displacements u [3, N]: dx = xi + u_j - u_i (exact in float32 too).
+def partners(a: jnp.ndarray, family: Family, gather: str = "coordinates") -> jnp.ndarray:
+    """a_j [3, N, M] of every bond slot from a [3, N].  The same values either way; the static
+    ``gather`` picks the memory access: "coordinates", one flat gather per coordinate (faster on CPU
+    than gathering the [3, N] array at once), or "rows", one gather of each partner's three values
+    from the [N, 3] transpose (one contiguous read per partner, the access accelerators favour;
+    benchmarks/device.py times both)."""
+    if gather == "rows":
+        return jnp.moveaxis(a.T[family.nbr], -1, 0)
+    return jnp.stack([a[d][family.nbr] for d in range(3)])
 
-    One flat gather per coordinate: faster on CPU than gathering the [3, N] array at once.
-    """
-    dx = jnp.stack([family.xi[d] + u[d][family.nbr] - u[d][:, None] for d in range(3)])
+
+def geometry(u: jnp.ndarray, family: Family, gather: str = "coordinates") -> BondGeometry:
+    """Bond vectors from displacements u [3, N]: dx = xi + u_j - u_i (exact in float32 too)."""
+    uj = partners(u, family, gather)
+    dx = jnp.stack([family.xi[d] + uj[d] - u[d][:, None] for d in range(3)])
     r2 = norm2(dx)  # padding slots hold a dummy 1 m bond (see Family), never zero
     # sqrt and a division, not lax.rsqrt: XLA:CPU left float32 rsqrt unfused and scalar, 2.7 of a
     # 5.6 ms step on lammps-example (float64 expands it; measured with jax.profiler)
@@ -40,14 +49,15 @@ def geometry(u: jnp.ndarray, family: Family) -> BondGeometry:
     return BondGeometry(dx=dx, r=r, inv_r=1.0 / r)
 
 
-def geometry_absolute(x: jnp.ndarray, family: Family) -> BondGeometry:
+def geometry_absolute(x: jnp.ndarray, family: Family, gather: str = "coordinates") -> BondGeometry:
     """Bond vectors from absolute positions x [3, N], in LAMMPS's arithmetic (float64 runs).
 
     Early in an impact the displacements are ~1e-11 m while LAMMPS's positions carry ~1e-18 m of
     round-off: computing the stretch as LAMMPS does makes the two codes agree to 1e-9 from the first
     steps instead of 1e-7.  Padding slots (j = i) get their reference length.
     """
-    dx = jnp.stack([x[d][family.nbr] - x[d][:, None] for d in range(3)])
+    xj = partners(x, family, gather)
+    dx = jnp.stack([xj[d] - x[d][:, None] for d in range(3)])
     r2 = dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2]
     r = jnp.sqrt(jnp.where(r2 > 0, r2, family.r0_abs * family.r0_abs))
     return BondGeometry(dx=dx, r=r, inv_r=1.0 / r)
