@@ -51,9 +51,10 @@ import numpy as np
 
 from jax.sharding import PartitionSpec as P
 
-from pdjax import integrator, partition, smooth_metrics
+from pdjax import integrator, partition, smooth_metrics, stability
 from pdjax.devices import DEVICE_AXIS, batch_mesh, padded_size
 from pdjax.model import Config, Model, Params, State
+from pdjax.observers import make_observer
 from pdjax.runner import Runner
 from pdjax.terms import breakage
 
@@ -73,7 +74,10 @@ class Outcome(NamedTuple):
     whose speed barely changes would lose (the integral of the reaction force times the speed; the
     energy balance of tests/test_energy.py); energy_history [steps]: that work after every step
     (index s - 1 for step s, `Forward.history_steps`; its differences are the reaction force's
-    impulse per step times the speed); finite (bool): no NaN/inf in the final state; overflow
+    impulse per step times the speed); energy_excess (J): the energy at the end less the energy
+    at the start and the indenter's work, what `pdjax run`'s guard watches, and energy_budget (J):
+    |start energy| + |work| (`Forward.check` calls a run whose excess exceeds its budget unstable);
+    finite (bool): no NaN/inf in the final state; overflow
     (bool): the contact list ran out of room (the run is then invalid, see `Forward.sized_for`); contact_need [5]: the
     capacities it needed (`pdjax.neighbor.ContactList`); contact_builds: how often it was built."""
 
@@ -87,6 +91,8 @@ class Outcome(NamedTuple):
     kinetic_energy: jnp.ndarray
     absorbed_energy: jnp.ndarray
     energy_history: jnp.ndarray
+    energy_excess: jnp.ndarray
+    energy_budget: jnp.ndarray
     finite: jnp.ndarray
     overflow: jnp.ndarray
     contact_need: jnp.ndarray
@@ -132,6 +138,8 @@ def _simulate(model: Model, p: Params, v0, *, config: Config, steps: int, chunk:
         return run
 
     state = integrator.initial_state(model, config, p, v0)
+    observe = make_observer(config)  # the energy balance of pdjax run's guard, at the start and the end
+    e_start = observe(state, model, p)["total_energy"]
     n_chunks, rest = divmod(steps, chunk)
     works = []  # the indenter's work after every step: the reaction-force history (a scalar a step costs nothing)
     if n_chunks:
@@ -143,6 +151,8 @@ def _simulate(model: Model, p: Params, v0, *, config: Config, steps: int, chunk:
     if rest:
         state, w = steps_of(rest)(state, model, p)
         works.append(w)
+    excess = observe(state, model, p)["total_energy"] - e_start - state.indenter_work
+    budget = jnp.abs(e_start) + jnp.abs(state.indenter_work)
     live = integrator.live_bonds(config, integrator.bonds_of(config, state), model.family, p)
     dmg = breakage.damage(live, model.family)
     if config.nodes is not None:  # a split plate: its padding nodes are left out (pdjax.partition)
@@ -160,7 +170,7 @@ def _simulate(model: Model, p: Params, v0, *, config: Config, steps: int, chunk:
                    ejected_fraction=m["ejected_fraction"], mean_damage=m["mean_damage"], damage=dmg,
                    u=state.u, v=state.v, kinetic_energy=0.5 * p.density * jnp.sum(model.volume * v2),
                    absorbed_energy=state.indenter_work, energy_history=jnp.concatenate(works),
-                   finite=finite, overflow=overflow, contact_need=need, contact_builds=builds)
+                   energy_excess=excess, energy_budget=budget, finite=finite, overflow=overflow, contact_need=need, contact_builds=builds)
 
 
 @functools.partial(jax.jit, static_argnames="vectorize")
@@ -279,6 +289,20 @@ class Forward:
         if not bool(np.all(np.asarray(out.finite))):
             raise ForwardError("the differentiable run produced NaN or inf: the time step is too large for these "
                                "parameters (see `pdjax run` for the stability limits), or the indenter is too stiff")
+        excess, budget = np.asarray(out.energy_excess, np.float64), np.asarray(out.energy_budget, np.float64)
+        over = excess - budget - stability.energy_floor(self.model, self.params)
+        if np.any(over > 0):  # a blow-up can stay finite for many steps, and its gradient too
+            i = np.unravel_index(np.argmax(over), over.shape)
+            dt = float(self.params.dt)
+            lim = stability.step_limits(self.model, self.params, self.config.indenter) if self.config.bonds else None
+            sharp = lim.sharp if lim else None
+            where = f" (run {i[0]} of the batch)" if over.ndim else ""
+            raise ForwardError(
+                f"the differentiable run is unstable{where}: after {self.steps} steps its energy exceeds the "
+                f"initial energy plus the indenter's work by {float(excess[i]):.3g} J, more than their sum "
+                f"{float(budget[i]):.3g} J; lower run.dt from {dt:.3g} s "
+                f"(try {stability.suggested_dt(dt, sharp, lim.indenter_dt if lim else None):.3g} s)"
+                + (f"; the bond network's sharp limit is {sharp:.3g} s" if sharp else ""))
         if bool(np.any(np.asarray(out.overflow))):
             raise ForwardError("the contact list overflowed during the run, so some contacts were dropped; call "
                                "forward.sized_for([...]) with the parameters you will use")

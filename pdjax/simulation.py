@@ -265,7 +265,8 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
             obs = runner.observe(state)
             parts = emit(state, obs)
             if check:
-                check_energy(obs, e0, int(state.step), dt, lim.sharp if lim else None, floor=floor)
+                check_energy(obs, e0, int(state.step), dt, lim.sharp if lim else None, floor=floor,
+                             indenter_dt=lim.indenter_dt if lim else None)
             if bar is not None:
                 bar.set_postfix(ke=f"{float(obs['kinetic_energy']):.3g}J", broken=int(obs["broken_bonds"]), refresh=False)
                 bar.update(n)

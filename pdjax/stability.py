@@ -6,7 +6,9 @@ Before the run:
   M^-1/2 H M^-1/2 (H the Hessian of the bond energy, M = rho V), by power iteration on Hessian-vector
   products.  Clamped nodes are held fixed, so they are projected out.
 - Indenter: its penalty adds a stiffness 2 K p per unit volume at penetration p, so with the bonds
-  the step stays stable while omega_max^2 + 2 K p / rho < 4 / dt^2, i.e. p < p_max.
+  the step stays stable while omega_max^2 + 2 K p / rho < 4 / dt^2, i.e. p < p_max.  Before the
+  run the penetration is estimated from the impact speed (`expected_penetration`), which gives the
+  step the penalty needs there (`StepLimits.indenter_dt`).
 
 During the run (`check_energy`): PMB instability shows first as runaway kinetic energy, long before
 NaN.  Energy can only leave the body (broken bonds) or come in as the indenter's work, so
@@ -19,6 +21,7 @@ exponentially and passes that within a few steps, while a stable run close to th
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import partial
 
@@ -40,6 +43,8 @@ class StepLimits:
     sharp: float
     omega_max: float
     indenter_penetration_max: float | None  # metres; None without an indenter
+    indenter_penetration: float | None = None  # metres: what the indenter is expected to reach at its speed
+    indenter_dt: float | None = None  # seconds: the step its penalty needs at that penetration
 
     def report(self, dt: float, spacing: float) -> str:
         lines = [
@@ -50,13 +55,21 @@ class StepLimits:
             p = self.indenter_penetration_max
             lines.append(f"indenter stays stable while its penetration < {p:.3g} m ({p / spacing:.3g} lattice spacings)"
                          if p > 0 else "indenter: the bonds alone already exceed the limit at this dt")
+        if self.indenter_dt is not None and self.indenter_dt < 0.99 * self.sharp:
+            lines.append(f"at its speed the indenter should reach about {self.indenter_penetration:.3g} m, where its "
+                         f"penalty needs dt < {self.indenter_dt:.3g} s")
         return "\n".join(lines)
 
     def warnings(self, dt: float, spacing: float) -> list[str]:
         out = []
+        fix = suggested_dt(dt, self.sharp, self.indenter_dt)
         if dt > self.sharp:
             out.append(f"time step {dt:.3g} s exceeds the sharp stability limit {self.sharp:.3g} s of this bond "
-                       f"network: expect runaway energy; use run.dt <= {0.9 * self.sharp:.3g}")
+                       f"network: expect runaway energy; use run.dt <= {fix:.3g}")
+        elif self.indenter_dt is not None and dt > self.indenter_dt:
+            out.append(f"time step {dt:.3g} s exceeds what the indenter's penalty needs at its expected penetration "
+                       f"({self.indenter_penetration:.3g} m): expect runaway energy; use run.dt <= {fix:.3g} or a "
+                       "lower indenter.stiffness")
         p = self.indenter_penetration_max
         if p is not None and p < 0.5 * spacing:
             out.append(f"the indenter penalty becomes unstable at a penetration of only {p:.3g} m "
@@ -116,11 +129,26 @@ def _power_iteration(model: Model, p: Params, iterations: int, seed: int):
 def step_limits(model: Model, p: Params, with_indenter: bool, iterations: int = 150) -> StepLimits:
     om = omega_max(model, p, iterations)
     dt = float(p.dt)
-    pmax = None
+    pmax = pen = ind_dt = None
     if with_indenter:
-        pmax = max((4.0 / dt**2 - om**2) * float(p.density) / (2.0 * float(p.indenter_stiffness)), 0.0)
+        rho, k = float(p.density), float(p.indenter_stiffness)
+        pmax = max((4.0 / dt**2 - om**2) * rho / (2.0 * k), 0.0)
+        pen = expected_penetration(rho, k, float(np.linalg.norm(np.asarray(p.indenter_velocity))),
+                                   float(p.indenter_radius))
+        ind_dt = 2.0 / math.sqrt(om**2 + 2.0 * k * pen / rho)
     return StepLimits(silling_askari=silling_askari_dt(model, p), sharp=2.0 / om, omega_max=om,
-                      indenter_penetration_max=pmax)
+                      indenter_penetration_max=pmax, indenter_penetration=pen, indenter_dt=ind_dt)
+
+
+def expected_penetration(density: float, stiffness: float, speed: float, radius: float = 0.0) -> float:
+    """How deep the indenter's penalty (energy k p^3 / 3 per volume) lets a node in at ``speed``:
+    twice the depth at which it stops a free node, (3 rho v^2 / 2k)^(1/3), capped at the sphere's
+    radius (0: a plane, no cap).  Twice, since the plate behind the node holds it: measured on the
+    reduced plate at k = 1e22, 300 m/s, 7.0e-5 m against 3.3e-5 (benchmarks/stability_scan.py)."""
+    if stiffness <= 0 or speed <= 0:
+        return 0.0
+    p = 2.0 * (1.5 * density * speed**2 / stiffness) ** (1.0 / 3.0)
+    return min(p, radius) if radius > 0 else p
 
 
 def energy_floor(model: Model, p: Params) -> float:
@@ -131,11 +159,21 @@ def energy_floor(model: Model, p: Params) -> float:
     return 1e-6 * 0.5 * material.largest(p.micromodulus) * material.largest(p.s00) ** 2 * a * v * v
 
 
+def suggested_dt(dt: float, sharp: float | None, indenter_dt: float | None = None) -> float:
+    """The time step an unstable run's message suggests: half the step, at most half the sharp limit
+    and 0.8 of what the indenter's penalty needs (`StepLimits.indenter_dt`).  0.9 of the sharp limit
+    was not enough (benchmarks/stability_scan.py): Verlet's energy error at omega dt = 1.8 exceeds the
+    small budget of a light impact, so a run started at 2x the limit was stopped again there; and at
+    k = 1e22 half the sharp limit left the penalty at its own limit, energy 46 % off, unstopped."""
+    out = 0.5 * dt if sharp is None else min(0.5 * dt, 0.5 * sharp)
+    return out if indenter_dt is None else min(out, 0.8 * indenter_dt)
+
+
 def check_energy(obs: dict, e0: float, step: int, dt: float, sharp: float | None, tolerance: float = 1.0,
-                 floor: float = 0.0) -> None:
+                 floor: float = 0.0, indenter_dt: float | None = None) -> None:
     """Raise UnstableRunError if the state is not finite or the energy balance is violated:
     E - E0 - W > tolerance * (|E0| + |W|) + floor."""
-    suggest = f"{0.5 * dt:.3g}" if sharp is None else f"{min(0.5 * dt, 0.9 * sharp):.3g}"
+    suggest = f"{suggested_dt(dt, sharp, indenter_dt):.3g}"
     if not bool(obs["finite"]):
         raise UnstableRunError(f"step {step}: positions or velocities are no longer finite (NaN/inf); "
                                f"the run is unstable: lower run.dt (try {suggest} s)")
