@@ -83,11 +83,10 @@ def run_case(sets: list[str], speed: float) -> dict:
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "case.h5"
+        said: list[str] = []
         try:
             sim = pdjax.setup(pdjax.load_scene("plate-impact", sets))
-            said: list[str] = []
             res = pdjax.run(sim, output=path, progress=False, log=said.append)
-            out["warnings"] = [w.removeprefix("WARNING: ") for w in said if w.startswith("WARNING: ")]
             out["status"] = "ran"
             out["limits_p_max"] = res.limits.indenter_penetration_max if res.limits else None
         except UnstableRunError as e:
@@ -101,6 +100,8 @@ def run_case(sets: list[str], speed: float) -> dict:
             out["status"] = "error"
             out["message"] = f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
             return out
+        finally:
+            out["warnings"] = [w.removeprefix("WARNING: ") for w in said if w.startswith("WARNING: ")]
         with h5py.File(path, "r") as f:
             obs = {k: f[f"observables/{k}/value"][()] for k in f["observables"]}
             e, w = obs["total_energy"], obs["indenter_work"]
@@ -270,11 +271,10 @@ def plot(rows: list[dict], path: Path) -> None:
         ax.set_title(f"dt = {f:g} x sharp limit", fontsize=9)
         ax.set_xlabel("log10 indenter stiffness k")
     axes[0][0].set_ylabel("impact speed (m/s)")
-    for status, c in colours.items():
-        axes[0][-1].scatter([], [], c=c, label=status, s=20)
-    axes[0][-1].legend(fontsize=7, loc="lower right")
+    handles = [axes[0][-1].scatter([], [], c=c, label=status, s=20) for status, c in colours.items()]
+    fig.legend(handles=handles, fontsize=7, loc="center right")
     fig.suptitle("Forward runs: outcome under the energy guard (markers: dtype x damage)", fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 0.88, 1))
     fig.savefig(path, dpi=120)
 
 
