@@ -75,7 +75,7 @@ def forward_ms(sim, steps: int):
 
     from pdjax.runner import Runner
 
-    runner = Runner(sim.model, sim.config, sim.params, sim.v0)
+    runner = Runner(sim.model, sim.config, sim.params, sim.initial_velocities)
     state = runner.start()
     t1 = time.perf_counter()
     state = runner.advance(state, steps)  # compiles the chunk (and any reallocation)

@@ -51,7 +51,7 @@ import numpy as np
 
 from jax.sharding import PartitionSpec as P
 
-from pdjax import integrator, partition, smooth_metrics, stability
+from pdjax import integrator, smooth_metrics, stability
 from pdjax.devices import DEVICE_AXIS, batch_mesh, padded_size
 from pdjax.model import Config, Model, Params, State
 from pdjax.observers import make_observer
@@ -555,7 +555,7 @@ def make_forward(sim, *, steps: int | None = None, chunk: int | None = None, rem
     vel = np.asarray(sim.params.indenter_velocity, np.float64)
     speed = float(np.linalg.norm(vel))
     direction = tuple(float(d) for d in (vel / speed if speed > 0 else np.zeros(3)))
-    v0 = None if sim.v0 is None else partition.pad_velocity(jnp.asarray(sim.v0.T, sim.model.x0.dtype), sim.config.nodes)
+    v0 = sim.initial_velocities
     temperatures = smooth_metrics.Temperatures(**{k: scene.metrics[f"{k}_temperature"] for k in
                                                   smooth_metrics.Temperatures._fields}) if temperatures is None else temperatures
     geometry = _Host((sim.x0, float(sim.model.spacing), float(scene.thickness), int(scene.impact_axis)))

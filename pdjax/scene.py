@@ -89,7 +89,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
                        "as LAMMPS rounds them; float64 only) or displacement (from reference bond + displacements); "
                        "default lammps in float64, displacement in float32"),
         "gather": ("choice:coordinates,rows", "coordinates", "how bond partners are read: one gather per "
-                   "coordinate (fastest on CPU) or one per partner of its three values; the same numbers"),
+                   "coordinate or one per partner of its three values; the same numbers, only the speed differs"),
     },
     "terms": {
         "bonds": ("bool", True, "PMB bond forces"),

@@ -47,6 +47,14 @@ class Simulation:
     def n_bond_ends(self) -> int:
         return int(np.asarray(self.model.family.mask).sum())
 
+    @property
+    def initial_velocities(self):
+        """``v0`` as the time stepping takes it: [3, N] in the model's dtype (padded and placed for a
+        split plate, `pdjax.partition`), or None at rest."""
+        if self.v0 is None:
+            return None
+        return partition.pad_velocity(jnp.asarray(self.v0.T, self.model.x0.dtype), self.config.nodes)
+
 
 def node_types(scene: Scene, x0: np.ndarray) -> np.ndarray:
     """Type of every node: 1, then each [[types]] region in order (LAMMPS ``set region R type T``)."""
@@ -192,14 +200,10 @@ class RunResult:
         return 1e3 * self.step_s / max(self.steps, 1)
 
 
-def _v0(sim: Simulation):
-    return None if sim.v0 is None else partition.pad_velocity(jnp.asarray(sim.v0.T, sim.model.x0.dtype), sim.config.nodes)
-
-
 def _frame(sim: Simulation, state: State, obs: dict) -> tuple[dict, dict]:
     n = sim.n_nodes  # a split plate's state has padding nodes after these (pdjax.partition)
-    u = np.asarray(state.u[:, :n], np.float64).T
-    parts = {"position": sim.x0 + u, "velocity": np.asarray(state.v[:, :n], np.float64).T,
+    u = np.asarray(state.u, np.float64)[:, :n].T
+    parts = {"position": sim.x0 + u, "velocity": np.asarray(state.v, np.float64)[:, :n].T,
              "damage": np.asarray(obs["damage"], np.float64)}
     scalars = {k: np.asarray(v) for k, v in obs.items() if k not in ("damage", "finite")}
     return parts, scalars
@@ -229,7 +233,7 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
         for w in lim.warnings(dt, sim.model.spacing):
             say("WARNING: " + w)
     t_start = time.perf_counter()
-    runner = Runner(sim.model, config, p, _v0(sim), n_nodes=sim.n_nodes, log=say)
+    runner = Runner(sim.model, config, p, sim.initial_velocities, n_nodes=sim.n_nodes, log=say)
     state = runner.start()
     obs = runner.observe(state)
     e0 = float(obs["total_energy"])

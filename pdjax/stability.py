@@ -55,7 +55,7 @@ class StepLimits:
             p = self.indenter_penetration_max
             lines.append(f"indenter stays stable while its penetration < {p:.3g} m ({p / spacing:.3g} lattice spacings)"
                          if p > 0 else "indenter: the bonds alone already exceed the limit at this dt")
-        if self.indenter_dt is not None and self.indenter_dt < 0.99 * self.sharp:
+        if self.indenter_dt is not None and self.indenter_dt < 0.9 * self.sharp:  # only where the penalty binds
             lines.append(f"at its speed the indenter should reach about {self.indenter_penetration:.3g} m, where its "
                          f"penalty needs dt < {self.indenter_dt:.3g} s")
         return "\n".join(lines)

@@ -31,8 +31,8 @@ def partners(a: jnp.ndarray, family: Family, gather: str = "coordinates") -> jnp
     """a_j [3, N, M] of every bond slot from a [3, N].  The same values either way; the static
     ``gather`` picks the memory access: "coordinates", one flat gather per coordinate (faster on CPU
     than gathering the [3, N] array at once), or "rows", one gather of each partner's three values
-    from the [N, 3] transpose (one contiguous read per partner, the access accelerators favour;
-    benchmarks/device.py times both)."""
+    from the [N, 3] transpose (one contiguous read per partner, which accelerators may favour; on
+    this CPU the two cost the same, and benchmarks/device.py times both on a device)."""
     if gather == "rows":
         return jnp.moveaxis(a.T[family.nbr], -1, 0)
     return jnp.stack([a[d][family.nbr] for d in range(3)])
