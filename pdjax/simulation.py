@@ -216,8 +216,11 @@ def frame_metrics(sim: Simulation, position: np.ndarray, damage: np.ndarray) -> 
 
 def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path | None = None,
         progress: bool = True, check_stability: bool | None = None, limits: bool = True,
-        log: Callable[[str], None] | None = print) -> RunResult:
+        log: Callable[[str], None] | None = print,
+        on_frame: Callable[[int, float, dict], None] | None = None) -> RunResult:
     """Run the scene to the end.  Writes H5MD to ``output`` (None: no file) and a text dump if asked.
+    ``on_frame(step, time, scalars)`` receives every output frame's scalar observables (NumPy), the
+    first at step 0: a history without a file.
 
     Raises UnstableRunError (after closing the output, which stays readable) when the run blows up.
     """
@@ -252,6 +255,8 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
             writer.append(int(state.step), float(state.step) * dt, parts, scalars)
         if dump_fh is not None:
             dump_io.write_frame(dump_fh, int(state.step), parts["position"], parts["damage"])
+        if on_frame is not None:
+            on_frame(int(state.step), float(state.step) * dt, scalars)
         return parts
 
     bar = None

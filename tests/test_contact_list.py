@@ -153,3 +153,15 @@ def test_debris_run_never_misses_a_pair():
     assert (pairs > 0).sum() > 30 and fast_pairs.max() > 0  # contacts at many steps, some of fast nodes
     assert int(final.contact.builds) < 120  # the fast nodes' search spared rebuilds
     assert err[pairs > 0].max() < 1e-10 and np.all(err[pairs == 0] == 0)
+
+
+def test_grown_capacities_take_ladder_values_so_nearby_needs_share_programs():
+    """Members of an ensemble overflow at slightly different sizes (681 and 678 rows were seen); on the
+    ladder they ask for the same shapes, so the second finds its programs compiled."""
+    assert [integrator.ladder(n) for n in range(1, 14)] == [1, 2, 3, 4, 6, 6, 8, 8, 12, 12, 12, 12, 16]
+    for n in range(1, 5000):
+        m = integrator.ladder(n)
+        assert n <= m < 1.5 * n + 1 and m == integrator.ladder(m)
+    sim = pdjax.setup(pdjax.load_scene("plate-impact", ["target.radius=0.004", "clamp.0.radius=0.003"]))
+    grown = [integrator.grown_capacities(sim.config, [10, 20, need, 30, 5], 10**6) for need in (678 // 1.5, 681 // 1.5)]
+    assert grown[0] == grown[1] and grown[0].contact_rows == integrator.ladder(grown[0].contact_rows)

@@ -33,7 +33,10 @@ def result(tmp_path_factory):
     d = tmp_path_factory.mktemp("out")
     scene = scene_from_dict(RAW)
     sim = pdjax.setup(scene)
-    res = pdjax.run(sim, output=d / "small.h5", dump=d / "small.dump", progress=False, log=None)
+    frames = []
+    res = pdjax.run(sim, output=d / "small.h5", dump=d / "small.dump", progress=False, log=None,
+                    on_frame=lambda step, t, scalars: frames.append((step, t, scalars)))
+    res.frames = frames  # what on_frame received
     return sim, res, d / "small.h5", d / "small.dump"
 
 
@@ -96,6 +99,15 @@ def test_observables(result):
             np.testing.assert_allclose(o["indenter_energy/value"][k], np.sum(vol * ind["stiffness"] * pen**3 / 3),
                                        rtol=1e-9)
             np.testing.assert_allclose(o["indenter_penetration/value"][k], pen.max(), rtol=1e-9)
+
+
+def test_on_frame_receives_every_frame_the_file_holds(result):
+    _, res, h5, _ = result
+    assert [(step, t) for step, t, _ in res.frames] == [(0, 0.0), (10, 10 * 5e-8), (20, 20 * 5e-8)]
+    with h5py.File(h5, "r") as f:
+        for name in f["observables"]:
+            stored = f[f"observables/{name}/value"][()]
+            np.testing.assert_array_equal(np.stack([np.asarray(o[name]) for _, _, o in res.frames]), stored, name)
 
 
 def test_indenter_force_points_back_at_the_indenter(result):
