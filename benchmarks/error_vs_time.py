@@ -20,7 +20,7 @@ m = 6, 45225 nodes, 29 M bonds) at half the sharp limit; the m = 3 path is also 
 finest (1/6 mm), since each horizon is another model.  Every time step is T / steps, so all runs end
 at T; frames every ~0.4 us give the force history (peak refined by a parabola through the top three).
 
-    python benchmarks/error_vs_time.py                        # the study, ~45 min here (saves as it goes)
+    python benchmarks/error_vs_time.py                        # the study, 26 cases, ~85 min here (saves as it goes)
     python benchmarks/error_vs_time.py --analyse --plot docs/error_vs_time.png --markdown docs/error_vs_time_table.md
     python benchmarks/error_vs_time.py --quick --out /tmp/q.json   # three cases on the 985-node plate (CI)
     python benchmarks/error_vs_time.py --deflection-history     # why the deflection at 31.6 us reads 0
