@@ -128,6 +128,24 @@ def _cmd_calibrate(args) -> int:
     return run_calibration(args.targets, args.set, max_iter=args.max_iter, history=args.history, plot=args.plot)
 
 
+def _cmd_plot(args) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from pdjax import plot
+
+    try:
+        fig = plot.frame_figure(args.file, args.frame)
+    except (OSError, ValueError, KeyError) as e:
+        print(f"pdjax: error: {args.file}: {e}", file=sys.stderr)
+        return 2
+    k = args.frame if args.frame >= 0 else "last"
+    out = Path(args.output) if args.output else Path(args.file).with_name(f"{Path(args.file).stem}-frame{k}.png")
+    fig.savefig(out, dpi=120)
+    print(f"wrote {out}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="pdjax", description="Differentiable peridynamics impact simulations (JAX).")
     sub = ap.add_subparsers(dest="cmd")
@@ -146,6 +164,10 @@ def main(argv: list[str] | None = None) -> int:
     m.add_argument("file")
     m.add_argument("--frame", type=int, default=-1, help="frame index (default: the last)")
     m.add_argument("--json", action="store_true")
+    pl = sub.add_parser("plot", help="damage map and cross-section of one frame of an output file, as a PNG")
+    pl.add_argument("file")
+    pl.add_argument("--frame", type=int, default=-1, help="frame index (default: the last)")
+    pl.add_argument("-o", "--output", help="PNG file; default <file stem>-frame<K>.png")
     c = sub.add_parser("calibrate", help="fit s00, alpha (or other parameters) to measured perforation radii")
     c.add_argument("targets", help="calibration TOML file (scene, parameters, [[target]] measurements)")
     c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scene field")
@@ -162,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd is None:
         ap.print_help()
         return 1
-    return {"run": _cmd_run, "scenes": _cmd_scenes, "metrics": _cmd_metrics,
+    return {"run": _cmd_run, "scenes": _cmd_scenes, "metrics": _cmd_metrics, "plot": _cmd_plot,
             "calibrate": _cmd_calibrate}[args.cmd](args)
 
 

@@ -1,0 +1,149 @@
+"""Pictures of a run: the damage map seen along the impact axis, a cross-section, an observable's trace.
+
+Each helper draws one picture on a matplotlib Axes (a new figure when ``ax`` is None) and returns the
+Axes, so notebooks compose them; they read a frame as `pdjax.output.h5md.read_frame` returns it and
+series from the output file. `frame_figure` is the picture ``pdjax plot FILE.h5 --frame K`` writes.
+
+    from pdjax import plot
+    from pdjax.output.h5md import read_frame
+    fr = read_frame("plate-impact.h5")           # the last frame
+    plot.damage_map(fr); plot.side_view(fr); plot.trace("plate-impact.h5", "pressure")
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+AXES = "xyz"
+
+
+def _axes(ax):
+    if ax is None:
+        import matplotlib.pyplot as plt
+
+        _, ax = plt.subplots(figsize=(5.0, 4.5))
+    return ax
+
+
+def _geometry(frame: dict) -> tuple[int, list[int], float, float]:
+    """(impact axis, the two axes across it, spacing, thickness) from a frame's stored parameters."""
+    p = frame["parameters"]
+    axis = int(p.get("axis", 1))
+    return axis, [d for d in range(3) if d != axis], float(p["spacing"]), float(p["thickness"])
+
+
+def _cell_size(extent: np.ndarray, a: float) -> float:
+    """Marker area (points^2) of a node about 0.7 of its lattice cell wide on an Axes about 4 in wide."""
+    return float((0.7 * 72 * 4.0 * a / (np.ptp(extent) + a)) ** 2)
+
+
+def damage_map(frame: dict, ax=None, *, cmap: str = "viridis", size: float | None = None):
+    """The plate seen from the indenter's side: every node at its current in-plane position, coloured by
+    damage, the nodes nearest the viewer drawn last; the view is the plate's initial extent (debris
+    flying beyond it is cut off)."""
+    ax = _axes(ax)
+    axis, (u, v), a, _ = _geometry(frame)
+    x, x0, dmg = frame["position"], frame["reference_position"], frame["damage"]
+    order = np.argsort(x[:, axis])  # lowest first: the top face is drawn over what lies beneath
+    s = size if size is not None else _cell_size(x0[:, u], a)
+    sc = ax.scatter(x[order, u] * 1e3, x[order, v] * 1e3, c=dmg[order], s=s, cmap=cmap, vmin=0.0, vmax=1.0,
+                    linewidths=0, rasterized=True)
+    ax.set_xlim(1e3 * x0[:, u].min() - a * 1e3, 1e3 * x0[:, u].max() + a * 1e3)
+    ax.set_ylim(1e3 * x0[:, v].min() - a * 1e3, 1e3 * x0[:, v].max() + a * 1e3)
+    ax.set_aspect("equal")
+    ax.set_xlabel(f"{AXES[u]} (mm)")
+    ax.set_ylabel(f"{AXES[v]} (mm)")
+    ax.set_title(f"damage, step {frame['step']} ({1e6 * frame['time']:.1f} us)", fontsize=10)
+    ax.figure.colorbar(sc, ax=ax, label="damage", shrink=0.8)
+    return ax
+
+
+def side_view(frame: dict, ax=None, *, center: float | None = None, slab: float | None = None,
+              cmap: str = "viridis", depth: float = 3.0):
+    """A cross-section through the impact axis: the nodes whose second in-plane coordinate lay within
+    ``slab`` (default 1.5 spacings) of ``center`` (default the plate's middle), at their current positions,
+    coloured by damage; the view reaches ``depth`` plate thicknesses below the plate (debris further
+    down is cut off)."""
+    ax = _axes(ax)
+    axis, (u, v), a, thick = _geometry(frame)
+    x, x0, dmg = frame["position"], frame["reference_position"], frame["damage"]
+    c = 0.5 * (x0[:, v].min() + x0[:, v].max()) if center is None else center
+    half = 1.5 * a if slab is None else slab
+    sel = np.abs(x0[:, v] - c) <= half
+    sc = ax.scatter(x[sel, u] * 1e3, x[sel, axis] * 1e3, c=dmg[sel], s=_cell_size(x0[:, u], a), cmap=cmap, vmin=0.0, vmax=1.0,
+                    linewidths=0, rasterized=True)
+    top = x0[:, axis].max()
+    ax.set_xlim(1e3 * x0[:, u].min() - a * 1e3, 1e3 * x0[:, u].max() + a * 1e3)
+    ax.set_ylim(1e3 * (x0[:, axis].min() - depth * thick), 1e3 * (top + thick))
+    ax.set_aspect("equal")
+    ax.set_xlabel(f"{AXES[u]} (mm)")
+    ax.set_ylabel(f"{AXES[axis]} (mm)")
+    ax.set_title(f"section |{AXES[v]} - {1e3 * c:.2f} mm| <= {1e3 * half:.2f} mm", fontsize=10)
+    ax.figure.colorbar(sc, ax=ax, label="damage", shrink=0.8)
+    return ax
+
+
+def series(path: str | Path, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(step, time, value) of observable ``name`` in an output file; a vector observable (the indenter
+    force) as its component along the impact axis."""
+    with h5py.File(path, "r") as f:
+        if name not in f["observables"]:
+            raise ValueError(f"{path}: no observable {name!r}; it has {', '.join(sorted(f['observables']))}")
+        g = f[f"observables/{name}"]
+        value = g["value"][()]
+        if value.ndim == 2:
+            value = value[:, int(f["parameters/pdjax"].attrs.get("axis", 1))]
+        return g["step"][()], g["time"][()], value
+
+
+def trace(path: str | Path, name: str = "pressure", ax=None, *, against: str = "step", label: str | None = None,
+          **style: Any):
+    """Observable ``name`` of an output file against ``against`` ('step' or 'time', in us); several calls
+    on one Axes overlay runs (pass ``label``)."""
+    if against not in ("step", "time"):
+        raise ValueError(f"against = {against!r}: must be 'step' or 'time'")
+    ax = _axes(ax)
+    step, t, value = series(path, name)
+    ax.plot(step if against == "step" else 1e6 * t, value, label=label, **style)
+    ax.set_xlabel("step" if against == "step" else "time (us)")
+    ax.set_ylabel(name.replace("_", " "))
+    if label is not None:
+        ax.legend(fontsize=8)
+    return ax
+
+
+def sweep(x, ys: dict[str, Any], ax=None, *, xlabel: str = "", ylabel: str = "", **style: Any):
+    """Lines of a parameter sweep: ``ys`` maps a label to the values at ``x`` (e.g. radius against speed
+    for each alpha)."""
+    ax = _axes(ax)
+    for label, y in ys.items():
+        ax.plot(x, y, marker="o", label=label, **style)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if ys:
+        ax.legend(fontsize=8)
+    return ax
+
+
+def frame_figure(path: str | Path, frame: int = -1):
+    """The damage map and the cross-section of one frame side by side, titled with its metrics."""
+    import matplotlib.pyplot as plt
+
+    from pdjax import metrics
+    from pdjax.output.h5md import read_frame
+
+    fr = read_frame(path, frame)
+    axis, _, a, thick = _geometry(fr)
+    m = metrics.compute(fr["reference_position"], fr["position"], fr["damage"], a, thick, axis)
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11.0, 4.8))
+    damage_map(fr, left)
+    side_view(fr, right)
+    fig.suptitle(f"{Path(path).name}, frame {fr['frames'] + frame if frame < 0 else frame} (of 0-{fr['frames'] - 1}): "
+                 f"perforation radius {1e3 * m['perforation_radius']:.3f} mm, ejected "
+                 f"{100 * m['ejected_fraction']:.2f} %, mean damage {m['mean_damage']:.3f}", fontsize=10)
+    fig.tight_layout()
+    return fig
