@@ -101,10 +101,10 @@ def damage_grid(x0: np.ndarray, damage: np.ndarray, spacing: float, center: np.n
     initial position relative to the impact point ``center``, smoothed by a Gaussian of width ``sigma``
     (normalised, so lattices of any spacing give the same field for the same damage) at the points of
     a square grid of ``step`` within ``radius`` of the impact point.  L1 distance: the mean |difference|."""
+    from pdjax.metrics import _columns  # the metrics' own grouping of nodes into lattice columns
+
     across = [d for d in range(3) if d != axis]
-    ij = np.rint(x0[:, across] / spacing).astype(np.int64)
-    _, col = np.unique(ij, axis=0, return_inverse=True)
-    col = col.ravel()
+    col = _columns(x0, spacing, axis)
     n = np.bincount(col)
     d_col = np.bincount(col, weights=damage) / n
     p_col = np.stack([np.bincount(col, weights=x0[:, k]) / n for k in across], axis=1) - np.asarray(center)[across]
@@ -253,8 +253,9 @@ def answers(rows: list[dict], fields: dict) -> list[dict]:
         subsets = [(r["name"], r["group"], len(ok))]
         if r["name"] == "base":  # the ensemble sizes: the first K of its members
             subsets += [(f"K {k}", "ensemble", k) for k in (1, 2, 4, 8) if k < len(ok)]
+        stopped = len(ok) < len(r["members_run"])  # a member was stopped by the guard
         for name, group, k in subsets:
-            if k < len(r["members_run"]) and name == r["name"] or k == 0:
+            if k == 0 or (stopped and name == r["name"]):
                 out.append({"name": name, "group": group, "row": r, "status": "stopped", "K": k})
                 continue
             ms = ok[:k]

@@ -90,6 +90,12 @@ def _cmd_run(args) -> int:
     return 0
 
 
+def _file_error(path: str, e: Exception) -> int:
+    """An output file that cannot be read: its name once (read_frame's messages already hold it), exit 2."""
+    print(f"pdjax: error: {e if str(path) in str(e) else f'{path}: {e}'}", file=sys.stderr)
+    return 2
+
+
 def _cmd_metrics(args) -> int:
     from pdjax import metrics
     from pdjax.output.h5md import read_frame
@@ -97,12 +103,8 @@ def _cmd_metrics(args) -> int:
     try:
         fr = read_frame(args.file, args.frame)
     except (OSError, ValueError, KeyError) as e:
-        print(f"pdjax: error: {args.file}: {e}", file=sys.stderr)
-        return 2
-    par = fr["parameters"]
-    m = metrics.compute(fr["reference_position"], fr["position"], fr["damage"], float(par["spacing"]),
-                        float(par["thickness"]), int(par["axis"]))
-    m = {"step": fr["step"], "time": fr["time"], **m}
+        return _file_error(args.file, e)
+    m = {"step": fr["step"], "time": fr["time"], **metrics.of_frame(fr)}
     if args.json:
         print(json.dumps(m))
     else:
@@ -137,8 +139,7 @@ def _cmd_plot(args) -> int:
     try:
         fig = plot.frame_figure(args.file, args.frame)
     except (OSError, ValueError, KeyError) as e:
-        print(f"pdjax: error: {args.file}: {e}", file=sys.stderr)
-        return 2
+        return _file_error(args.file, e)
     k = args.frame if args.frame >= 0 else "last"
     out = Path(args.output) if args.output else Path(args.file).with_name(f"{Path(args.file).stem}-frame{k}.png")
     fig.savefig(out, dpi=120)

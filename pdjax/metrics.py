@@ -65,3 +65,10 @@ def compute(x0, x, damage, spacing: float, thickness: float, axis: int = 1) -> d
         "ejected_fraction": ejected_fraction(x0, x, thickness, axis),
         "mean_damage": float(np.mean(damage)),
     }
+
+
+def of_frame(frame: dict) -> dict[str, float]:
+    """`compute` for a frame as `pdjax.output.h5md.read_frame` returns it (its stored spacing, thickness, axis)."""
+    par = frame["parameters"]
+    return compute(frame["reference_position"], frame["position"], frame["damage"], float(par["spacing"]),
+                   float(par["thickness"]), int(par["axis"]))

@@ -41,24 +41,33 @@ def _cell_size(extent: np.ndarray, a: float) -> float:
     return float((0.7 * 72 * 4.0 * a / (np.ptp(extent) + a)) ** 2)
 
 
+def _nodes(ax, frame: dict, which: np.ndarray, h: int, w: int, w_range: tuple[float, float], cmap: str,
+           size: float | None) -> None:
+    """Nodes ``which`` at their current positions, coordinate ``h`` across and ``w`` up (mm), coloured by
+    damage, with a colour bar; across the plate's initial extent, ``w_range`` (m) up."""
+    x, x0 = frame["position"], frame["reference_position"]
+    a = _geometry(frame)[2]
+    s = size if size is not None else _cell_size(x0[:, h], a)
+    sc = ax.scatter(x[which, h] * 1e3, x[which, w] * 1e3, c=frame["damage"][which], s=s, cmap=cmap, vmin=0.0,
+                    vmax=1.0, linewidths=0, rasterized=True)
+    ax.set_xlim(1e3 * (x0[:, h].min() - a), 1e3 * (x0[:, h].max() + a))
+    ax.set_ylim(1e3 * w_range[0], 1e3 * w_range[1])
+    ax.set_aspect("equal")
+    ax.set_xlabel(f"{AXES[h]} (mm)")
+    ax.set_ylabel(f"{AXES[w]} (mm)")
+    ax.figure.colorbar(sc, ax=ax, label="damage", shrink=0.8)
+
+
 def damage_map(frame: dict, ax=None, *, cmap: str = "viridis", size: float | None = None):
     """The plate seen from the indenter's side: every node at its current in-plane position, coloured by
     damage, the nodes nearest the viewer drawn last; the view is the plate's initial extent (debris
     flying beyond it is cut off)."""
     ax = _axes(ax)
     axis, (u, v), a, _ = _geometry(frame)
-    x, x0, dmg = frame["position"], frame["reference_position"], frame["damage"]
-    order = np.argsort(x[:, axis])  # lowest first: the top face is drawn over what lies beneath
-    s = size if size is not None else _cell_size(x0[:, u], a)
-    sc = ax.scatter(x[order, u] * 1e3, x[order, v] * 1e3, c=dmg[order], s=s, cmap=cmap, vmin=0.0, vmax=1.0,
-                    linewidths=0, rasterized=True)
-    ax.set_xlim(1e3 * x0[:, u].min() - a * 1e3, 1e3 * x0[:, u].max() + a * 1e3)
-    ax.set_ylim(1e3 * x0[:, v].min() - a * 1e3, 1e3 * x0[:, v].max() + a * 1e3)
-    ax.set_aspect("equal")
-    ax.set_xlabel(f"{AXES[u]} (mm)")
-    ax.set_ylabel(f"{AXES[v]} (mm)")
+    x0 = frame["reference_position"]
+    order = np.argsort(frame["position"][:, axis])  # lowest first: the top face is drawn over what lies beneath
+    _nodes(ax, frame, order, u, v, (x0[:, v].min() - a, x0[:, v].max() + a), cmap, size)
     ax.set_title(f"damage, step {frame['step']} ({1e6 * frame['time']:.1f} us)", fontsize=10)
-    ax.figure.colorbar(sc, ax=ax, label="damage", shrink=0.8)
     return ax
 
 
@@ -70,20 +79,12 @@ def side_view(frame: dict, ax=None, *, center: float | None = None, slab: float 
     down is cut off)."""
     ax = _axes(ax)
     axis, (u, v), a, thick = _geometry(frame)
-    x, x0, dmg = frame["position"], frame["reference_position"], frame["damage"]
+    x0 = frame["reference_position"]
     c = 0.5 * (x0[:, v].min() + x0[:, v].max()) if center is None else center
     half = 1.5 * a if slab is None else slab
-    sel = np.abs(x0[:, v] - c) <= half
-    sc = ax.scatter(x[sel, u] * 1e3, x[sel, axis] * 1e3, c=dmg[sel], s=_cell_size(x0[:, u], a), cmap=cmap, vmin=0.0, vmax=1.0,
-                    linewidths=0, rasterized=True)
-    top = x0[:, axis].max()
-    ax.set_xlim(1e3 * x0[:, u].min() - a * 1e3, 1e3 * x0[:, u].max() + a * 1e3)
-    ax.set_ylim(1e3 * (x0[:, axis].min() - depth * thick), 1e3 * (top + thick))
-    ax.set_aspect("equal")
-    ax.set_xlabel(f"{AXES[u]} (mm)")
-    ax.set_ylabel(f"{AXES[axis]} (mm)")
+    sel = np.flatnonzero(np.abs(x0[:, v] - c) <= half)
+    _nodes(ax, frame, sel, u, axis, (x0[:, axis].min() - depth * thick, x0[:, axis].max() + thick), cmap, None)
     ax.set_title(f"section |{AXES[v]} - {1e3 * c:.2f} mm| <= {1e3 * half:.2f} mm", fontsize=10)
-    ax.figure.colorbar(sc, ax=ax, label="damage", shrink=0.8)
     return ax
 
 
@@ -137,8 +138,7 @@ def frame_figure(path: str | Path, frame: int = -1):
     from pdjax.output.h5md import read_frame
 
     fr = read_frame(path, frame)
-    axis, _, a, thick = _geometry(fr)
-    m = metrics.compute(fr["reference_position"], fr["position"], fr["damage"], a, thick, axis)
+    m = metrics.of_frame(fr)
     fig, (left, right) = plt.subplots(1, 2, figsize=(11.0, 4.8))
     damage_map(fr, left)
     side_view(fr, right)

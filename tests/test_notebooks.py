@@ -1,7 +1,6 @@
 """Every notebook runs top to bottom in quick mode (PDJAX_QUICK=1: a reduced plate, few steps) and draws
 its pictures."""
 
-import os
 from pathlib import Path
 
 import pytest
@@ -28,4 +27,3 @@ def test_notebook_runs_in_quick_mode(path, monkeypatch):
     images = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs
               if o.get("output_type") == "display_data" and "image/png" in o.get("data", {})]
     assert images, f"{path.name} drew no picture"
-    assert os.environ["PDJAX_QUICK"] == "1"
