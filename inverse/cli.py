@@ -27,6 +27,21 @@ def build_models(spec):
     return fwd, ref
 
 
+def calibrate_spec(spec, fwd, ref=None, *, targets=None, max_iter: int | None = None, callback=None):
+    """Fit as ``pdjax calibrate`` does: the file's parameters, start, bounds, optimiser and options, on the
+    models of `build_models`; ``targets`` (default the file's) and ``max_iter`` replace the file's. Returns
+    the `inverse.Result`; raises `inverse.CalibrationError` or `pdjax.forward.ForwardError` if it stops."""
+    from inverse.calibrate import calibrate
+
+    opt = spec.optimizer
+    return calibrate(fwd, spec.targets if targets is None else targets, spec.init, spec.make_optimizer(),
+                     bounds=spec.bounds or None, max_iter=opt["max_iter"] if max_iter is None else max_iter,
+                     tol=opt.get("tol", 1e-3), loss_tol=opt.get("loss_tol", 0.0), jacobian=spec.jacobian,
+                     jacobian_every=opt["jacobian_every"], roughness=opt.get("roughness", 0.02), rank=opt["rank"],
+                     callback=callback, reference=ref, impact_points=spec.impact_points,
+                     uncertainty=opt["uncertainty"])
+
+
 def run_calibration(path: str, overrides: list[str], max_iter: int | None = None, history: str | None = None,
                     plot: str | None = None, quiet: bool = False) -> int:
     """``pdjax calibrate``: 0 fitted, 2 bad input, 3 the fit stopped.  Under `pdjax.distributed` every
@@ -40,19 +55,27 @@ def run_calibration(path: str, overrides: list[str], max_iter: int | None = None
 
 
 def _calibration(path, overrides, max_iter, history, plot, quiet, write: bool) -> int:
-    from inverse.calibrate import CalibrationError, calibrate
+    from inverse.calibrate import CalibrationError
     from inverse.report import plot_history, summary
     from inverse.spec import SpecError, load_spec, residual_horizon
     from inverse.targets import thetas as target_thetas
     from pdjax.forward import ForwardError
     from pdjax.scene import SceneError
 
+    from pdjax.paths import PathError, output_file
+
     try:
         spec = load_spec(path, overrides)
+        history_path = history or spec.history
+        plot_path = plot or spec.plot
+        if write:  # before the fit: a finished fit that cannot be written is lost
+            h_opt = "--history" if history else "output.history"
+            output_file(history_path, h_opt, inputs=[path])
+            output_file(plot_path, "--plot" if plot else "output.plot", inputs=[path], others=[(h_opt, history_path)])
         fwd, ref = build_models(spec)
         steps = fwd.steps
         cap, earliest = residual_horizon(spec)
-    except (SpecError, SceneError, ValueError, KeyError) as e:
+    except (SpecError, SceneError, PathError, ValueError, KeyError) as e:
         print(f"pdjax: error: {e.args[0] if e.args else e}", file=sys.stderr)
         return 2
     if ref is not None and spec.residual_steps == "settled":
@@ -71,10 +94,6 @@ def _calibration(path, overrides, max_iter, history, plot, quiet, write: bool) -
             print(f"WARNING: a hole still changed at step {cap} (the scene's run.steps): its residual is read "
                   "before it settles; raise run.steps with --set run.steps=N", file=sys.stderr)
     opt = spec.optimizer
-    if max_iter is not None:
-        opt["max_iter"] = max_iter
-    history_path = history or spec.history
-    plot_path = plot or spec.plot
     horizons = (f"residuals of the sharp model over {ref.steps} steps, Jacobian of the smooth one over {steps}"
                 if ref is not None else f"residuals and Jacobian of the smooth model over {steps} steps")
     k = spec.impact_points
@@ -98,11 +117,7 @@ def _calibration(path, overrides, max_iter, history, plot, quiet, write: bool) -
               flush=True)
 
     try:
-        res = calibrate(fwd, spec.targets, spec.init, spec.make_optimizer(), bounds=spec.bounds or None,
-                        max_iter=opt["max_iter"], tol=opt.get("tol", 1e-3), loss_tol=opt.get("loss_tol", 0.0),
-                        jacobian=spec.jacobian, jacobian_every=opt["jacobian_every"],
-                        roughness=opt.get("roughness", 0.02), rank=opt["rank"], callback=None if quiet else progress,
-                        reference=ref, impact_points=spec.impact_points, uncertainty=opt["uncertainty"])
+        res = calibrate_spec(spec, fwd, ref, max_iter=max_iter, callback=None if quiet else progress)
     except (CalibrationError, ForwardError, ValueError, KeyError) as e:
         print(f"pdjax: calibration stopped: {e.args[0] if e.args else e}", file=sys.stderr)
         return 3

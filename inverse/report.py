@@ -11,16 +11,33 @@ from inverse.targets import ENERGIES, LENGTHS, SERIES, row_names
 
 
 def plot_history(result, path: str | Path, truth: Mapping[str, float] | None = None) -> Path:
-    """Loss and each parameter against iteration, saved as PNG; ``truth`` draws known values (twin runs).
-    Rejected (not improving) points are drawn hollow."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """`history_figure` saved as PNG (drawn off-screen, whatever matplotlib backend is active)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
 
+    fig = history_figure(result, truth, pyplot=False)
+    FigureCanvasAgg(fig)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    return path
+
+
+def history_figure(result, truth: Mapping[str, float] | None = None, *, pyplot: bool = True):
+    """Loss and each parameter against iteration, one panel each; ``truth`` draws known values (twin
+    runs). Rejected (not improving) points are drawn hollow. ``pyplot=False`` makes a figure pyplot
+    does not manage (nothing shows it, nothing keeps it alive)."""
+    if pyplot:
+        import matplotlib.pyplot as plt
+
+        fig = plt.figure(figsize=(4.2 * (1 + len(result.names)), 3.4))
+    else:
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=(4.2 * (1 + len(result.names)), 3.4))
+    axes = fig.subplots(1, 1 + len(result.names))
     h = result.history
     it = np.array([x.iteration for x in h])
     ok = np.array([x.improved for x in h])
-    fig, axes = plt.subplots(1, 1 + len(result.names), figsize=(4.2 * (1 + len(result.names)), 3.4))
     loss = np.array([x.loss for x in h])
     ax = axes[0]
     ax.semilogy(it, np.where(np.isfinite(loss), np.maximum(loss, 1e-300), np.nan), "-", color="0.6")
@@ -38,11 +55,7 @@ def plot_history(result, path: str | Path, truth: Mapping[str, float] | None = N
         best, err = result.params[n], result.stderr[n]
         ax.set(xlabel="iteration", ylabel=n, title=f"{n} = {best:.4g} +- {err:.2g}")
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig
 
 
 def _value(metric: str, v: float, width: int = 0) -> str:

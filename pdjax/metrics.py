@@ -6,7 +6,9 @@ With the plate's thickness along the impact axis (y by default):
   none of its nodes is retained; r_hole = sqrt(open columns * a^2 / pi);
 - back-face deflection: the largest -(y - y0) among retained nodes of the bottom lattice layer
   (0 when none is retained);
-- ejected fraction: the fraction of nodes with |y - y0| >= thickness; mean damage.
+- ejected fraction: the fraction of nodes with |y - y0| >= thickness; mean damage;
+- debris (`debris`, not part of `compute`): how far below the back face and how far from the target's
+  axis the ejected nodes are.
 Positions are [N, 3] NumPy arrays here (as stored in the output files).
 """
 
@@ -54,6 +56,22 @@ def back_face_deflection(x0, x, damage, spacing: float, thickness: float, axis: 
 
 def ejected_fraction(x0, x, thickness: float, axis: int = 1) -> float:
     return float(np.mean(np.abs(x[:, axis] - x0[:, axis]) >= thickness))
+
+
+def debris(x0, x, thickness: float, axis: int = 1, quantile: float = 0.9) -> dict[str, float]:
+    """Where the ejected nodes (|y - y0| >= thickness) are: ``count``; ``reach`` (m), the ``quantile`` of
+    their distance below the target's initial back face (0 above it); ``spread`` (m), the ``quantile``
+    of their distance from the target's axis (the mean of the initial in-plane coordinates). A
+    quantile, not the extreme, so that one stray node does not set the number; zeros without debris."""
+    x0, x = np.asarray(x0, float), np.asarray(x, float)
+    out = np.abs(x[:, axis] - x0[:, axis]) >= thickness
+    if not np.any(out):
+        return {"count": 0, "reach": 0.0, "spread": 0.0}
+    across = [d for d in range(3) if d != axis]
+    below = np.maximum(x0[:, axis].min() - x[out, axis], 0.0)
+    off = np.linalg.norm(x[out][:, across] - x0[:, across].mean(axis=0), axis=1)
+    return {"count": int(out.sum()), "reach": float(np.quantile(below, quantile)),
+            "spread": float(np.quantile(off, quantile))}
 
 
 def compute(x0, x, damage, spacing: float, thickness: float, axis: int = 1) -> dict[str, float]:

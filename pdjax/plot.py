@@ -7,7 +7,7 @@ series from the output file. `frame_figure` is the picture ``pdjax plot FILE.h5 
     from pdjax import plot
     from pdjax.output.h5md import read_frame
     fr = read_frame("plate-impact.h5")           # the last frame
-    plot.damage_map(fr); plot.side_view(fr); plot.trace("plate-impact.h5", "pressure")
+    plot.damage_map(fr); plot.side_view(fr); plot.view3d(fr); plot.trace("plate-impact.h5", "pressure")
 """
 
 from __future__ import annotations
@@ -72,19 +72,55 @@ def damage_map(frame: dict, ax=None, *, cmap: str = "viridis", size: float | Non
 
 
 def side_view(frame: dict, ax=None, *, center: float | None = None, slab: float | None = None,
-              cmap: str = "viridis", depth: float = 3.0):
+              cmap: str = "viridis", depth: float | None = 3.0):
     """A cross-section through the impact axis: the nodes whose second in-plane coordinate lay within
     ``slab`` (default 1.5 spacings) of ``center`` (default the plate's middle), at their current positions,
     coloured by damage; the view reaches ``depth`` plate thicknesses below the plate (debris further
-    down is cut off)."""
+    down is cut off; None: down to the lowest node of the section)."""
     ax = _axes(ax)
     axis, (u, v), a, thick = _geometry(frame)
     x0 = frame["reference_position"]
     c = 0.5 * (x0[:, v].min() + x0[:, v].max()) if center is None else center
     half = 1.5 * a if slab is None else slab
     sel = np.flatnonzero(np.abs(x0[:, v] - c) <= half)
-    _nodes(ax, frame, sel, u, axis, (x0[:, axis].min() - depth * thick, x0[:, axis].max() + thick), cmap, None)
+    bottom = (frame["position"][sel, axis].min() - a if depth is None else x0[:, axis].min() - depth * thick)
+    _nodes(ax, frame, sel, u, axis, (min(bottom, x0[:, axis].min() - a), x0[:, axis].max() + thick), cmap, None)
     ax.set_title(f"section |{AXES[v]} - {1e3 * c:.2f} mm| <= {1e3 * half:.2f} mm", fontsize=10)
+    return ax
+
+
+def view3d(frame: dict, ax=None, *, cmap: str = "viridis", depth: float | None = 3.0, size: float = 2.0,
+           elev: float = 20.0, azim: float = 60.0, cut: bool = True):
+    """The body in 3D at its current positions, coloured by damage, the impact axis up (a matplotlib 3D
+    scatter, so it renders headless too). ``cut`` leaves out the nodes of the near half (in front of
+    the plane through the plate's middle), showing the crater in section; ``depth`` as in `side_view`.
+    ``ax`` must be a 3D Axes (``projection="3d"``); None makes one."""
+    if ax is None:
+        import matplotlib.pyplot as plt
+
+        ax = plt.figure(figsize=(6.0, 5.0)).add_subplot(projection="3d")
+    elif getattr(ax, "name", "") != "3d":
+        raise ValueError("view3d needs a 3D Axes: make it with fig.add_subplot(projection='3d')")
+    axis, (u, v), a, thick = _geometry(frame)
+    x, x0 = frame["position"], frame["reference_position"]
+    keep = np.ones(len(x), bool)
+    if cut:
+        keep &= x0[:, v] <= 0.5 * (x0[:, v].min() + x0[:, v].max()) + 0.5 * a
+    lo = x[keep, axis].min() - a if depth is None else x0[:, axis].min() - depth * thick
+    keep &= (x[:, axis] >= lo) & (x[:, axis] <= x0[:, axis].max() + thick)
+    for d in (u, v):  # the plate's footprint: debris thrown sideways beyond it is left out
+        keep &= (x[:, d] >= x0[:, d].min() - a) & (x[:, d] <= x0[:, d].max() + a)
+    idx = np.flatnonzero(keep)
+    sc = ax.scatter(x[idx, u] * 1e3, x[idx, v] * 1e3, x[idx, axis] * 1e3, c=frame["damage"][idx], s=size,
+                    cmap=cmap, vmin=0.0, vmax=1.0, linewidths=0, depthshade=False, rasterized=True)
+    spans = [np.ptp(x0[:, d]) + 2 * a for d in (u, v)] + [max(x0[:, axis].max() + thick - lo, a)]
+    ax.set_box_aspect(spans, zoom=1.1)
+    ax.set_xlabel(f"{AXES[u]} (mm)")
+    ax.set_ylabel(f"{AXES[v]} (mm)")
+    ax.set_zlabel(f"{AXES[axis]} (mm)")
+    ax.view_init(elev=elev, azim=azim)
+    ax.figure.colorbar(sc, ax=ax, label="damage", shrink=0.6, pad=0.15)
+    ax.set_title(f"step {frame['step']} ({1e6 * frame['time']:.1f} us)", fontsize=10)
     return ax
 
 

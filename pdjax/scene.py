@@ -268,6 +268,10 @@ class Scene:
     def to_toml(self) -> str:
         return dumps_toml(self.raw)
 
+    def with_overrides(self, overrides: list[str] | dict) -> "Scene":
+        """This scene with ``overrides`` (``--set`` strings or a dict) applied, validated again."""
+        return scene_from_dict(apply_overrides(self.raw, overrides))
+
 
 def scene_from_dict(raw: dict) -> Scene:
     """Validate a scene table (as read from TOML)."""

@@ -108,6 +108,11 @@ def test_calibration_recovers_self_consistent_targets(fwd, truth):
     assert res.history[np.argmin([h.loss for h in res.history])].params == res.params  # the best point is returned
     assert abs(res.params["s00"] / S00 - 1) < 5e-3, res.params
     assert 0 < res.stderr["s00"] < 0.05 * S00 and np.all(np.isfinite(res.covariance))
+    fig = inverse.history_figure(res, {"s00": S00}, pyplot=False)  # what a notebook shows
+    loss_ax, s00_ax = fig.axes
+    np.testing.assert_array_equal(loss_ax.get_lines()[0].get_ydata(), [h.loss for h in res.history])
+    np.testing.assert_array_equal(s00_ax.get_lines()[0].get_ydata(), [h.params["s00"] for h in res.history])
+    assert s00_ax.get_lines()[-1].get_ydata()[0] == S00  # the truth's line
 
 
 def test_trend_calibration_differentiates_only_at_the_start(fwd, truth):

@@ -124,3 +124,23 @@ def test_columns_need_not_start_at_the_origin():
     damage = np.zeros(len(x0))
     damage[np.isclose(x0[:, 0], 0.0) & np.isclose(x0[:, 2], 0.0)] = 1.0
     assert metrics.perforation_radius(x0, x0, damage, A, T, 1) == pytest.approx(np.sqrt(A**2 / np.pi))
+
+
+def test_debris_reach_and_spread():
+    x0 = _plate()
+    assert metrics.debris(x0, x0.copy(), T) == {"count": 0, "reach": 0.0, "spread": 0.0}
+    x = x0.copy()
+    centre = x0[:, [0, 2]].mean(axis=0)
+    # ten nodes thrown 2, 4, ..., 20 mm below the back face (y0 min = -3 a), each 1 mm from the axis
+    thrown = np.arange(10)
+    depth = 2e-3 * (thrown + 1)
+    x[thrown, 1] = x0[:, 1].min() - depth
+    x[thrown, 0], x[thrown, 2] = centre[0] + 1e-3, centre[1]
+    x[10, 1] += 1.5 * T  # one thrown back up, off the axis by 3 mm: ejected, reach 0
+    x[10, 0], x[10, 2] = centre[0], centre[1] + 3e-3
+    d = metrics.debris(x0, x, T, quantile=0.5)
+    assert d["count"] == 11
+    assert d["reach"] == pytest.approx(np.quantile(np.r_[depth, 0.0], 0.5), rel=1e-12)
+    assert d["spread"] == pytest.approx(1e-3, rel=1e-9)
+    assert metrics.debris(x0, x, T, quantile=1.0)["spread"] == pytest.approx(3e-3, rel=1e-9)
+    assert metrics.debris(x0, x, T, quantile=1.0)["reach"] == pytest.approx(20e-3, rel=1e-12)

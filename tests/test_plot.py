@@ -52,6 +52,38 @@ def test_side_view_is_the_slab_through_the_middle(run_file):
     plt.close("all")
 
 
+def test_side_view_reaches_the_lowest_node_when_asked(run_file):
+    fr = read_frame(run_file)
+    sel = np.abs(fr["reference_position"][:, 2]) <= 1.5 * A
+    lowest = 1e3 * fr["position"][sel, 1].min()
+    assert lowest < 1e3 * (-0.002 - 0.5 * 0.002)  # debris below half a thickness: the default view would cut some
+    lo, _ = plot.side_view(fr, depth=None).get_ylim()
+    assert lowest - 1e3 * A <= lo + 1e-9 and lo < lowest
+    lo3, _ = plot.side_view(fr, depth=0.5).get_ylim()
+    assert lo3 == pytest.approx(1e3 * (-0.002 - 0.001))
+    plt.close("all")
+
+
+def test_view3d_draws_the_far_half_in_3d(run_file):
+    fr = read_frame(run_file)
+    ax = plot.view3d(fr, depth=None)
+    assert ax.name == "3d" and ax.get_zlabel() == "y (mm)"
+    pts = ax.collections[0]
+    x0, x = fr["reference_position"], fr["position"]
+    far = x0[:, 2] <= 0.5 * A + 1e-12
+    inside = (x[:, 0] >= x0[:, 0].min() - A) & (x[:, 0] <= x0[:, 0].max() + A) & \
+             (x[:, 2] >= x0[:, 2].min() - A) & (x[:, 2] <= x0[:, 2].max() + A) & (x[:, 1] <= 0.002)
+    sel = far & inside
+    assert 0 < sel.sum() < len(x)
+    np.testing.assert_array_equal(pts.get_array(), fr["damage"][sel])
+    xs, ys, zs = pts._offsets3d
+    np.testing.assert_allclose(np.c_[xs, ys, zs], 1e3 * x[sel][:, [0, 2, 1]])
+    assert len(plot.view3d(fr, cut=False).collections[0].get_array()) > sel.sum()
+    with pytest.raises(ValueError, match="3D Axes"):
+        plot.view3d(fr, plt.figure().add_subplot())
+    plt.close("all")
+
+
 def test_trace_plots_the_stored_series(run_file):
     ax = plot.trace(run_file, "pressure", label="300 m/s")
     plot.trace(run_file, "indenter_force", ax, against="time")

@@ -247,6 +247,10 @@ def test_overrides_apply():
     assert s.clamps[0].radius == 0.008 and s.run["dtype"] == "float32"
     raw = apply_overrides(BASE, {"run.steps": 3})
     assert raw["run"]["steps"] == 3 and BASE["run"]["steps"] == 10  # a copy
+    t = s.with_overrides(["material.s00=0.005"])
+    assert t.material["s00"] == 0.005 and t.material["alpha"] == 0.25 and s.material["s00"] == 0.00627
+    with pytest.raises(SceneError, match="material.s00"):
+        s.with_overrides({"material.s00": -1.0})
 
 
 @pytest.mark.parametrize("field,value,allowed", [

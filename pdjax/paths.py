@@ -1,0 +1,86 @@
+"""The files a command reads and writes, checked before any work starts.
+
+A run that finds out after minutes of set-up (or a calibration after an hour of fitting) that it
+cannot write its output has wasted that time, and one that writes over its own input has destroyed
+it. So every path is checked first, and each problem raises `PathError` with a message that names the
+option the path came from, the path, and what to do.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Iterable
+
+
+class PathError(ValueError):
+    """A path cannot be used as given; the message names the option, the path and the remedy."""
+
+
+def _same(a: Path, b: Path) -> bool:
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def _key(p: Path) -> str:
+    return os.path.normcase(os.path.abspath(p))
+
+
+def input_file(path: str | Path, what: str) -> Path:
+    """``path`` as an existing, readable regular file."""
+    if str(path).strip() == "":
+        raise PathError(f"{what}: the path is empty; give a file")
+    p = Path(path)
+    if p.is_dir():
+        raise PathError(f"{what}: {str(p)!r} is a directory, not a file")
+    if not p.exists():
+        raise PathError(f"{what}: {str(p)!r} does not exist")
+    if not os.access(p, os.R_OK):
+        raise PathError(f"{what}: {str(p)!r} cannot be read (permission denied)")
+    return p
+
+
+def read_text(path: str | Path, what: str) -> str:
+    """The contents of text file ``path``, which must be UTF-8."""
+    p = input_file(path, what)
+    data = p.read_bytes()
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = data[:e.start].count(b"\n") + 1
+        raise PathError(f"{what}: {str(p)!r} is not UTF-8 text (byte {data[e.start]:#04x} on line {line}); "
+                        "save it as UTF-8") from None
+
+
+def output_file(path: str | Path, what: str, *, inputs: Iterable[str | Path] = (),
+                others: Iterable[tuple[str, str | Path]] = ()) -> Path:
+    """``path`` as a file this command may create or replace: its folder exists and is writable, it is
+    not a directory, not one of ``inputs`` (the files the command reads), and not the path of another
+    output in ``others`` ((option, path) pairs)."""
+    if str(path).strip() == "":
+        raise PathError(f"{what}: the path is empty; give a file name")
+    p = Path(path)
+    if p.is_dir():
+        raise PathError(f"{what}: {str(p)!r} is a directory; give a file name inside it, e.g. {str(p / 'run.h5')!r}")
+    parent = p.parent if str(p.parent) else Path(".")
+    for up in [parent, *parent.parents]:  # the first ancestor that exists must be a folder
+        if up.exists():
+            if not up.is_dir():
+                raise PathError(f"{what}: {str(p)!r} lies under {str(up)!r}, which is a file, not a folder")
+            break
+    if not parent.is_dir():
+        raise PathError(f"{what}: the folder {str(parent)!r} of {str(p)!r} does not exist; create it first "
+                        f"(mkdir -p {parent})")
+    if not os.access(parent, os.W_OK | os.X_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        raise PathError(f"{what}: {str(p)!r} cannot be written (permission denied); choose another place")
+    for src in inputs:
+        s = Path(src)
+        if _key(s) == _key(p) or _same(s, p):
+            raise PathError(f"{what}: {str(p)!r} is an input of this command; writing it would destroy it. "
+                            "Give another output path")
+    for option, other in others:
+        if other is not None and (_key(Path(other)) == _key(p) or _same(Path(other), p)):
+            raise PathError(f"{what} and {option} are the same file {str(p)!r}; give each its own path")
+    return p
