@@ -129,9 +129,13 @@ def _num(where: str, v, positive: bool = False) -> float:
 
 def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
     """Read and check a calibration file; ``overrides`` are extra scene overrides (``--set``)."""
+    from pdjax.paths import PathError, read_text
+
     path = Path(path)
     try:
-        raw = tomllib.loads(path.read_text())
+        raw = tomllib.loads(read_text(path, "calibration file"))
+    except PathError as e:
+        raise SpecError(str(e)) from None
     except OSError as e:
         raise SpecError(f"{path}: cannot read: {e.strerror or e}") from None
     except tomllib.TOMLDecodeError as e:

@@ -24,6 +24,7 @@ def _cmd_scenes(args) -> int:
 def _cmd_run(args) -> int:
     import pdjax
     from pdjax.lammps_input import is_lammps_script, parse_lammps_script, scene_from_deck
+    from pdjax.paths import PathError, output_file
     from pdjax.scene import SceneError, load_scene
     from pdjax.stability import UnstableRunError
 
@@ -44,6 +45,15 @@ def _cmd_run(args) -> int:
         return 0
     out = args.output or scene.output["path"] or f"{scene.name}.h5"
     dump = args.dump or scene.output["dump"]
+    try:  # before any work: a run that cannot write its output, or would write over its input, never starts
+        inputs = [args.scene] if Path(args.scene).is_file() else []
+        out_opt = "-o/--output" if args.output else "output.path" if scene.output["path"] else "output (<name>.h5)"
+        output_file(out, out_opt, inputs=inputs)
+        if dump:
+            output_file(dump, "--dump" if args.dump else "output.dump", inputs=inputs, others=[(out_opt, out)])
+    except PathError as e:
+        print(f"pdjax: error: {e}", file=sys.stderr)
+        return 2
     try:
         sim = pdjax.setup(scene)
     except SceneError as e:
@@ -135,13 +145,19 @@ def _cmd_plot(args) -> int:
 
     matplotlib.use("Agg")
     from pdjax import plot
+    from pdjax.paths import PathError, output_file
 
+    k = args.frame if args.frame >= 0 else "last"
+    out = Path(args.output) if args.output else Path(args.file).with_name(f"{Path(args.file).stem}-frame{k}.png")
+    try:
+        output_file(out, "-o/--output" if args.output else "the picture (<file stem>-frame<K>.png)", inputs=[args.file])
+    except PathError as e:
+        print(f"pdjax: error: {e}", file=sys.stderr)
+        return 2
     try:
         fig = plot.frame_figure(args.file, args.frame)
     except (OSError, ValueError, KeyError) as e:
         return _file_error(args.file, e)
-    k = args.frame if args.frame >= 0 else "last"
-    out = Path(args.output) if args.output else Path(args.file).with_name(f"{Path(args.file).stem}-frame{k}.png")
     fig.savefig(out, dpi=120)
     print(f"wrote {out}")
     return 0

@@ -124,7 +124,7 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "stability_check": ("bool", True, "stop a run whose energy or positions blow up"),
     },
 }
-TOP = {"name": ("str", "scene", "scene name"), "description": ("str", "", "what the scene models")}
+TOP = {"name": ("name", "scene", "scene name (outputs default to <name>.h5)"), "description": ("str", "", "what the scene models")}
 SECTIONS_LIST = {"clamp", "velocity", "types", "pair"}
 
 
@@ -137,6 +137,14 @@ def _check(path: str, kind: str, value: Any):
     if kind == "str":
         if not isinstance(value, str):
             raise bad("must be a string")
+        return value
+    if kind == "name":  # outputs are named after it, so it must stay in the folder they are written to
+        if not isinstance(value, str):
+            raise bad("must be a string")
+        sep = next((c for c in ("/", "\\", "\0") if c in value), None)
+        if not value.strip() or value in (".", "..") or sep:
+            raise bad("must be a plain name without folders, since outputs default to <name>.h5"
+                      + (f" (it contains {sep!r})" if sep else ""))
         return value
     if kind == "bool":
         if not isinstance(value, bool):
@@ -387,12 +395,18 @@ def builtin_scenes() -> dict[str, str]:
 
 def load_raw(source: str | Path) -> dict:
     """The TOML table of a built-in scene name or a scene file."""
+    from pdjax.paths import PathError, read_text
+
+    if str(source).strip() == "":
+        raise SceneError("scene: the name or path is empty; give a built-in scene (pdjax scenes) or a TOML file")
     p = Path(source)
     if p.suffix == ".toml" or p.exists():
-        if not p.exists():
-            raise SceneError(f"scene file {str(p)!r} does not exist")
         try:
-            return tomllib.loads(p.read_text())
+            text = read_text(p, "scene file")
+        except PathError as e:
+            raise SceneError(str(e)) from None
+        try:
+            return tomllib.loads(text)
         except tomllib.TOMLDecodeError as e:
             raise SceneError(f"scene file {str(p)!r} is not valid TOML: {e}") from None
     names = builtin_scenes()
@@ -428,6 +442,9 @@ def apply_overrides(raw: dict, overrides: list[str] | dict) -> dict:
                 node = node[int(k)]
             else:
                 node = node.setdefault(k, {})
+                if not isinstance(node, (dict, list)):
+                    raise SceneError(f"override {'.'.join(keys)}: '{'.'.join(keys[:i + 1])}' is a value "
+                                     f"({node!r}), not a table, so it has no field '{keys[i + 1]}'")
         if isinstance(node, list):
             raise SceneError(f"override {'.'.join(keys)}: give an index and a field")
         node[keys[-1]] = value

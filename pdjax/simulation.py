@@ -8,6 +8,8 @@ chunks); around it, this loop only writes output, updates the progress bar and c
 
 from __future__ import annotations
 
+import math
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -142,10 +144,46 @@ def config_from_scene(scene: Scene, has_clamps: bool, n_nodes: int, tables: dict
                   damage=scene.damage["model"], bond_gather=scene.run["gather"], **shape)
 
 
+# Setting up plate-impact at 0.25 mm (45225 nodes, 29.5 M bond ends) peaks at 2.7 GB resident: about
+# 85 bytes per bond end; a run adds its own arrays, so 100 is the estimate's figure.
+BYTES_PER_BOND_END = 100
+
+
+def memory_estimate(scene: Scene) -> tuple[float, float, float]:
+    """(nodes, bond ends, bytes) that discretising ``scene`` takes at most, from the target's volume
+    and the horizon, before anything is built (a block's volume; a cylinder or sphere its own)."""
+    a, h = scene.lattice["spacing"], scene.material["horizon"]
+    for t in scene.pairs:
+        h = max(h, t["horizon"])
+    reg = scene.target
+    box = reg.bounding_box() if reg.side == "in" else None
+    if box is None:
+        return 0.0, 0.0, 0.0
+    size = box[:, 1] - box[:, 0]
+    fraction = {"cylinder": math.pi / 4, "sphere": math.pi / 6}.get(reg.shape, 1.0)  # of the box it fills
+    nodes = fraction * float(np.prod(np.floor(size / a) + 1))
+    ends = nodes * min(4.0 / 3.0 * math.pi * (h / a) ** 3, nodes)  # a horizon wider than the target: everyone
+    return nodes, ends, (ends + nodes) * BYTES_PER_BOND_END
+
+
+def _physical_memory() -> float | None:
+    try:
+        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
 def setup(scene: Scene) -> Simulation:
     """Discretise ``scene``: nodes, bonds, clamped nodes, parameters and static configuration."""
     a = scene.lattice["spacing"]
     horizon = scene.material["horizon"]
+    nodes, ends, need = memory_estimate(scene)
+    have = _physical_memory()
+    if have is not None and need > have:
+        raise SceneError(f"scene fields 'lattice.spacing' = {a!r} and 'material.horizon' = {horizon!r}: about "
+                         f"{nodes:.3g} nodes with {ends / max(nodes, 1):.3g} bonds each ({ends:.3g} bond ends), "
+                         f"about {need / 2**30:.3g} GiB, more than this machine's {have / 2**30:.3g} GiB; use a "
+                         "coarser spacing, a smaller horizon or a smaller target")
     try:
         x0 = lattice.fill(scene.target, a)
     except ValueError as e:
@@ -222,8 +260,15 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
     ``on_frame(step, time, scalars)`` receives every output frame's scalar observables (NumPy), the
     first at step 0: a history without a file.
 
-    Raises UnstableRunError (after closing the output, which stays readable) when the run blows up.
+    Raises UnstableRunError (after closing the output, which stays readable) when the run blows up,
+    and `pdjax.paths.PathError` before any work when ``output`` or ``dump`` cannot be written.
     """
+    from pdjax.paths import output_file
+
+    if output is not None:  # PathError (a ValueError) now, not after compiling
+        output_file(output, "output")
+    if dump is not None:
+        output_file(dump, "dump", others=[("output", output)])
     scene, config, p = sim.scene, sim.config, sim.params
     steps, every = scene.run["steps"], scene.run["output_every"]
     dt = scene.run["dt"]

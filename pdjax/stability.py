@@ -132,7 +132,8 @@ def step_limits(model: Model, p: Params, with_indenter: bool, iterations: int = 
     pmax = pen = ind_dt = None
     if with_indenter:
         rho, k = float(p.density), float(p.indenter_stiffness)
-        pmax = max((4.0 / dt**2 - om**2) * rho / (2.0 * k), 0.0)
+        q = 2.0 / dt  # q * q, not 4 / dt**2: a dt of 1e-170 or 1e300 gives inf or 0, not an exception
+        pmax = max((q * q - om**2) * rho / (2.0 * k), 0.0)
         pen = expected_penetration(rho, k, float(np.linalg.norm(np.asarray(p.indenter_velocity))),
                                    float(p.indenter_radius))
         ind_dt = 2.0 / math.sqrt(om**2 + 2.0 * k * pen / rho)

@@ -88,9 +88,21 @@ class H5MDWriter:
         self.close()
 
 
+def _check_readable(path: str | Path) -> None:
+    """A clear ValueError for what h5py reports in several lines: a folder, a missing or a non-HDF5 file."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{path}: is a directory, not an output file")
+    if not p.exists():
+        raise ValueError(f"{path}: no such file")
+    if not h5py.is_hdf5(p):
+        raise ValueError(f"{path}: is not an HDF5 file (pdjax writes its runs as H5MD, .h5)")
+
+
 def read_frame(path: str | Path, frame: int = -1) -> dict[str, Any]:
     """One frame of a pdjax H5MD file: reference_position, position, velocity, damage, step, time,
     the observables at that frame, and the stored parameters (scene_toml, spacing, thickness, axis)."""
+    _check_readable(path)
     with h5py.File(path, "r") as f:
         p = f[f"particles/{GROUP}"]
         n = p["position/step"].shape[0]
