@@ -85,6 +85,9 @@ def _cmd_run(args) -> int:
     except UnstableRunError as e:
         print(f"pdjax: run stopped: {e}", file=sys.stderr)
         return 3
+    except SceneError as e:  # pdjax.sanity, once the stability limits are known
+        print(f"pdjax: error: {e}", file=sys.stderr)
+        return 2
     o, m = res.observables, res.metrics
     print(f"done: {res.steps} steps in {res.wall_s:.1f} s ({res.ms_per_step:.2f} ms/step, compile {res.compile_s:.1f} s, "
           f"{res.contact_builds} contact-list builds, {res.reallocations} reallocations)")

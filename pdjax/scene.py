@@ -83,6 +83,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "run": {
         "dt": ("positive", REQUIRED, "time step (s)"),
         "steps": ("count", REQUIRED, "number of steps"),
+        "max_steps": ("count", 10_000_000, "refuse a run of more steps than this (a typo like 1e12 would run for "
+                      "years); raise it to run longer"),
         "output_every": ("count", 100, "steps between output frames"),
         "dtype": ("choice:float64,float32", "float64", "floating-point precision"),
         "arithmetic": ("choice:lammps,displacement", None, "bond geometry: lammps (from absolute positions, rounded "
@@ -122,6 +124,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "path": ("str", None, "HDF5 file; default <scene name>.h5"),
         "dump": ("str", None, "also write a LAMMPS text dump (id type x y z c_damage) to this file"),
         "stability_check": ("bool", True, "stop a run whose energy or positions blow up"),
+        "warnings": ("bool", True, "print the warnings of pdjax.sanity (an indenter that starts inside the target, "
+                     "one faster than half a lattice spacing per step, unused [[pair]] types)"),
     },
 }
 TOP = {"name": ("name", "scene", "scene name (outputs default to <name>.h5)"), "description": ("str", "", "what the scene models")}
@@ -360,6 +364,9 @@ def scene_from_dict(raw: dict) -> Scene:
         raise SceneError("scene field 'run.arithmetic' = 'lammps': LAMMPS's arithmetic works on absolute positions, "
                          "whose float32 rounding (~1e-9 m here) swamps the displacements; use 'displacement' with "
                          "float32, or run.dtype = 'float64'")
+    if run["steps"] > run["max_steps"]:
+        raise SceneError(f"scene field 'run.steps' = {run['steps']!r}: more than run.max_steps = {run['max_steps']} "
+                         f"({run['steps'] * run['dt']:.3g} s of simulated time); set run.max_steps to run this long")
     if run["output_every"] > run["steps"]:
         run["output_every"] = run["steps"]
     contact = _section("contact", raw.get("contact", {}), SCHEMA["contact"])

@@ -18,7 +18,7 @@ from typing import Any, Callable
 import jax.numpy as jnp
 import numpy as np
 
-from pdjax import lattice, metrics, partition
+from pdjax import lattice, metrics, partition, sanity
 from pdjax.bonds import Family, build_family
 from pdjax.model import Config, Model, Params, State
 from pdjax.output import dump as dump_io
@@ -196,7 +196,9 @@ def setup(scene: Scene) -> Simulation:
     else:
         horizon = float(tables["horizon"][np.ix_(np.unique(types), np.unique(types))].max())
         family = build_family(x0, vol, horizon, a, types, tables["horizon"])
-    clamped = lattice.select(x0, scene.clamps, a) if scene.clamps else np.zeros(len(x0), bool)
+    by_region = [lattice.select(x0, [r], a) for r in scene.clamps]
+    sanity.errors(scene, x0, by_region)
+    clamped = np.logical_or.reduce(by_region) if by_region else np.zeros(len(x0), bool)
     if clamped.all():
         raise SceneError(f"scene field 'clamp': the [[clamp]] regions hold every one of the {len(x0)} target nodes, "
                          "so nothing can move (side = 'out' selects the outside of a region)")
@@ -261,7 +263,8 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
     first at step 0: a history without a file.
 
     Raises UnstableRunError (after closing the output, which stays readable) when the run blows up,
-    and `pdjax.paths.PathError` before any work when ``output`` or ``dump`` cannot be written.
+    `pdjax.paths.PathError` before any work when ``output`` or ``dump`` cannot be written, and
+    SceneError when the stability limits come out NaN or zero (`pdjax.sanity`).
     """
     from pdjax.paths import output_file
 
@@ -277,8 +280,12 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
     lim = None
     if limits and config.bonds:
         lim = step_limits(sim.model, p, config.indenter)
+        sanity.limits_errors(lim, scene)
         say(lim.report(dt, sim.model.spacing))
         for w in lim.warnings(dt, sim.model.spacing):
+            say("WARNING: " + w)
+    if scene.output["warnings"]:
+        for w in sanity.warnings(scene, sim.x0, np.unique(node_types(scene, sim.x0))):
             say("WARNING: " + w)
     t_start = time.perf_counter()
     runner = Runner(sim.model, config, p, sim.initial_velocities, n_nodes=sim.n_nodes, log=say)

@@ -83,6 +83,13 @@ CASES = [
     ("spacing far too fine", ["run", "--set", "lattice.spacing=2e-5"], ["lattice.spacing", "2e-05", "GiB", "coarser"]),
     ("horizon far too wide", ["run", "--set", "lattice.spacing=1e-4", "--set", "material.horizon=0.01"],
      ["material.horizon", "GiB"]),
+    # --- physics that makes a run meaningless (pdjax.sanity) ---
+    ("clamp region selecting nothing", ["run", "--set", "clamp.0.radius=0.02"], ["'clamp.0'", "selects none"]),
+    ("steps beyond run.max_steps", ["run", "--set", "run.steps=1000000000000"], ["run.steps", "run.max_steps"]),
+    ("float32 time step below its range", ["run", "--set", "run.dtype=float32", "--set", "run.dt=1e-40"],
+     ["run.dt", "1e-40", "float32", "float64"]),
+    ("density whose limits are NaN", ["run", "--set", "material.density=1e308", *ONE],
+     ["material.density", "1e+308", "stability limit comes out nan"]),
     # --- scene values ---
     ("density zero", ["run", "--set", "material.density=0"], ["material.density", "0"]),
     ("density negative", ["run", "--set", "material.density=-2700"], ["material.density", "-2700"]),

@@ -461,7 +461,7 @@ def test_spec_needs_targets_and_parameters(tmp_path):
     p.write_text('scene = "plate-impact"\n[[target]]\nspeed = 200.0\nperforation_radius = 1e-3\n')
     with pytest.raises(SpecError, match=r"\[parameters\] is missing"):
         load_spec(p)
-    with pytest.raises(SpecError, match="cannot read"):
+    with pytest.raises(SpecError, match="calibration file: '.*missing.toml' does not exist"):
         load_spec(tmp_path / "missing.toml")
 
 
