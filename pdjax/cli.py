@@ -204,8 +204,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd is None:
         ap.print_help()
         return 1
-    return {"run": _cmd_run, "scenes": _cmd_scenes, "metrics": _cmd_metrics, "plot": _cmd_plot,
-            "calibrate": _cmd_calibrate}[args.cmd](args)
+    cmd = {"run": _cmd_run, "scenes": _cmd_scenes, "metrics": _cmd_metrics, "plot": _cmd_plot,
+           "calibrate": _cmd_calibrate}[args.cmd]
+    try:
+        return cmd(args)
+    except BrokenPipeError:  # `pdjax metrics F.h5 | head -1`: the reader left; no traceback for that
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # Python flushes stdout at exit
+        return 141  # 128 + SIGPIPE, what a shell reports for a command killed by it
 
 
 if __name__ == "__main__":

@@ -110,3 +110,18 @@ def test_unstable_run_exits_3(ran, capsys):
     assert "step" in err and "run.dt" in err
     with h5py.File(out, "r") as f:
         assert f["particles/target/position/step"].shape[0] >= 2
+
+
+def test_output_into_a_closed_pipe_is_no_traceback(ran):
+    """`pdjax metrics F.h5 | head -1`: the reader may leave before pdjax writes; pdjax then stops quietly
+    with 141 (128 + SIGPIPE). `true` leaves at once, long before pdjax has imported JAX."""
+    import subprocess
+    import sys
+
+    d, toml = ran
+    out = d / "pipe.h5"
+    assert cli.main(["run", str(toml), "-o", str(out), "--no-progress"]) == 0
+    p = subprocess.run(["bash", "-o", "pipefail", "-c", f"'{sys.executable}' -m pdjax.cli metrics '{out}' | true"],
+                       capture_output=True, text=True, timeout=120)
+    assert "Traceback" not in p.stderr and "BrokenPipe" not in p.stderr, p.stderr
+    assert p.returncode == 141
