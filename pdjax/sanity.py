@@ -10,8 +10,6 @@ silences them.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from pdjax.scene import SceneError
@@ -38,7 +36,7 @@ def limits_errors(lim, scene) -> None:
     """Raise SceneError when the stability limits of the bond network come out NaN or zero: parameters
     (density, micromodulus) at the edge of floating point."""
     for name, value in (("sharp", lim.sharp), ("Silling-Askari", lim.silling_askari)):
-        if not (value > 0) or math.isnan(value):
+        if not value > 0:  # NaN too
             m = scene.material
             raise SceneError(f"scene fields 'material.density' = {m['density']!r} and the micromodulus "
                              f"{scene.micromodulus:.4g}: the {name} stability limit comes out {value!r} s, so no "

@@ -150,15 +150,14 @@ BYTES_PER_BOND_END = 100
 
 
 def memory_estimate(scene: Scene) -> tuple[float, float, float]:
-    """(nodes, bond ends, bytes) that discretising ``scene`` takes at most, from the target's volume
-    and the horizon, before anything is built (a block's volume; a cylinder or sphere its own)."""
-    a, h = scene.lattice["spacing"], scene.material["horizon"]
-    for t in scene.pairs:
-        h = max(h, t["horizon"])
+    """About how many nodes, bond ends and bytes discretising ``scene`` takes, from the target's volume
+    (a block's, a cylinder's or a sphere's own) and the widest horizon, before anything is built."""
+    a = scene.lattice["spacing"]
+    h = max([scene.material["horizon"]] + [t["horizon"] for t in scene.pairs])
     reg = scene.target
-    box = reg.bounding_box() if reg.side == "in" else None
-    if box is None:
+    if reg.side != "in":  # no finite target: lattice.fill refuses it with its own message
         return 0.0, 0.0, 0.0
+    box = reg.bounding_box()
     size = box[:, 1] - box[:, 0]
     fraction = {"cylinder": math.pi / 4, "sphere": math.pi / 6}.get(reg.shape, 1.0)  # of the box it fills
     nodes = fraction * float(np.prod(np.floor(size / a) + 1))
