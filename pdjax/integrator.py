@@ -120,6 +120,9 @@ def make_forces(config: Config) -> Callable:
             w = w + pmb.weight(geom, s, fam, live, k.c)
             if config.breakage:
                 crit = breakage.threshold(s0 if config.s0_history else None, fam, k.s00)
+                if not config.s0_history:  # the history's DBL_MAX does this at step 1 (see initial_state)
+                    never = smooth_breakage.NO_BONDS if config.damage == "smooth" else breakage.NEVER  # smooth: finite
+                    crit = jnp.where(step > 1, crit, never)
                 if config.damage == "smooth":
                     # "frozen": breaking reads the stretch without its derivative (see pdjax.forward)
                     sb = jax.lax.stop_gradient(s) if config.damage_gradient == "frozen" else s
@@ -195,8 +198,10 @@ def make_step(config: Config) -> Callable[[State, Model, Params], State]:
 
 @partial(jax.jit, static_argnames="config")
 def initial_state(model: Model, config: Config, p: Params, v0=None) -> State:
-    """State at step 0 with the set-up force call of LAMMPS (which also turns s0 from DBL_MAX into
-    s00 - alpha * min s, so that nothing can break before step 1)."""
+    """State at step 0 with the set-up force call of LAMMPS.  That call finds no bonds yet (fix
+    peri/neigh builds them after it), so s0 stays DBL_MAX and no bond can break at step 1, with any
+    alpha: measured in LAMMPS 22 Jul 2025 on a block whose top half starts at 200 m/s, no bond breaks
+    at step 1 and 305.328 units of damage appear at step 2, as pdjax now gives (tests/test_breakage.py)."""
     dtype = jnp.dtype(config.dtype)
     n = model.n
     u = jnp.zeros((3, n), dtype)
@@ -210,7 +215,9 @@ def initial_state(model: Model, config: Config, p: Params, v0=None) -> State:
     clist = None
     if config.contact:
         clist = build_contact_list(model, config, u)._replace(builds=jnp.asarray(0, jnp.int32))
+    s0_start = s0
     f, bonds, s0, clist, f_ind = make_forces(config)(model, u, bonds, s0, clist, jnp.asarray(0, jnp.int32), p)
+    s0 = s0_start  # LAMMPS's set-up call runs before fix peri/neigh has built the bonds: s0 stays DBL_MAX
     state = _with_bonds(config, State(step=jnp.asarray(0, jnp.int32), u=u, v=v, f=f, intact=None, s0=s0,
                                       contact=clist, indenter_force=f_ind, indenter_work=jnp.zeros((), dtype)), bonds)
     return constrain_state(state, config.nodes)

@@ -66,12 +66,12 @@ def test_no_leak_at_constant_stretch():
     for s01 in (0.5 * S00, 0.95 * S00):
         u = _u(s01, 0.0)
         h = smooth_breakage.initial_history(fam.mask, jnp.float64)
-        f1, h, _, _, _ = forces(model, u, h, None, None, jnp.asarray(1), p)
+        f1, h, _, _, _ = forces(model, u, h, None, None, jnp.asarray(2), p)  # from step 2 (none breaks at step 1)
         mu1 = _mu(h, p, fam)
-        f2, h2, _, _, _ = forces(model, u, h, None, None, jnp.asarray(2), p)
+        f2, h2, _, _, _ = forces(model, u, h, None, None, jnp.asarray(3), p)
 
         def body(carry, _):
-            f, hh, _, _, _ = forces(model, u, carry, None, None, jnp.asarray(3), p)
+            f, hh, _, _, _ = forces(model, u, carry, None, None, jnp.asarray(4), p)
             return hh, f
 
         h_end, f_all = jax.lax.scan(body, h2, None, length=2000)
@@ -90,7 +90,7 @@ def test_irreversible_when_the_stretch_comes_back():
     h = smooth_breakage.initial_history(fam.mask, jnp.float64)
     mus = []
     for s01 in (0.5, 0.9, 1.0, 1.1, 0.9, 0.0, -0.5, 1.05, 1.3, 0.0):
-        _, h, _, _, _ = forces(model, _u(s01 * S00, 0.0), h, None, None, jnp.asarray(1), p)
+        _, h, _, _, _ = forces(model, _u(s01 * S00, 0.0), h, None, None, jnp.asarray(2), p)
         mus.append(_mu(h, p, fam)[0][np.asarray(fam.mask)[0]].min())
     mus = np.array(mus)
     assert np.all(np.diff(mus) <= 0.0)
@@ -105,7 +105,7 @@ def test_forces_use_mu_of_the_start_of_the_step():
     forces = _forces(False)
     h = smooth_breakage.initial_history(fam.mask, jnp.float64)
     u = _u(2.0 * S00, 0.0)
-    f1, h, _, _, _ = forces(model, u, h, None, None, jnp.asarray(1), p)
+    f1, h, _, _, _ = forces(model, u, h, None, None, jnp.asarray(2), p)
     f2, _, _, _, _ = forces(model, u, h, None, None, jnp.asarray(2), p)
     assert float(f1[0, 0]) == pytest.approx(C * VOL[1] * 2.0 * S00, rel=1e-10)  # node 0 pulled towards 1
     assert float(f2[0, 0]) == 0.0  # broken for good: mu = 0 exactly

@@ -4,6 +4,8 @@ In a step the forces use the bonds intact at its start; then a bond breaks for g
 s > min(s0_i, s0_j), with s0 from the previous step; then s0_i = s00 - alpha * min s over the bonds of i
 that were intact at the start of the step (one that just broke included).  A node with no such bond
 gets DBL_MAX, as LAMMPS does.  With alpha = 0 the threshold is the constant s00 and no s0 is stored at all.
+s0 starts at DBL_MAX and LAMMPS's set-up call leaves it there, so nothing breaks at step 1; without an
+s0 history the threshold of step 1 is infinite instead.
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ import jax
 import jax.numpy as jnp
 
 from pdjax.bonds import Family
+
+NEVER = float("inf")  # the threshold of step 1: LAMMPS breaks no bond before step 2 (see integrator.initial_state)
 
 
 def threshold(s0: jnp.ndarray | None, family: Family, s00) -> jnp.ndarray:
