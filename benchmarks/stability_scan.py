@@ -93,8 +93,10 @@ def run_case(sets: list[str], speed: float) -> dict:
             out["status"] = "stopped"
             msg = str(e)
             out["message"] = msg.splitlines()[0]
-            m = re.search(r"try ([0-9.eE+-]+) s", msg)
+            m = re.search(r"try ([0-9.eE+-]+) s", msg) or re.search(r"and run\.dt = ([0-9.eE+-]+) s", msg)
             out["suggested_dt"] = float(m.group(1)) if m else None
+            m = re.search(r"Rerun with indenter\.stiffness = ([0-9.eE+-]+)", msg)  # a soft indenter (stability.diagnose)
+            out["suggested_stiffness"] = float(m.group(1)) if m else None
             out["stopped_at"] = int(re.search(r"step (\d+)", msg).group(1))
         except Exception as e:  # noqa: BLE001 - the scan records whatever happens
             out["status"] = "error"
@@ -161,11 +163,12 @@ def forward_scan(base, args, limit, done: dict) -> list[dict]:
         case = dict(kind="forward", stiffness=k, speed=speed, dt_factor=factor, dt=dt, steps=steps, dtype=dtype,
                     damage=damage)
         case.update(run_case(scene_sets(base, k, speed, dt, steps, args.every, dtype, damage), speed))
-        if case["status"] == "stopped" and case.get("suggested_dt"):
-            dt2 = case["suggested_dt"]
+        if case["status"] == "stopped" and (case.get("suggested_dt") or case.get("suggested_stiffness")):
+            dt2 = case.get("suggested_dt") or dt
+            k2 = case.get("suggested_stiffness") or k
             steps2 = max(1, int(math.ceil(steps * dt / dt2)))  # the same physical time
-            again = run_case(scene_sets(base, k, speed, dt2, steps2, args.every, dtype, damage), speed)
-            case = classify({**case, "rerun": {"dt": dt2, "steps": steps2, **again}})
+            again = run_case(scene_sets(base, k2, speed, dt2, steps2, args.every, dtype, damage), speed)
+            case = classify({**case, "rerun": {"dt": dt2, "stiffness": k2, "steps": steps2, **again}})
         rows.append(case)
         print(json.dumps(case), flush=True)
     return rows

@@ -45,6 +45,7 @@ class StepLimits:
     indenter_penetration_max: float | None  # metres; None without an indenter
     indenter_penetration: float | None = None  # metres: what the indenter is expected to reach at its speed
     indenter_dt: float | None = None  # seconds: the step its penalty needs at that penetration
+    indenter_hold_stiffness: float | None = None  # a soft sphere (it would stop a node only beyond its radius): the stiffness that stops it at half
 
     def report(self, dt: float, spacing: float) -> str:
         lines = [
@@ -70,10 +71,10 @@ class StepLimits:
             out.append(f"time step {dt:.3g} s exceeds what the indenter's penalty needs at its expected penetration "
                        f"({self.indenter_penetration:.3g} m): expect runaway energy; use run.dt <= {fix:.3g} or a "
                        "lower indenter.stiffness")
-        p = self.indenter_penetration_max
-        if p is not None and p < 0.5 * spacing:
-            out.append(f"the indenter penalty becomes unstable at a penetration of only {p:.3g} m "
-                       f"(< a/2); lower indenter.stiffness or run.dt")
+        if self.indenter_hold_stiffness is not None:
+            out.append("the indenter is soft for its speed: its penalty would stop a free node only deeper than the "
+                       "sphere's radius, so nodes can pass through it (and the energy guard may stop the run); "
+                       f"indenter.stiffness = {self.indenter_hold_stiffness:.2g} stops them at half the radius")
         return out
 
 
@@ -129,7 +130,7 @@ def _power_iteration(model: Model, p: Params, iterations: int, seed: int):
 def step_limits(model: Model, p: Params, with_indenter: bool, iterations: int = 150) -> StepLimits:
     om = omega_max(model, p, iterations)
     dt = float(p.dt)
-    pmax = pen = ind_dt = None
+    pmax = pen = ind_dt = hold = None
     if with_indenter:
         rho, k = float(p.density), float(p.indenter_stiffness)
         q = 2.0 / dt  # q * q, not 4 / dt**2: a dt of 1e-170 or 1e300 gives inf or 0, not an exception
@@ -137,8 +138,12 @@ def step_limits(model: Model, p: Params, with_indenter: bool, iterations: int = 
         pen = expected_penetration(rho, k, float(np.linalg.norm(np.asarray(p.indenter_velocity))),
                                    float(p.indenter_radius))
         ind_dt = 2.0 / math.sqrt(om**2 + 2.0 * k * pen / rho)
+        speed, radius = float(np.linalg.norm(np.asarray(p.indenter_velocity))), float(p.indenter_radius)
+        if radius > 0 and expected_penetration(rho, k, speed) > radius:
+            hold = stiffness_to_hold(speed, rho, HOLD_FRACTION * radius)
     return StepLimits(silling_askari=silling_askari_dt(model, p), sharp=2.0 / om, omega_max=om,
-                      indenter_penetration_max=pmax, indenter_penetration=pen, indenter_dt=ind_dt)
+                      indenter_penetration_max=pmax, indenter_penetration=pen, indenter_dt=ind_dt,
+                      indenter_hold_stiffness=hold)
 
 
 def expected_penetration(density: float, stiffness: float, speed: float, radius: float = 0.0) -> float:
@@ -170,20 +175,114 @@ def suggested_dt(dt: float, sharp: float | None, indenter_dt: float | None = Non
     return out if indenter_dt is None else min(out, 0.8 * indenter_dt)
 
 
+@dataclass(frozen=True)
+class GuardContext:
+    """What the guard's advice is worked out from: the step, the limits, the lattice spacing, the
+    indenter's speed, radius (0: a plane) and stiffness, the density and the target's thickness."""
+
+    dt: float
+    limits: StepLimits | None
+    spacing: float
+    speed: float = 0.0
+    radius: float = 0.0
+    stiffness: float = 0.0
+    density: float = 0.0
+    thickness: float = 0.0
+
+
+HOLD_FRACTION = 0.5  # of the sphere's radius (or the thickness): the depth a stiff enough indenter stops nodes at
+FAST_FRACTION = 0.5  # of a lattice spacing per step (as pdjax.sanity warns)
+
+
+def stiffness_to_hold(speed: float, density: float, depth: float) -> float:
+    """The indenter stiffness whose expected penetration at ``speed`` is ``depth`` (the inverse of
+    `expected_penetration`, uncapped)."""
+    return 1.5 * density * speed**2 / (0.5 * depth) ** 3
+
+
+def penalty_dt(stiffness: float, omega: float, density: float, speed: float, radius: float) -> float:
+    """The step the bonds and the indenter's penalty need together at the expected penetration."""
+    pen = expected_penetration(density, stiffness, speed, radius)
+    return 2.0 / math.sqrt(omega**2 + 2.0 * stiffness * pen / density)
+
+
+def stiffness_for_dt(dt: float, omega: float, density: float, speed: float, radius: float) -> float | None:
+    """The largest indenter stiffness whose penalty keeps 0.8 of its step above ``dt`` (the margin
+    `suggested_dt` keeps), or None when the bonds alone need a smaller step."""
+    if 0.8 * 2.0 / omega <= dt:
+        return None
+    lo, hi = 0.0, 40.0  # log10 of the stiffness; penalty_dt falls as the stiffness grows
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if 0.8 * penalty_dt(10.0**mid, omega, density, speed, radius) > dt:
+            lo = mid
+        else:
+            hi = mid
+    return 10.0**lo
+
+
+def diagnose(ctx: GuardContext, kinetic: float, excess: float, deepest: float) -> str:
+    """The cause of a stopped run and its fix, as a sentence with the values to rerun with: the time
+    step (above the bond network's limit), the indenter's stiffness (its penalty needs a smaller step),
+    the speed (the indenter crosses too much of a spacing per step), or an indenter too soft for its
+    speed (the energy appears not as runaway motion, and the sphere went deep: nodes pass through it,
+    which the energy balance cannot follow).  ``deepest`` is the largest penetration seen (m)."""
+    lim, dt = ctx.limits, ctx.dt
+    sharp = lim.sharp if lim else None
+    ind_dt = lim.indenter_dt if lim else None
+    try_dt = suggested_dt(dt, sharp, ind_dt)
+    hold = HOLD_FRACTION * min([d for d in (ctx.radius, ctx.thickness) if d > 0] or [math.inf])
+    runaway = not kinetic < 0.5 * excess  # NaN or inf: runaway
+    if sharp is not None and dt > sharp:
+        return (f"Cause: the time step: run.dt = {dt:.3g} s is above the bond network's stable limit "
+                f"{sharp:.3g} s (2/omega_max). Lower run.dt (try {try_dt:.3g} s)")
+    if lim is not None and ctx.stiffness > 0 and runaway and (
+            (ind_dt is not None and dt > 0.8 * ind_dt)
+            or (lim.indenter_penetration_max is not None and deepest > lim.indenter_penetration_max)):
+        k_ok = stiffness_for_dt(dt, lim.omega_max, ctx.density, ctx.speed, ctx.radius)
+        softer = (f", or lower indenter.stiffness from {ctx.stiffness:.3g} to {k_ok:.2g} or less to keep this run.dt"
+                  if k_ok is not None and k_ok < ctx.stiffness else "")
+        return (f"Cause: the indenter's stiffness: at indenter.stiffness = {ctx.stiffness:.3g} its penalty needs "
+                f"dt < {ind_dt:.3g} s where it pushes in (run.dt = {dt:.3g} s). Lower run.dt (try {try_dt:.3g} s)"
+                + softer)
+    crossing = ctx.speed * dt / ctx.spacing if ctx.spacing > 0 else 0.0
+    if crossing > FAST_FRACTION:
+        fast_dt = min(try_dt, FAST_FRACTION * ctx.spacing / ctx.speed)
+        return (f"Cause: the speed: the indenter moves {crossing:.2g} lattice spacings per step, so nodes meet it "
+                f"for under 2 steps. Lower run.dt (try {fast_dt:.3g} s), which keeps it at {FAST_FRACTION}")
+    if not runaway and ctx.stiffness > 0 and ctx.speed > 0 and deepest > hold:
+        k_hold = stiffness_to_hold(ctx.speed, ctx.density, hold)
+        then = ""
+        if lim is not None:
+            need = penalty_dt(k_hold, lim.omega_max, ctx.density, ctx.speed, ctx.radius)
+            if dt > 0.8 * need:
+                then = f" and run.dt = {suggested_dt(dt, sharp, need):.3g} s"
+        return (f"Cause: the indenter is too soft for its speed: it went {deepest:.3g} m into the target (more than "
+                f"{hold:.3g} m, half its radius or the thickness) and nodes pass through it instead of being "
+                f"pushed; the kinetic energy ({kinetic:.3g} J) is not running away, so this is not an unstable "
+                f"step but energy the balance cannot follow. Rerun with indenter.stiffness = {k_hold:.2g}{then}, "
+                "or keep this indenter with output.stability_check = false")
+    return f"Lower run.dt (try {try_dt:.3g} s)"
+
+
 def check_energy(obs: dict, e0: float, step: int, dt: float, sharp: float | None, tolerance: float = 1.0,
-                 floor: float = 0.0, indenter_dt: float | None = None) -> None:
+                 floor: float = 0.0, indenter_dt: float | None = None, context: GuardContext | None = None,
+                 deepest: float = 0.0) -> None:
     """Raise UnstableRunError if the state is not finite or the energy balance is violated:
-    E - E0 - W > tolerance * (|E0| + |W|) + floor."""
-    suggest = f"{suggested_dt(dt, sharp, indenter_dt):.3g}"
+    E - E0 - W > tolerance * (|E0| + |W|) + floor.  With ``context`` the message names the cause
+    and its fix (`diagnose`; ``deepest`` the largest penetration so far), else a time step to try."""
+    advice = lambda ke, excess: (diagnose(context, ke, excess, deepest) if context is not None  # noqa: E731
+                                 else f"Lower run.dt (try {suggested_dt(dt, sharp, indenter_dt):.3g} s)")
     if not bool(obs["finite"]):
         raise UnstableRunError(f"step {step}: positions or velocities are no longer finite (NaN/inf); "
-                               f"the run is unstable: lower run.dt (try {suggest} s)")
+                               f"the run is unstable. {advice(math.inf, math.inf)}")
     e = float(obs["total_energy"])
     w = float(obs["indenter_work"])
     budget = abs(e0) + abs(w)
     excess = e - e0 - w
     if excess > tolerance * budget + floor:
+        ke = float(obs["kinetic_energy"])
         raise UnstableRunError(
             f"step {step}: total energy {e:.4g} J exceeds the initial energy plus the indenter's work "
-            f"({e0:.4g} + {w:.4g} J) by {excess:.3g} J: the integration is creating energy (runaway kinetic "
-            f"energy {float(obs['kinetic_energy']):.4g} J). Lower run.dt (try {suggest} s)")
+            f"({e0:.4g} + {w:.4g} J) by {excess:.3g} J: the integration is creating energy (kinetic "
+            f"energy {ke:.4g} J). {advice(ke, excess)}")
