@@ -21,7 +21,7 @@ _cache.enable_compilation_cache()
 __version__ = "0.1.0"
 
 from pdjax.scene import Scene, SceneError, load_scene  # noqa: E402
-from pdjax.simulation import RunResult, Simulation, run, setup  # noqa: E402
+from pdjax.simulation import RunResult, Simulation, resume, run, setup  # noqa: E402
 from pdjax.stability import UnstableRunError  # noqa: E402
 
 
@@ -40,5 +40,5 @@ def clear_caches() -> None:
     gc.collect()
 
 
-__all__ = ["clear_caches", "Scene", "SceneError", "load_scene", "Simulation", "RunResult", "setup", "run",
+__all__ = ["clear_caches", "Scene", "SceneError", "load_scene", "Simulation", "RunResult", "setup", "run", "resume",
            "UnstableRunError", "__version__"]

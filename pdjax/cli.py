@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -22,12 +23,14 @@ def _cmd_scenes(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    import pdjax
     from pdjax.lammps_input import is_lammps_script, parse_lammps_script, scene_from_deck
     from pdjax.paths import PathError, output_file
     from pdjax.scene import SceneError, load_scene
-    from pdjax.stability import UnstableRunError
 
+    if args.resume is not None:
+        return _cmd_resume(args)
+    if args.scene is None:
+        args.scene = "plate-impact"
     try:
         if is_lammps_script(args.scene):  # a LAMMPS input script (*.in, in.*, or starting with LAMMPS commands)
             deck = parse_lammps_script(args.scene)
@@ -35,6 +38,10 @@ def _cmd_run(args) -> int:
             print(f"LAMMPS script {args.scene}: {len(deck.commands)} commands read as scene {scene.name}")
             for note in deck.notes:
                 print(f"  note: {note}")
+            for notice in deck.notices:  # commands read and not acted on, one line each
+                print(f"  notice: {notice}")
+            for _, text in deck.printed:  # the script's print commands, before the run
+                print(text)
         else:
             scene = load_scene(args.scene, args.set)
     except SceneError as e:
@@ -54,6 +61,38 @@ def _cmd_run(args) -> int:
     except PathError as e:
         print(f"pdjax: error: {e}", file=sys.stderr)
         return 2
+    return _run_scene(args, scene, out, dump)
+
+
+def _cmd_resume(args) -> int:
+    from pdjax.paths import PathError, output_file
+    from pdjax.scene import SceneError
+    from pdjax.simulation import resume_scene
+
+    for given, name in ((args.scene, "scene argument"), (args.output, "-o/--output"), (args.print_scene, "--print-scene")):
+        if given:
+            print(f"pdjax: error: --resume continues the scene stored in {args.resume} and writes to it, so it takes "
+                  f"no {name}", file=sys.stderr)
+            return 2
+    try:
+        scene, ck = resume_scene(args.resume, args.set)
+        dump = args.dump or scene.output["dump"] or (ck.dump if ck is not None else None)
+        output_file(args.resume, "--resume")
+        if dump:
+            output_file(dump, "--dump" if args.dump else "output.dump", others=[("--resume", args.resume)])
+    except (SceneError, PathError) as e:
+        print(f"pdjax: error: {e}", file=sys.stderr)
+        return 2
+    where = f"step {ck.step} (frame {ck.frames - 1})" if ck is not None else "the start (it has no frame yet)"
+    print(f"resuming {args.resume} from {where} to step {scene.run['steps']}")
+    return _run_scene(args, scene, args.resume, dump, ck)
+
+
+def _run_scene(args, scene, out, dump, ck=None) -> int:
+    import pdjax
+    from pdjax.scene import SceneError
+    from pdjax.stability import UnstableRunError
+
     try:
         sim = pdjax.setup(scene)
     except SceneError as e:
@@ -64,10 +103,17 @@ def _cmd_run(args) -> int:
         from pdjax.devices import pick
 
         try:
-            sim = partition.split(sim, pick(args.devices))
+            chosen = pick(args.devices)
+            if chosen:
+                sim = partition.split(sim, chosen)
         except ValueError as e:
             print(f"pdjax: error: --devices: {e}", file=sys.stderr)
             return 2
+    have = sim.config.nodes.devices if sim.config.nodes is not None else 1
+    if ck is not None and ck.devices != have:
+        print(f"pdjax: error: --devices: {out} was run with its nodes split over {ck.devices} device(s); resume it "
+              f"with --devices {ck.devices}", file=sys.stderr)
+        return 2
     c = sim.config
     terms = [t for t, on in (("bonds", c.bonds), ("breakage", c.breakage), ("s0-history", c.s0_history),
                              ("contact", c.contact), ("indenter", c.indenter), ("clamp", c.clamp)) if on]
@@ -81,7 +127,7 @@ def _cmd_run(args) -> int:
         print(f"  nodes split over {c.nodes.devices} {dev} devices, {c.nodes.total // c.nodes.devices} each"
               + (f" ({c.nodes.total - c.nodes.n} inert padding nodes)" if c.nodes.total > c.nodes.n else ""))
     try:
-        res = pdjax.run(sim, output=out, dump=dump, progress=not args.no_progress)
+        res = pdjax.run(sim, output=out, dump=dump, progress=not args.no_progress, resume=ck)
     except UnstableRunError as e:
         print(f"pdjax: run stopped: {e}", file=sys.stderr)
         return 3
@@ -170,12 +216,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="pdjax", description="Differentiable peridynamics impact simulations (JAX).")
     sub = ap.add_subparsers(dest="cmd")
     r = sub.add_parser("run", help="run a scene (default: plate-impact)")
-    r.add_argument("scene", nargs="?", default="plate-impact", help="built-in scene name or a TOML file")
+    r.add_argument("scene", nargs="?", help="built-in scene name, a TOML file or a LAMMPS script (default plate-impact)")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scene field, e.g. --set material.alpha=0.25 --set indenter.velocity=[0,-200,0]")
     r.add_argument("-o", "--output", help="HDF5 (H5MD) output file; default <scene name>.h5")
     r.add_argument("--dump", help="also write a LAMMPS text dump (id type x y z c_damage)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    r.add_argument("--resume", metavar="FILE.h5", help="continue the run written to FILE.h5 from its last complete frame "
+                   "(after Ctrl-C, a crash or a kill); --set run.steps=N runs it longer")
     r.add_argument("--print-scene", action="store_true", help="print the scene (overrides applied) and exit")
     r.add_argument("--devices", default="1", metavar="N|all",
                    help="split the plate's nodes over the first N devices, or all (default 1); the same trajectory")
@@ -208,9 +256,15 @@ def main(argv: list[str] | None = None) -> int:
            "calibrate": _cmd_calibrate}[args.cmd]
     try:
         return cmd(args)
-    except BrokenPipeError:  # `pdjax metrics F.h5 | head -1`: the reader left; no traceback for that
-        import os
+    except KeyboardInterrupt as e:  # Ctrl-C: one line; a run's file is complete up to its last frame
+        from pdjax.interrupt import Interrupted
 
+        what = str(e) if isinstance(e, Interrupted) else "interrupted before the run wrote anything"
+        print(f"pdjax: {what if args.cmd == 'run' or isinstance(e, Interrupted) else 'interrupted'}", file=sys.stderr)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(130)  # 128 + SIGINT; now, without waiting for a compilation still going in its thread
+    except BrokenPipeError:  # `pdjax metrics F.h5 | head -1`: the reader left; no traceback for that
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # Python flushes stdout at exit
         return 141  # 128 + SIGPIPE, what a shell reports for a command killed by it
 

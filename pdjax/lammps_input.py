@@ -1,9 +1,13 @@
 """LAMMPS input scripts (PERI package) as pdjax scenes.
 
 ``pdjax run SCRIPT.in`` reads a LAMMPS input script with LAMMPS's meaning, for the subset of commands the
-pdjax engine supports, and runs it.  Every other command, style or keyword stops with a
+pdjax engine supports, and runs it.  Commands that change no physics and have no pdjax counterpart (log,
+info, write_restart, processors ..., :data:`IGNORED_COMMANDS`) are accepted with one notice each
+(``deck.notices``: the line, the command and why); every other command, style or keyword stops with a
 :class:`LammpsInputError` that names the script line, the command and what is supported: nothing is
-skipped silently.
+skipped silently.  ``include`` files are read (relative to the script's folder), ``label``/``jump
+SELF``/``next`` loops and ``if`` are executed, ``print`` texts are kept in ``deck.printed``, and several
+``run`` commands become one run when nothing between them changes the physics.
 
 Two stages:
 
@@ -40,7 +44,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence, Union
 
@@ -50,7 +54,7 @@ from pdjax.lattice import AXES, Region, fill
 from pdjax.scene import Scene, SceneError, apply_overrides, scene_from_dict
 
 __all__ = [
-    "LammpsInputError", "LammpsDeck", "EvalContext", "Variables", "SUPPORTED_COMMANDS",
+    "LammpsInputError", "LammpsDeck", "EvalContext", "Variables", "SUPPORTED_COMMANDS", "IGNORED_COMMANDS",
     "parse_lammps_script", "parse_lammps_text", "deck_to_scene_dict", "load_lammps_script",
     "is_lammps_script", "evaluate_formula", "scene_from_deck",
 ]
@@ -85,7 +89,7 @@ _TOL = 1e-9  # geometric tolerance in lattice spacings, as pdjax.lattice
 
 SUPPORTED_FIX_STYLES = ("indent", "nve", "setforce")
 SUPPORTED_REGION_STYLES = ("block", "cylinder", "sphere")
-SUPPORTED_VARIABLE_STYLES = ("delete", "equal", "index", "string")
+SUPPORTED_VARIABLE_STYLES = ("delete", "equal", "index", "loop", "string")
 
 
 # ==================================================================================================
@@ -328,6 +332,8 @@ class Variable:
     style: str
     value: str
     line: int
+    rest: tuple[str, ...] = ()  # index and loop styles: the values ``next`` moves to
+    order: int = 0  # the order of the command that defined it (see Command.order)
 
 
 class Variables:
@@ -350,14 +356,29 @@ class Variables:
     def names(self) -> list[str]:
         return list(self._vars)
 
-    def define(self, name: str, style: str, value: str, line: int) -> None:
+    def define(self, name: str, style: str, value: str, line: int, rest: Sequence[str] = (), order: int = 0) -> None:
         old = self._vars.get(name)
         if old is not None and old.style != style:
             raise _FormulaError(f"variable '{name}' is {old.style}-style (line {old.line}); "
                                 f"LAMMPS cannot redefine it as {style}-style")
-        if old is not None and style == "index":
+        if old is not None and style in ("index", "loop"):
             return
-        self._vars[name] = Variable(name, style, value, line)
+        self._vars[name] = Variable(name, style, value, line, tuple(rest), order)
+
+    def next(self, name: str) -> bool:
+        """LAMMPS ``next``: move an index or loop variable to its next value; False (and the variable
+        deleted) when it had none left."""
+        if name not in self._vars:
+            raise _FormulaError(f"next {name}: variable '{name}' is not defined (an exhausted loop variable is deleted)")
+        var = self._vars[name]
+        if var.style not in ("index", "loop"):
+            raise _FormulaError(f"next {name}: variable '{name}' is {var.style}-style; next moves index and loop "
+                                "variables")
+        if not var.rest:
+            del self._vars[name]
+            return False
+        self._vars[name] = Variable(name, var.style, var.rest[0], var.line, var.rest[1:], var.order)
+        return True
 
     def delete(self, name: str) -> None:
         self._vars.pop(name, None)
@@ -562,10 +583,16 @@ class Command:
     name: str
     args: tuple[str, ...]
     source: str  # the command as written (comment removed, white space collapsed)
+    file: str = ""  # the included file it comes from ("" for the script itself)
+    order: int = 0  # position in the order of execution (loops and includes counted), for ordering events
 
     def brief(self, limit: int = 90) -> str:
         s = self.source
         return s if len(s) <= limit else s[: limit - 3] + "..."
+
+    def where(self) -> str:
+        """``line N``, or ``FILE line N`` for a command of an included file."""
+        return f"{self.file} line {self.line}" if self.file else f"line {self.line}"
 
 
 @dataclass(frozen=True)
@@ -707,6 +734,8 @@ class ComputeDef:
 
 @dataclass(frozen=True)
 class DumpDef:
+    """``dump ID GROUP custom N FILE columns...`` with what later ``dump_modify`` commands set."""
+
     id: str
     group: str
     style: str
@@ -714,11 +743,50 @@ class DumpDef:
     file: str
     columns: tuple[str, ...]
     cmd: Command
+    format_line: tuple[str, ...] | None = None  # dump_modify format line "..."
+    format_int: str | None = None  # dump_modify format int F
+    format_float: str | None = None  # dump_modify format float F
+    format_columns: tuple[tuple[int, str], ...] = ()  # dump_modify format N F (N from 1)
+    sort: str = "off"  # dump_modify sort off|id
+
+    def formats(self) -> list[str] | None:
+        """One C format per column as LAMMPS resolves them (column N, then int/float, then line, then
+        LAMMPS's %d / %g), or None when no ``dump_modify format`` was given."""
+        if self.format_line is None and self.format_int is None and self.format_float is None \
+                and not self.format_columns:
+            return None
+        cols = dict(self.format_columns)
+        out = []
+        for k, c in enumerate(self.columns):
+            is_int = c in ("id", "type")
+            if k + 1 in cols:
+                out.append(cols[k + 1])
+            elif is_int and self.format_int is not None:
+                out.append(self.format_int)
+            elif not is_int and self.format_float is not None:
+                out.append(self.format_float)
+            elif self.format_line is not None and k < len(self.format_line):
+                out.append(self.format_line[k])
+            else:
+                out.append("%d" if is_int else "%g")
+        return out
 
 
 @dataclass(frozen=True)
 class RunCommand:
+    """``run N [upto] [pre yes|no] [post yes|no]``: ``steps`` steps from step ``start``."""
+
     steps: int
+    cmd: Command
+    start: int = 0
+
+
+@dataclass(frozen=True)
+class DisplaceCommand:
+    """``displace_atoms GROUP move dx dy dz``, in box units (lattice units already scaled)."""
+
+    group: str
+    delta: tuple[float, float, float]
     cmd: Command
 
 
@@ -757,8 +825,15 @@ class LammpsDeck:
     thermo_style: tuple[str, ...] | None = None
     dumps: dict[str, DumpDef] = field(default_factory=dict)
     runs: list[RunCommand] = field(default_factory=list)
+    displaces: list[DisplaceCommand] = field(default_factory=list)
     variables: Variables = field(default_factory=Variables)
     notes: list[str] = field(default_factory=list)  # remarks of the last conversion (LAMMPS defaults used ...)
+    # commands read but not acted on (log, info, write_restart ...): one line each, naming the command and its line
+    notices: list[str] = field(default_factory=list)
+    # the text of each ``print`` (variables substituted as LAMMPS would at that point), with the number of
+    # run commands before it: pdjax prints them after reading, so those after a run come early
+    printed: list[tuple[int, str]] = field(default_factory=list)
+    at_last_run: dict | None = None  # fixes, dumps ... as the last run command found them
 
     # convenience views ---------------------------------------------------------------------------------
     @property
@@ -812,23 +887,81 @@ _INT = re.compile(r"[+-]?\d+")
 _NAME = re.compile(r"[A-Za-z0-9_]+")
 
 
+_MAX_COMMANDS = 200_000  # a label/jump loop that executes more commands is taken for an endless one
+_MAX_INCLUDE_DEPTH = 32
+
+# Commands read and not acted on, with the notice that says why (pdjax has no such output or setting).
+_IGNORED: dict[str, str] = {
+    "log": "pdjax writes no LAMMPS log file (its run summary goes to the screen, its frames to the H5 file)",
+    "echo": "pdjax does not echo the script's commands",
+    "info": "pdjax prints no LAMMPS info report",
+    "timer": "pdjax reports its own timings",
+    "write_data": "pdjax writes no LAMMPS data file",
+    "write_restart": "pdjax writes no LAMMPS restart file",
+    "restart": "pdjax writes no LAMMPS restart files",
+    "write_dump": "pdjax writes no one-off dump (its dump comes from the dump command)",
+    "write_coeff": "pdjax writes no coefficient file",
+    "processors": "pdjax has no MPI processor grid (its device split is --devices)",
+    "package": "pdjax has no accelerator packages (its engine is JAX)",
+    "suffix": "pdjax has no accelerated style variants (its engine is JAX)",
+    "newton": "pdjax computes every bond from both ends; Newton's third law settings change no result",
+    "comm_modify": "pdjax has no MPI ghost-atom communication",
+    "comm_style": "pdjax has no MPI ghost-atom communication",
+    "balance": "pdjax has no MPI load balancing",
+    "shell": "pdjax runs no shell commands",
+    "thermo_modify": "pdjax writes its own observables to the H5 file, not LAMMPS's thermo output",
+    "thermo_style": "pdjax writes its own observables (kinetic and bond energy, indenter force, damage ...) to "
+                    "the H5 file, not LAMMPS's thermo columns",
+}
+# Commands that may stand between two run commands: they change neither the physics nor the output frames.
+_BETWEEN_RUNS = frozenset(set(_IGNORED) | {"variable", "print", "label", "jump", "next", "if", "include", "region",
+                                           "group", "compute", "neighbor", "neigh_modify", "atom_modify", "run",
+                                           "run_style"})
+_DUMP_COLUMNS = ("id", "type", "mass", "x", "y", "z", "xu", "yu", "zu", "vx", "vy", "vz", "fx", "fy", "fz")
+_DUMP_MODIFY_IGNORED = {  # keyword -> number of values; what they change is the file's layout or buffering only
+    "append": 1, "buffer": 1, "delay": 1, "fileper": 1, "flush": 1, "header": 1, "label": 1, "maxfiles": 1,
+    "nfile": 1, "pad": 1, "pbc": 1, "precision": 1, "scale": 1, "time": 1, "units": 1, "unwrap": 1,
+    "image": 1, "types": 1,
+}
+_FORMAT = re.compile(r"%[-+ 0#]*\d*(?:\.\d+)?(?:l|ll)?[dieEfFgG]")
+
+
 class _Reader:
     """Executes the commands of a script in order, filling a LammpsDeck."""
 
-    def __init__(self, source: str):
+    def __init__(self, source: str, folder: Path | None = None, key: str | None = None):
         self.deck = LammpsDeck(source=source)
         self.cmd: Command | None = None
+        self.folder = folder  # include FILE is read relative to the script's folder (else the working folder)
+        self.key = key or source  # the script's resolved path: an include of it is a cycle
+        self.file = ""  # the included file being read, as named ("" for the script)
+        self.stack: list[str] = []  # files being read, outermost first (resolved paths)
+        self.names: list[str] = []  # the same files as the script names them
+        self.step = 0  # LAMMPS's timestep number: the run commands read so far advance it
+        self.order = 0
+        self.jump: tuple[str | None, Command] | None = None  # a jump SELF [label] to do after this command
+        self.skip_jump = False  # a next found an exhausted variable: LAMMPS skips the next jump
+        self.noticed: set[tuple[str, int, str]] = set()
         self.handlers: dict[str, Callable[[Command], None]] = {
             name[3:]: getattr(self, name) for name in dir(self) if name.startswith("_c_")
         }
+        for name in _IGNORED:
+            self.handlers.setdefault(name, self._ignored)
 
     # errors and argument helpers ---------------------------------------------------------------------
     def error(self, message: str, cmd: Command | None = None) -> LammpsInputError:
         cmd = cmd or self.cmd
         if cmd is None:
             return LammpsInputError(f"{self.deck.source}: {message}")
-        return LammpsInputError(f"{self.deck.source} line {cmd.line} ({cmd.brief()}): {message}",
-                                line=cmd.line, command=cmd.name)
+        where = f"{cmd.file} line {cmd.line}" if cmd.file else f"{self.deck.source} line {cmd.line}"
+        return LammpsInputError(f"{where} ({cmd.brief()}): {message}", line=cmd.line, command=cmd.name)
+
+    def notice(self, cmd: Command, why: str) -> None:
+        """One notice per script line (a loop repeats none): what was read and not acted on, and why."""
+        key = (cmd.file, cmd.line, why)
+        if key not in self.noticed:
+            self.noticed.add(key)
+            self.deck.notices.append(f"{cmd.where()} ({cmd.brief()}): {why}")
 
     def nargs(self, cmd: Command, lo: int, hi: int | None = None, usage: str = "") -> None:
         n = len(cmd.args)
@@ -894,7 +1027,7 @@ class _Reader:
         return out
 
     def ctx(self) -> EvalContext:
-        return self.deck.context(0)
+        return self.deck.context(self.step)
 
     def group_exists(self, gid: str) -> None:
         if gid != "all" and not any(g.id == gid for g in self.deck.groups):
@@ -914,32 +1047,294 @@ class _Reader:
 
     # the script ----------------------------------------------------------------------------------------
     def read(self, text: str) -> LammpsDeck:
-        for line, raw in _logical_lines(text):
-            body = _strip_comment(raw)
-            if not body.strip():
-                continue
-            source = " ".join(body.split())
-            first = body.split()[0]
-            self.cmd = Command(line, first, (), source)
-            try:
-                words = _split_words(_substitute(body, self.deck.variables, self.ctx()))
-            except _FormulaError as e:
-                raise self.error(str(e)) from None
-            if not words:
-                continue
-            cmd = Command(line, words[0], tuple(words[1:]), source)
-            self.cmd = cmd
-            handler = self.handlers.get(cmd.name)
-            if handler is None:
-                raise self.error(f"unknown or unsupported LAMMPS command {cmd.name!r}; pdjax reads only these "
-                                 f"commands: {', '.join(SUPPORTED_COMMANDS)}")
-            try:
-                handler(cmd)
-            except _FormulaError as e:
-                raise self.error(str(e)) from None
-            self.deck.commands.append(cmd)
+        self._read_file(text, "", self.key)
         self.cmd = None
         return self.deck
+
+    def _read_file(self, text: str, name: str, key: str) -> None:
+        """Execute one file's commands; ``jump SELF label`` moves within it (LAMMPS re-reads the file from
+        its start to the first ``label`` of that ID)."""
+        if key in self.stack:
+            chain = " -> ".join([self.deck.source, *self.names[1:], name])
+            raise self.error(f"include {name}: that file is already being read ({chain}): an include cycle")
+        if len(self.stack) >= _MAX_INCLUDE_DEPTH:
+            raise self.error(f"include {name}: more than {_MAX_INCLUDE_DEPTH} nested include files")
+        entries = list(_logical_lines(text))
+        labels: dict[str, int] = {}
+        for k, (_, raw) in enumerate(entries):
+            w = _strip_comment(raw).split()
+            if len(w) >= 2 and w[0] == "label":
+                labels.setdefault(w[1], k)
+        outer = self.file
+        self.stack.append(key)
+        self.names.append(name)
+        self.file = name
+        try:
+            pc = 0
+            while pc < len(entries):
+                line, raw = entries[pc]
+                pc += 1
+                self._execute(line, raw)
+                if self.jump is not None:
+                    label, cmd = self.jump
+                    self.jump = None
+                    if label is None:
+                        pc = 0
+                    elif label not in labels:
+                        raise self.error(f"jump: there is no 'label {label}' in {name or self.deck.source}", cmd)
+                    else:
+                        pc = labels[label] + 1
+        finally:
+            self.file = outer
+            self.stack.pop()
+            self.names.pop()
+
+    def _execute(self, line: int, raw: str) -> None:
+        """Comment removal, substitution, word splitting and the command's handler, for one command line."""
+        body = _strip_comment(raw)
+        if not body.strip():
+            return
+        source = " ".join(body.split())
+        self.cmd = Command(line, body.split()[0], (), source, self.file, self.order)
+        try:
+            words = _split_words(_substitute(body, self.deck.variables, self.ctx()))
+        except _FormulaError as e:
+            raise self.error(str(e)) from None
+        if not words:
+            return
+        self.order += 1
+        if self.order > _MAX_COMMANDS:
+            raise self.error(f"more than {_MAX_COMMANDS} commands executed: an endless label/jump loop? (a loop "
+                             "ends when next finds its variable exhausted and the jump after it is skipped)")
+        cmd = Command(line, words[0], tuple(words[1:]), source, self.file, self.order)
+        self.cmd = cmd
+        handler = self.handlers.get(cmd.name)
+        if handler is None:
+            raise self.error(f"unknown or unsupported LAMMPS command {cmd.name!r}; pdjax reads only these "
+                             f"commands: {', '.join(SUPPORTED_COMMANDS)}")
+        self.deck.commands.append(cmd)
+        try:
+            handler(cmd)
+        except _FormulaError as e:
+            raise self.error(str(e)) from None
+        self.cmd = cmd
+
+    # commands that change neither the physics nor pdjax's output ------------------------------------
+    def _ignored(self, cmd: Command) -> None:
+        self.notice(cmd, f"{cmd.name} ignored: {_IGNORED[cmd.name]}")
+
+    def _c_clear(self, cmd: Command) -> None:
+        raise self.error("clear starts a new simulation in the same script; pdjax runs one simulation per script: "
+                         "split the script at the clear into two scripts")
+
+    def _c_run_style(self, cmd: Command) -> None:
+        self.nargs(cmd, 1, 1, "run_style verlet")
+        self.choice(cmd.args[0], "run_style", ("verlet",), " (pdjax steps with velocity Verlet)")
+
+    def _c_include(self, cmd: Command) -> None:
+        self.nargs(cmd, 1, 1, "include FILE")
+        word = cmd.args[0]
+        p = Path(word)
+        candidates = [p] if p.is_absolute() else [*([self.folder / p] if self.folder else []), Path.cwd() / p]
+        found = next((c for c in candidates if c.is_file()), None)
+        if found is None:
+            where = " or ".join(str(c) for c in candidates)
+            raise self.error(f"include {word}: no such file (looked for {where}; pdjax reads include files "
+                             "relative to the script's folder, then the working folder)")
+        try:
+            text = found.read_text()
+        except (OSError, UnicodeDecodeError) as e:
+            raise self.error(f"include {word}: cannot read {found}: {e}") from None
+        self._read_file(text, word, str(found.resolve()))
+
+    def _c_label(self, cmd: Command) -> None:
+        self.nargs(cmd, 1, 1, "label ID")
+
+    def _c_jump(self, cmd: Command) -> None:
+        self.nargs(cmd, 1, 2, "jump SELF [label]")
+        target = cmd.args[0]
+        if target != "SELF":
+            p = Path(target)
+            here = self.stack[-1]
+            for c in ([p] if p.is_absolute() else [*([self.folder / p] if self.folder else []), Path.cwd() / p]):
+                if c.is_file() and str(c.resolve()) == here:
+                    target = "SELF"
+            if target != "SELF":
+                raise self.error(f"jump to another file ({target}) is not supported; pdjax jumps within the file "
+                                 "being read (jump SELF label); use include to read another file")
+        if self.skip_jump:  # the loop's variable is exhausted: this jump is skipped and the script goes on
+            self.skip_jump = False
+            return
+        self.jump = (cmd.args[1] if len(cmd.args) > 1 else None, cmd)
+
+    def _c_next(self, cmd: Command) -> None:
+        self.nargs(cmd, 1, usage="next VARIABLE [VARIABLE ...]")
+        exhausted = [not self.deck.variables.next(name) for name in cmd.args]
+        if any(exhausted):
+            for name in cmd.args:
+                self.deck.variables.delete(name)
+            self.skip_jump = True
+
+    def _c_if(self, cmd: Command) -> None:
+        usage = 'if "condition" then "command" ... [elif "condition" "command" ...] [else "command" ...]'
+        self.nargs(cmd, 3, usage=usage)
+        a = cmd.args
+        if a[1] != "then":
+            raise self.error(f"if: expected 'then' after the condition; usage: {usage}")
+        branches: list[tuple[str | None, list[str]]] = [(a[0], [])]
+        i = 2
+        while i < len(a):
+            if a[i] == "elif":
+                if i + 1 >= len(a):
+                    raise self.error(f"if: elif needs a condition; usage: {usage}")
+                branches.append((a[i + 1], []))
+                i += 2
+            elif a[i] == "else":
+                branches.append((None, []))
+                i += 1
+            else:
+                branches[-1][1].append(a[i])
+                i += 1
+        for cond, commands in branches:
+            if cond is not None:
+                text = _substitute(cond, self.deck.variables, self.ctx())  # quotes kept it from the line's pass
+                if self.deck.variables.formula(text, self.ctx()) == 0.0:
+                    continue
+            for c in commands:
+                self._execute(cmd.line, c)
+                if self.jump is not None:  # a jump leaves the rest of the if behind
+                    return
+            return
+
+    def _c_print(self, cmd: Command) -> None:
+        self.nargs(cmd, 1, usage='print "text" [file F] [append F] [screen yes|no] [universe yes|no]')
+        kw = self.keywords(cmd.args[1:], {"file": None, "append": None, "screen": ("yes", "no"),
+                                          "universe": ("yes", "no")}, "print")
+        text = _substitute(cmd.args[0], self.deck.variables, self.ctx())  # LAMMPS substitutes inside the quotes
+        for k in ("file", "append"):
+            if k in kw:
+                self.notice(cmd, f"print {k} {kw[k]} ignored: pdjax prints the text and writes no file")
+        if kw.get("screen", "yes") == "yes":
+            self.deck.printed.append((len(self.deck.runs), text))
+        if self.deck.runs:
+            last = self.deck.runs[-1].cmd
+            self.notice(cmd, f"printed when the script is read, before the run (LAMMPS prints it after the run at "
+                             f"{last.where()}); its variables have the values they have there")
+
+    def _c_dump_modify(self, cmd: Command) -> None:
+        self.nargs(cmd, 2, usage="dump_modify ID keyword value ...")
+        did = cmd.args[0]
+        if did not in self.deck.dumps:
+            raise self.error(f"dump ID {did!r} is not defined (dumps: {', '.join(self.deck.dumps) or 'none'})")
+        dp = self.deck.dumps[did]
+        ncol = len(dp.columns)
+        a = cmd.args[1:]
+        new: dict[str, Any] = {}
+        ignored: list[str] = []
+        i = 0
+
+        def fmt(word: str, what: str) -> str:
+            if not _FORMAT.fullmatch(word):
+                raise self.error(f"dump_modify format {what} {word!r}: pdjax writes one C format per column, "
+                                 "%d or %i for integers and %g, %e or %f (with width and precision) for numbers")
+            return word
+
+        def value(k: str) -> str:
+            if i + 1 >= len(a):
+                raise self.error(f"dump_modify {k} needs a value")
+            return a[i + 1]
+
+        while i < len(a):
+            k = a[i]
+            if k == "format":
+                sub = value(k)
+                if sub == "none":
+                    new.update(format_line=None, format_int=None, format_float=None, format_columns=())
+                    i += 2
+                    continue
+                if i + 2 >= len(a):
+                    raise self.error(f"dump_modify format {sub} needs a format")
+                f = a[i + 2]
+                if sub == "line":
+                    words = f.split()
+                    if len(words) != ncol:
+                        raise self.error(f"dump_modify format line has {len(words)} formats for the {ncol} columns of "
+                                         f"dump {did} ({' '.join(dp.columns)})")
+                    new["format_line"] = tuple(fmt(w, "line") for w in words)
+                elif sub in ("int", "float"):
+                    new[f"format_{sub}"] = fmt(f, sub)
+                elif sub.isdigit() and 1 <= int(sub) <= ncol:
+                    cols = dict(new.get("format_columns", dp.format_columns))
+                    cols[int(sub)] = fmt(f, sub)
+                    new["format_columns"] = tuple(sorted(cols.items()))
+                else:
+                    raise self.error(f"dump_modify format {sub!r}: expected line, int, float, none or a column number "
+                                     f"1 to {ncol}")
+                i += 3
+            elif k == "sort":
+                v = value(k)
+                if v not in ("id", "off"):
+                    raise self.error(f"dump_modify sort {v!r} is not supported; supported: id, off (pdjax writes the "
+                                     "atoms in id order)")
+                new["sort"] = v
+                if v == "off":
+                    self.notice(cmd, "dump_modify sort off: pdjax writes the atoms in id order anyway")
+                i += 2
+            elif k == "every":
+                new["every"] = self.int_(value(k), "dump_modify every N", 1)
+                i += 2
+            elif k == "first":
+                self.choice(value(k), "dump_modify first", ("no",), " (a frame at the first step of every run)")
+                i += 2
+            elif k in ("thresh", "region", "refresh"):
+                raise self.error(f"dump_modify {k} is not supported: it selects which atoms a frame holds, and "
+                                 "pdjax's dump writes every node")
+            elif k == "colname":
+                n = 1 if value(k) == "default" else 2
+                ignored.append(k)
+                i += 1 + n
+            elif k == "element":
+                ignored.append(k)
+                i += 1 + (self.deck.box.ntypes if self.deck.box else 1)
+            elif k in _DUMP_MODIFY_IGNORED:
+                value(k)
+                ignored.append(k)
+                i += 1 + _DUMP_MODIFY_IGNORED[k]
+            else:
+                raise self.error(f"dump_modify keyword {k!r} is not supported; supported: format, sort, every, first "
+                                 f"no, and (ignored) {', '.join(sorted([*_DUMP_MODIFY_IGNORED, 'colname', 'element']))}")
+        if ignored:
+            self.notice(cmd, f"dump_modify {', '.join(ignored)} ignored: pdjax writes the dump's layout its own way")
+        self.deck.dumps[did] = replace(dp, **new)
+
+    def _c_undump(self, cmd: Command) -> None:
+        self.nargs(cmd, 1, 1, "undump ID")
+        if cmd.args[0] not in self.deck.dumps:
+            raise self.error(f"dump ID {cmd.args[0]!r} is not defined (dumps: {', '.join(self.deck.dumps) or 'none'})")
+        del self.deck.dumps[cmd.args[0]]
+
+    def _c_unfix(self, cmd: Command) -> None:
+        self.nargs(cmd, 1, 1, "unfix ID")
+        if cmd.args[0] not in self.deck.fixes:
+            raise self.error(f"fix ID {cmd.args[0]!r} is not defined (fixes: {', '.join(self.deck.fixes) or 'none'})")
+        del self.deck.fixes[cmd.args[0]]
+
+    def _c_displace_atoms(self, cmd: Command) -> None:
+        usage = "displace_atoms GROUP move dx dy dz [units box|lattice]"
+        self.nargs(cmd, 2, usage=usage)
+        self.need_box()
+        gid, style = cmd.args[0], cmd.args[1]
+        self.group_exists(gid)
+        self.choice(style, "displace_atoms style", ("move",), " (pdjax translates the atoms rigidly)")
+        self.nargs(cmd, 5, usage=usage)
+        kw = self.keywords(cmd.args[5:], {"units": ("box", "lattice")}, "displace_atoms")
+        s = self.scale(kw.get("units", "lattice"))
+        delta = []
+        for w, d in zip(cmd.args[2:5], "xyz"):
+            if w.startswith("v_"):
+                raise self.error(f"displace_atoms move d{d} = {w}: variable displacements are not supported")
+            delta.append(self.num(w, f"d{d}") * s)
+        self.deck.displaces.append(DisplaceCommand(gid, tuple(delta), cmd))
 
     # commands (one method each, _c_<name>) ----------------------------------------------------------------
     def _c_units(self, cmd: Command) -> None:
@@ -1321,6 +1716,7 @@ class _Reader:
     def _c_thermo_style(self, cmd: Command) -> None:
         self.nargs(cmd, 1)
         self.deck.thermo_style = cmd.args  # recorded: pdjax writes its own observables
+        self.notice(cmd, f"thermo_style ignored: {_IGNORED['thermo_style']}")
 
     def _c_dump(self, cmd: Command) -> None:
         self.nargs(cmd, 5, usage="dump ID GROUP custom N FILE columns...")
@@ -1335,9 +1731,26 @@ class _Reader:
         self.deck.dumps[did] = DumpDef(did, gid, style, every, cmd.args[4], tuple(cmd.args[5:]), cmd)
 
     def _c_run(self, cmd: Command) -> None:
-        self.nargs(cmd, 1, 1, "run N (no keywords)")
+        usage = "run N [upto] [pre yes|no] [post yes|no]"
+        self.nargs(cmd, 1, usage=usage)
         self.need_box("run")
-        self.deck.runs.append(RunCommand(self.int_(cmd.args[0], "run N", 0), cmd))
+        n = self.int_(cmd.args[0], "run N", 0)
+        rest = list(cmd.args[1:])
+        upto = "upto" in rest
+        if upto:
+            rest.remove("upto")
+        for k in ("start", "stop", "every"):
+            if k in rest:
+                raise self.error(f"run keyword {k!r} is not supported; supported: upto, pre, post ({usage})")
+        self.keywords(rest, {"pre": ("yes", "no"), "post": ("yes", "no")}, "run")
+        steps = n - self.step if upto else n
+        if steps < 0:
+            raise self.error(f"run {n} upto: the run is already at step {self.step}")
+        self.deck.runs.append(RunCommand(steps, cmd, self.step))
+        self.step += steps
+        d = self.deck  # what the run ran with: commands after the last run change nothing it ran
+        d.at_last_run = {"fixes": dict(d.fixes), "dumps": dict(d.dumps), "computes": dict(d.computes),
+                         "pair_coeffs": dict(d.pair_coeffs), "timestep": d.timestep, "thermo_every": d.thermo_every}
 
     def _c_variable(self, cmd: Command) -> None:
         self.nargs(cmd, 2)
@@ -1354,30 +1767,51 @@ class _Reader:
             return
         if not rest:
             raise self.error(f"variable {style} needs a value")
+        o = cmd.order
         if style == "equal":  # LAMMPS joins several words of an equal-style formula with spaces
-            v.define(name, "equal", " ".join(rest), cmd.line)
+            v.define(name, "equal", " ".join(rest), cmd.line, order=o)
         elif style == "string":
             if len(rest) != 1:
                 raise self.error("variable string takes one word; quote a text with spaces")
-            v.define(name, "string", _substitute(rest[0], v, self.ctx()), cmd.line)  # LAMMPS substitutes it now
+            v.define(name, "string", _substitute(rest[0], v, self.ctx()), cmd.line, order=o)  # substituted now
+        elif style == "index":
+            v.define(name, "index", rest[0], cmd.line, rest[1:], order=o)  # next moves along the values
         else:
-            v.define(name, "index", rest[0], cmd.line)  # the first value; 'next' is not supported
+            usage = "variable NAME loop N [pad] or loop N1 N2 [pad]"
+            words = list(rest)
+            pad = words[-1] == "pad"
+            if pad:
+                words.pop()
+            if len(words) not in (1, 2):
+                raise self.error(f"variable loop takes one or two integers; usage: {usage}")
+            lo, hi = (1, self.int_(words[0], "loop N", 1)) if len(words) == 1 else \
+                (self.int_(words[0], "loop N1", 0), self.int_(words[1], "loop N2", 0))
+            if hi < lo:
+                raise self.error(f"variable loop {lo} {hi}: N2 must be >= N1")
+            width = len(str(hi)) if pad else 0
+            values = [str(k).zfill(width) for k in range(lo, hi + 1)]
+            v.define(name, "loop", values[0], cmd.line, values[1:], order=o)
 
 
-SUPPORTED_COMMANDS: tuple[str, ...] = tuple(sorted(n[3:] for n in dir(_Reader) if n.startswith("_c_")))
+#: Commands pdjax reads: those it acts on and those it accepts with a notice (IGNORED_COMMANDS); ``clear`` is refused.
+SUPPORTED_COMMANDS: tuple[str, ...] = tuple(sorted({n[3:] for n in dir(_Reader) if n.startswith("_c_")} - {"clear"}
+                                                   | set(_IGNORED)))
+#: Commands accepted with one notice each, since pdjax has no such output or setting (the notice says why).
+IGNORED_COMMANDS: tuple[str, ...] = tuple(sorted(_IGNORED))
 
 
-def parse_lammps_text(text: str, source: str = "<script>") -> LammpsDeck:
-    """Read a LAMMPS input script given as text; ``source`` names it in error messages."""
-    return _Reader(source).read(text)
+def parse_lammps_text(text: str, source: str = "<script>", folder: str | Path | None = None) -> LammpsDeck:
+    """Read a LAMMPS input script given as text; ``source`` names it in error messages; ``include FILE``
+    reads FILE relative to ``folder`` (default: the working folder)."""
+    return _Reader(source, Path(folder) if folder is not None else None).read(text)
 
 
 def parse_lammps_script(path: str | Path) -> LammpsDeck:
-    """Read a LAMMPS input script file into a :class:`LammpsDeck`."""
+    """Read a LAMMPS input script file into a :class:`LammpsDeck` (``include`` files relative to its folder)."""
     p = Path(path)
     if not p.is_file():
         raise LammpsInputError(f"LAMMPS script {str(p)!r} does not exist")
-    return parse_lammps_text(p.read_text(), source=p.name)
+    return _Reader(p.name, p.parent, str(p.resolve())).read(p.read_text())
 
 
 _LAMMPS_WORDS = frozenset(
@@ -1419,20 +1853,26 @@ class _Issues:
     def __init__(self, deck: LammpsDeck):
         self.deck = deck
         self.items: list[tuple[int | None, str, str]] = []
+        self._where: list[tuple[int, str]] = []  # (execution order, "line N" or "FILE line N") of each item
 
     def add(self, cmd: Command | None, reason: str) -> None:
+        if any(it == (cmd.line if cmd else None, cmd.brief() if cmd else "", reason) for it in self.items):
+            return  # a command repeated by a loop is reported once
         self.items.append((cmd.line if cmd else None, cmd.brief() if cmd else "", reason))
+        self._where.append((cmd.order if cmd else 1 << 60, cmd.where() if cmd else ""))
 
     def fatal(self, cmd: Command | None, reason: str) -> LammpsInputError:
         self.add(cmd, reason)
         return self.error()
 
     def error(self) -> LammpsInputError:
-        items = sorted(self.items, key=lambda t: (t[0] is None, t[0] or 0))
-        lines = [f"line {ln} ({text}): {why}" if ln is not None else why for ln, text, why in items]
+        order = sorted(range(len(self.items)), key=lambda k: self._where[k][0])
+        items = [self.items[k] for k in order]
+        lines = [f"{self._where[k][1]} ({self.items[k][1]}): {self.items[k][2]}" if self.items[k][0] is not None
+                 else self.items[k][2] for k in order]
         src = self.deck.source
         if len(lines) == 1:
-            msg = f"{src} {lines[0]}"
+            msg = f"{src} {lines[0]}" if lines[0].startswith("line ") else f"{src}: {lines[0]}"
         else:
             msg = f"{src}: {len(lines)} commands pdjax cannot run yet:\n  " + "\n  ".join(lines)
         first = items[0]
@@ -1514,7 +1954,7 @@ def _tidy(v: float) -> float:
 class _Atoms:
     """The atoms of a deck after replaying its set-up commands in script order."""
 
-    x: np.ndarray  # [n, 3] lattice points, create_atoms order
+    x: np.ndarray  # [n, 3] lattice points, create_atoms order (displace_atoms applied)
     types: np.ndarray
     density: np.ndarray
     volume: np.ndarray
@@ -1524,17 +1964,21 @@ class _Atoms:
     volume_set: bool = False
     velocities: list = field(default_factory=list)  # [[velocity]] tables, in script order
     velocity_cmds: list = field(default_factory=list)  # the command of each table
+    v: np.ndarray | None = None  # [n, 3] the velocities LAMMPS gives the atoms
+    group_velocity: list = field(default_factory=list)  # velocity commands the tables cannot state one to one
 
     def covers_all(self, gid: str) -> bool:
         return gid == "all" or bool(self.groups.get(gid, np.zeros(len(self.x), bool)).all())
 
 
 def _replay(d: LammpsDeck, create: CreateAtoms, x: np.ndarray, issues: _Issues) -> _Atoms:
-    """Apply create_atoms, group, set and velocity in line order: a group or ``set`` before create_atoms
+    """Apply create_atoms, group, set and velocity in script order: a group or ``set`` before create_atoms
     holds or changes no atom, as in LAMMPS (groups are static: their atoms are fixed when defined)."""
+    from pdjax.simulation import velocity_field
+
     n, a = len(x), d.lattice.spacing
     at = _Atoms(x=x, types=np.zeros(n, dtype=int), density=np.full(n, DEFAULT_DENSITY),
-                volume=np.full(n, DEFAULT_VOLUME), groups={}, group_regions={})
+                volume=np.full(n, DEFAULT_VOLUME), groups={}, group_regions={}, v=np.zeros((n, 3)))
     exists = False
     none = np.zeros(n, bool)
 
@@ -1549,7 +1993,7 @@ def _replay(d: LammpsDeck, create: CreateAtoms, x: np.ndarray, issues: _Issues) 
         return (at.types >= (int(lo) if lo else 1)) & (at.types <= (int(hi) if hi else d.box.ntypes))
 
     events: list[Any] = [create, *d.groups, *d.sets, *d.velocities]
-    for ev in sorted(events, key=lambda e: e.cmd.line):
+    for ev in sorted(events, key=lambda e: e.cmd.order):
         if isinstance(ev, CreateAtoms):
             at.types[:] = ev.type
             exists = True
@@ -1568,19 +2012,74 @@ def _replay(d: LammpsDeck, create: CreateAtoms, x: np.ndarray, issues: _Issues) 
                 at.volume[m] = ev.value
                 at.volume_set |= bool(m.any())
         elif isinstance(ev, VelocityCommand) and mask_of("group", ev.group).any():
-            if not mask_of("group", ev.group).all():
-                issues.add(ev.cmd, f"not supported yet: velocity on group {ev.group}, not on every node")
-            elif ev.style == "ramp":
+            m = mask_of("group", ev.group)
+            if ev.style == "ramp":
                 vlo, vhi, clo, chi = ev.values
-                at.velocities.append({"kind": "ramp", "component": ev.ramp[0][1], "vlo": vlo, "vhi": vhi,
-                                      "axis": ev.ramp[1], "lo": clo, "hi": chi, "sum": ev.sum})
+                table = {"kind": "ramp", "component": ev.ramp[0][1], "vlo": vlo, "vhi": vhi, "axis": ev.ramp[1],
+                         "lo": clo, "hi": chi, "sum": ev.sum}
+                c = AXES[table["component"]]
+                ramp = velocity_field([{**table, "sum": False}], x[m])[:, c]
+                at.v[m, c] = at.v[m, c] + ramp if ev.sum else ramp
+            else:
+                table = {"kind": "set", "value": [0.0 if v is None else float(v) for v in ev.values], "sum": ev.sum}
+                for c, val in enumerate(ev.values):
+                    if val is not None:
+                        at.v[m, c] = at.v[m, c] + val if ev.sum else val
+            if not m.all() or (ev.style == "set" and None in ev.values):
+                at.group_velocity.append(ev.cmd)
+            elif table["kind"] == "ramp" or at.velocities or any(v != 0.0 for v in table["value"]):
+                at.velocities.append(table)  # (a first all-zero set changes nothing)
                 at.velocity_cmds.append(ev.cmd)
-            elif any(v is None for v in ev.values):
-                issues.add(ev.cmd, "not supported yet: velocity set with NULL components")
-            elif at.velocities or any(v != 0.0 for v in ev.values):  # a first all-zero set changes nothing
-                at.velocities.append({"kind": "set", "value": [float(v) for v in ev.values], "sum": ev.sum})
-                at.velocity_cmds.append(ev.cmd)
+    if at.group_velocity:
+        tables = _plane_velocity_tables(at.v, x, a)
+        if tables is None:
+            cmd = at.group_velocity[0]
+            issues.add(cmd, f"not supported yet: velocity on group {cmd.args[0]} (or with NULL components): "
+                            "pdjax's [[velocity]] tables act on every node, so such velocities can be stated only "
+                            "when each velocity component depends on one coordinate (a group of whole lattice "
+                            "planes, such as a slab)")
+        else:
+            at.velocities, at.velocity_cmds = tables, [at.group_velocity[-1]] * len(tables)
     return at
+
+
+def _plane_velocity_tables(v: np.ndarray, x: np.ndarray, a: float, limit: int = 64) -> list[dict] | None:
+    """[[velocity]] tables that give every node its velocity ``v`` when each component is constant on the
+    lattice planes across one axis: a ``set`` of the lowest planes' values, then for each change between
+    two neighbouring planes a ramp (sum yes) from 0 to the change between them, where no node lies, which
+    acts as a step.  None when ``v`` is not of that form or needs more than ``limit`` steps."""
+    from pdjax.simulation import velocity_field
+
+    if not np.any(v):
+        return []
+    base = np.zeros(3)
+    steps: list[dict] = []
+    for c in range(3):
+        col = v[:, c]
+        if not np.any(col):
+            continue
+        for ax in range(3):
+            k = np.rint(x[:, ax] / a).astype(np.int64)
+            planes, inv = np.unique(k, return_inverse=True)
+            vals = np.zeros(len(planes))
+            vals[inv] = col
+            if np.array_equal(vals[inv], col):
+                break
+        else:
+            return None
+        base[c] = vals[0]
+        for j in np.nonzero(np.diff(vals))[0]:
+            gap = (planes[j + 1] - planes[j]) * a
+            steps.append({"kind": "ramp", "component": "xyz"[c], "vlo": 0.0, "vhi": float(vals[j + 1] - vals[j]),
+                          "axis": "xyz"[ax], "lo": float(planes[j] * a + 0.25 * gap),
+                          "hi": float(planes[j] * a + 0.75 * gap), "sum": True})
+    if len(steps) > limit:
+        return None
+    tables = [{"kind": "set", "value": [float(b) for b in base], "sum": False}, *steps]
+    scale = float(np.abs(v).max())
+    if not np.allclose(velocity_field(tables, x), v, rtol=0.0, atol=1e-14 * scale):
+        return None
+    return tables
 
 
 def _material(d: LammpsDeck, at: _Atoms, issues: _Issues, notes: list[str]) -> PairCoeff | None:
@@ -1611,20 +2110,50 @@ def _material(d: LammpsDeck, at: _Atoms, issues: _Issues, notes: list[str]) -> P
     return ref, pairs
 
 
-def _type_regions(d: LammpsDeck, create: CreateAtoms, finite_box: np.ndarray, issues: _Issues) -> list[dict]:
-    """[[types]] tables: create_atoms's type over the target, then every ``set region R type T`` after it,
-    in script order."""
-    out = []
+def _types_by_regions(tables: list[tuple[int, Region]], x: np.ndarray, a: float) -> np.ndarray:
+    t = np.ones(len(x), dtype=int)
+    for ty, r in tables:
+        t[r.inside(x, a)] = ty
+    return t
+
+
+def _type_regions(d: LammpsDeck, create: CreateAtoms, at: _Atoms, finite_box: np.ndarray) -> list[dict]:
+    """[[types]] tables that give every node its replayed type: create_atoms's type over the target, then
+    every ``set region R type T`` (and ``set group G type T`` over G's regions) in script order; when those
+    do not reproduce the replayed types (``set type``, a group of another time), one block per run of
+    nodes of one type along x."""
+    a = d.lattice.spacing
+    x = at.x
+    out: list[tuple[int, Region]] = []
     if create.type != 1:
-        out.append({"type": create.type, **_region_table(d.regions[create.region_id].to_region(finite_box=finite_box))})
-    for s in sorted(d.sets, key=lambda s: s.cmd.line):
-        if s.keyword != "type" or s.cmd.line < create.cmd.line:
+        out.append((create.type, Region(shape="block", bounds=tuple(finite_box.ravel()))))
+    for s in sorted(d.sets, key=lambda s: s.cmd.order):
+        if s.keyword != "type" or s.cmd.order < create.cmd.order:
             continue
-        if s.selector != "region":
-            issues.add(s.cmd, f"not supported yet: set {s.selector} ... type (pdjax sets types by region)")
-            continue
-        out.append({"type": int(s.value), **_region_table(d.regions[s.selector_id].to_region(finite_box=finite_box))})
-    return out
+        if s.selector == "region":
+            out.append((int(s.value), d.regions[s.selector_id].to_region(finite_box=finite_box)))
+        elif s.selector == "group" and s.selector_id == "all":
+            out.append((int(s.value), Region(shape="block", bounds=tuple(finite_box.ravel()))))
+        elif s.selector == "group":
+            out += [(int(s.value), r.to_region(finite_box=finite_box)) for r in at.group_regions.get(s.selector_id, [])]
+        else:
+            out = []
+            break
+    if not out or not np.array_equal(_types_by_regions(out, x, a), at.types):
+        ijk = np.rint(x / a).astype(np.int64)
+        order = np.lexsort((ijk[:, 0], ijk[:, 1], ijk[:, 2]))
+        t, ijk = at.types[order], ijk[order]
+        new_run = np.ones(len(t), bool)
+        new_run[1:] = (t[1:] != t[:-1]) | np.any(ijk[1:, 1:] != ijk[:-1, 1:], axis=1)
+        starts = np.nonzero(new_run)[0]
+        ends = np.append(starts[1:], len(t)) - 1
+        out = []
+        for s0, s1 in zip(starts, ends):
+            if t[s0] != 1:
+                i0, i1, (j, k) = ijk[s0, 0], ijk[s1, 0], ijk[s0, 1:]
+                out.append((int(t[s0]), Region(shape="block", bounds=(
+                    (i0 - 0.5) * a, (i1 + 0.5) * a, (j - 0.5) * a, (j + 0.5) * a, (k - 0.5) * a, (k + 0.5) * a))))
+    return [{"type": ty, **_region_table(r)} for ty, r in out]
 
 
 def _fixes(d: LammpsDeck, at: _Atoms, run: RunCommand, finite_box: np.ndarray, issues: _Issues,
@@ -1663,10 +2192,15 @@ def _fixes(d: LammpsDeck, at: _Atoms, run: RunCommand, finite_box: np.ndarray, i
     return indenter, clamps
 
 
-def _output(d: LammpsDeck, at: _Atoms, run: RunCommand, issues: _Issues) -> tuple[dict, int]:
-    """The [output] table (a dump) and the steps per output frame (thermo N, else the dump's N)."""
+DEFAULT_DUMP_COLUMNS = ("id", "type", "x", "y", "z")  # + c_ID of a damage/atom compute: pdjax's default dump
+
+
+def _output(d: LammpsDeck, at: _Atoms, steps: int, issues: _Issues, notes: list[str]) -> tuple[dict, int]:
+    """The [output] table (a dump, its columns, format and interval) and the steps per output frame
+    (thermo N, or the greatest common divisor of thermo N and the dump's N, so that every dump step ends
+    a frame)."""
     output: dict[str, Any] = {}
-    every = d.thermo_every if d.thermo_every > 0 else run.steps
+    every = d.thermo_every if d.thermo_every > 0 else steps
     dumps = list(d.dumps.values())
     for dp in dumps[1:]:
         issues.add(dp.cmd, "not supported yet: more than one dump")
@@ -1675,26 +2209,127 @@ def _output(d: LammpsDeck, at: _Atoms, run: RunCommand, issues: _Issues) -> tupl
     dp = dumps[0]
     damage_ids = {c.id for c in d.computes.values() if c.style == "damage/atom"}
     cols = dp.columns
+    bad = [c for c in cols if c not in _DUMP_COLUMNS and not (c.startswith("c_") and c[2:] in damage_ids)]
     if dp.group != "all":
         issues.add(dp.cmd, "not supported yet: a dump of a group other than all")
-    elif len(cols) != 6 or cols[:5] != ("id", "type", "x", "y", "z") or not cols[5].startswith("c_") \
-            or cols[5][2:] not in damage_ids:
-        issues.add(dp.cmd, "not supported yet: dump columns other than 'id type x y z c_ID' with ID a compute "
-                           "damage/atom (pdjax's text dump writes exactly these)")
-    elif len(set(at.types.tolist())) > 1:
-        issues.add(dp.cmd, "not supported yet: a dump of several atom types (pdjax's dump writes type 1)")
+    elif not cols:
+        issues.add(dp.cmd, "not supported yet: a dump custom without columns")
+    elif bad:
+        issues.add(dp.cmd, f"not supported yet: dump column{'s' * (len(bad) > 1)} {' '.join(bad)}; pdjax's dump "
+                           f"columns are {', '.join(_DUMP_COLUMNS)} and c_ID with ID a compute damage/atom "
+                           f"({', '.join(sorted(damage_ids)) or 'none defined'}), in any order")
     elif any(ch in dp.file for ch in "*%"):
         issues.add(dp.cmd, "not supported yet: a dump file name with * or % (one file per step or processor)")
-    elif d.thermo_every > 0 and dp.every != d.thermo_every:
-        issues.add(dp.cmd, f"not supported yet: dump every {dp.every} steps with thermo every {d.thermo_every} "
-                           "(pdjax writes both at the same steps)")
-    elif run.steps % dp.every:
-        issues.add(dp.cmd, f"not supported yet: run {run.steps} is not a multiple of the dump interval {dp.every} "
-                           "(pdjax also writes the last step)")
     else:
         output["dump"] = dp.file
-        every = dp.every
+        every = math.gcd(every, dp.every)
+        if cols != (*DEFAULT_DUMP_COLUMNS, "c_damage"):
+            output["dump_columns"] = " ".join(cols)
+        if dp.every != every:
+            output["dump_every"] = dp.every
+        fmts = dp.formats()
+        if fmts is not None:
+            output["dump_format"] = " ".join(fmts)
+        if dp.sort != "id":
+            notes.append(f"dump {dp.id}: pdjax writes the atoms in id order (LAMMPS writes them in its memory order "
+                         "unless dump_modify sort id)")
     return output, every
+
+
+def _variable_deps(d: LammpsDeck, values: Sequence[Value]) -> list[Variable]:
+    """The variables that fix arguments (``v_name``) use, directly or through other variables."""
+    todo = [v[2:] for v in values if isinstance(v, str) and v.startswith("v_")]
+    seen: dict[str, Variable] = {}
+    while todo:
+        name = todo.pop()
+        if name in seen or name not in d.variables:
+            continue
+        var = d.variables[name]
+        seen[name] = var
+        if var.style == "equal":
+            todo += re.findall(r"\bv_([A-Za-z0-9_]+)", var.value)
+    return list(seen.values())
+
+
+def _runs(d: LammpsDeck, issues: _Issues) -> RunCommand:
+    """The run commands as one run of their summed steps; what stands between two of them must change
+    neither the physics nor the output frames (pdjax runs them as one, as LAMMPS does when nothing
+    changes: every run starts from the state the last one left)."""
+    total = sum(r.steps for r in d.runs)
+    moving = [r for r in d.runs if r.steps > 0]
+    first, last = d.runs[0], d.runs[-1]
+    if total == 0:
+        issues.add(last.cmd, "not supported yet: run 0 only (pdjax runs at least one step)")
+    if len(moving) > 1:
+        lo, hi = moving[0].cmd.order, moving[-1].cmd.order
+        thermo = {int(c.args[0]) for c in d.commands if c.name == "thermo" and c.order < hi and c.args}
+        for c in d.commands:
+            if lo < c.order < hi and c.name not in _BETWEEN_RUNS and not (c.name == "thermo" and len(thermo) == 1):
+                issues.add(c, f"not supported yet: {c.name} between run commands ({moving[0].cmd.where()} and "
+                              f"{moving[-1].cmd.where()}); pdjax runs the run commands as one run of "
+                              f"{total} steps, so only commands that change neither the physics nor the output "
+                              f"frames may stand between them ({', '.join(sorted(_BETWEEN_RUNS - {'run'}))})")
+        for f in d.fixes.values():
+            if isinstance(f, IndentFix):
+                for var in _variable_deps(d, (*f.center, f.radius)):
+                    if var.order > moving[0].cmd.order:
+                        issues.add(f.cmd, f"not supported yet: variable {var.name}, which fix {f.id} indent uses, is "
+                                          f"defined again at line {var.line}, after the first run")
+                    elif var.style == "equal" and re.search(r"\belap(sed|long)\b", var.value):
+                        issues.add(f.cmd, f"not supported yet: variable {var.name}, which fix {f.id} indent uses, "
+                                          "reads elapsed or elaplong, which restart at every run")
+    for c in d.commands:
+        if c.order > last.cmd.order and c.name not in _BETWEEN_RUNS and c.name not in ("dump_modify", "thermo"):
+            msg = f"{c.where()} ({c.brief()}): after the last run: it changes nothing pdjax runs"
+            if msg not in d.notices:
+                d.notices.append(msg)
+    return RunCommand(total, moving[0].cmd if moving else first.cmd, 0)
+
+
+def _displaced(d: LammpsDeck, create: CreateAtoms, region: Region, x: np.ndarray,
+               issues: _Issues) -> tuple[Region, np.ndarray]:
+    """The target after ``displace_atoms all move``: pdjax's nodes lie on its lattice, so a rigid
+    translation is a shift of the target by whole lattice spacings, before any group, set or velocity."""
+    a = d.lattice.spacing
+    shift = np.zeros(3)
+    for dc in d.displaces:
+        if dc.cmd.order < create.cmd.order:
+            continue  # no atom yet: nothing moves
+        if dc.group != "all":
+            issues.add(dc.cmd, f"not supported yet: displace_atoms of group {dc.group}: pdjax's nodes lie on one "
+                               "lattice filling one region, so only displace_atoms all move is possible")
+            continue
+        k = np.asarray(dc.delta) / a
+        if np.any(np.abs(k - np.rint(k)) > 1e-9):
+            issues.add(dc.cmd, f"not supported yet: displace_atoms by {list(dc.delta)}, not a whole number of "
+                               f"lattice spacings ({a}): pdjax's nodes lie on the lattice")
+            continue
+        after = [e.cmd for e in (*d.groups, *d.sets, *d.velocities) if create.cmd.order < e.cmd.order < dc.cmd.order]
+        if after:
+            issues.add(dc.cmd, f"not supported yet: displace_atoms after {after[0].name} at {after[0].where()}; put "
+                               "it right after create_atoms")
+            continue
+        for dim in np.nonzero(np.rint(k))[0]:
+            if "p" in d.boundary[dim] or any(face in "fm" for face in d.boundary[dim]):
+                issues.add(dc.cmd, f"not supported yet: displace_atoms along {'xyz'[dim]} with boundary "
+                                   f"{d.boundary[dim]}: only a shrink-wrapped (s) box follows the atoms")
+        shift += np.rint(k) * a
+    if not np.any(shift):
+        return region, x
+    r = region
+    if r.shape == "block":
+        b = np.asarray(r.bounds, dtype=float).reshape(3, 2) + shift[:, None]
+        moved = Region(shape="block", side=r.side, bounds=tuple(float(v) for v in b.ravel()))
+    elif r.shape == "sphere":
+        moved = Region(shape="sphere", side=r.side, center=tuple(float(c + s) for c, s in zip(r.center, shift)),
+                       radius=r.radius)
+    else:
+        ax = AXES[r.axis]
+        across = [k for k in range(3) if k != ax]
+        moved = Region(shape="cylinder", side=r.side, axis=r.axis, radius=r.radius,
+                       center=tuple(float(c + shift[k]) for c, k in zip(r.center, across)),
+                       lo=float(r.lo + shift[ax]), hi=float(r.hi + shift[ax]))
+    return moved, x + shift
 
 
 def deck_to_scene_dict(deck: LammpsDeck) -> dict:
@@ -1702,10 +2337,16 @@ def deck_to_scene_dict(deck: LammpsDeck) -> dict:
 
     The atom set-up is replayed on the lattice points in script order (create_atoms, group, set,
     velocity), so that groups and ``set`` see the atoms that exist at their line, as in LAMMPS.
-    ``deck.notes`` receives remarks (LAMMPS defaults that were used, empty groups, f/m boundaries).
+    Several run commands become one run of their summed steps when nothing between them changes the
+    physics or the output frames.  ``deck.notes`` receives remarks (LAMMPS defaults that were used, empty
+    groups, f/m boundaries); ``deck.notices`` also lists the commands after the last run.
     """
     issues = _Issues(deck)
     d = deck
+    if deck.runs and deck.at_last_run is not None:
+        last = deck.runs[-1].cmd.order
+        d = replace(deck, **deck.at_last_run, **{k: [e for e in getattr(deck, k) if e.cmd.order < last] for k in
+                                                 ("creates", "groups", "sets", "velocities", "displaces")})
     for missing, why in ((d.units is None, "no 'units si' command (LAMMPS's default is units lj, not supported)"),
                          (d.atom_style is None, "no 'atom_style peri' command"),
                          (d.box is None or d.lattice is None, "no lattice and create_box commands"),
@@ -1716,25 +2357,20 @@ def deck_to_scene_dict(deck: LammpsDeck) -> dict:
     if issues.items:
         raise issues.error()
 
-    run = d.runs[0]
-    for r in d.runs[1:]:
-        issues.add(r.cmd, "not supported yet: more than one run command")
-    if run.steps == 0:
-        issues.add(run.cmd, "not supported yet: run 0 (pdjax runs at least one step)")
-    for c in d.commands:
-        if c.line > d.runs[-1].cmd.line:
-            issues.add(c, "not supported yet: commands after the run")
+    run = _runs(d, issues)
     for c in d.creates[1:]:
         issues.add(c.cmd, "not supported yet: more than one create_atoms command (pdjax has one target region)")
     a = d.lattice.spacing
     region, x = _target_region(d, d.creates[0], issues)
+    region, x = _displaced(d, d.creates[0], region, x, issues)
     box = np.asarray(d.box.bounds, dtype=float)
     span = box[:, 1] - box[:, 0]
-    finite_box = np.stack([box[:, 0] - span - a, box[:, 1] + span + a], axis=1)  # beyond every atom, for INF
+    lo_all, hi_all = np.minimum(box[:, 0], x.min(axis=0)), np.maximum(box[:, 1], x.max(axis=0))
+    finite_box = np.stack([lo_all - span - a, hi_all + span + a], axis=1)  # beyond every atom, for INF
     notes: list[str] = []
     at = _replay(d, d.creates[0], x, issues)
     pc, pairs = _material(d, at, issues, notes)
-    type_regions = _type_regions(d, d.creates[0], finite_box, issues) if pairs else []
+    type_regions = _type_regions(d, d.creates[0], at, finite_box) if pairs or np.any(at.types != 1) else []
     indenter, clamps = _fixes(d, at, run, finite_box, issues, notes)
     if at.velocities and clamps:
         from pdjax.scene import _region
@@ -1746,9 +2382,15 @@ def deck_to_scene_dict(deck: LammpsDeck) -> dict:
         if np.any(velocity_field(at.velocities, x)[held]):
             issues.add(at.velocity_cmds[-1], "not supported yet: a nonzero initial velocity of nodes held by fix "
                                              "setforce 0 0 0 (LAMMPS moves them at it; pdjax holds them at rest)")
-    output, every = _output(d, at, run, issues)
+    output, every = _output(d, at, run.steps, issues, notes)
     if issues.items:
         raise issues.error()
+    if len([r for r in d.runs if r.steps > 0]) > 1:
+        notes.append(f"{len(d.runs)} run commands run as one run of {run.steps} steps (LAMMPS's thermo also prints at "
+                     "the end of every run; pdjax's frames come every run.output_every steps and at the last). While "
+                     "bonds break, LAMMPS's own result depends on where a script splits its run (its set-up at each "
+                     "run's start; 4 runs of 25 steps and one of 100 differ by 3.5e-7 m in "
+                     "tests/data/lammps_corpus/in.ramp_loop); pdjax follows the single run")
 
     name = Path(d.source).name
     name = name[3:] if name.startswith("in.") else name[:-3] if name.endswith(".in") else name
@@ -1760,8 +2402,9 @@ def deck_to_scene_dict(deck: LammpsDeck) -> dict:
         "lattice": {"spacing": a, "volume": float(at.volume[0])},
         "target": _region_table(region),
     }
-    if pairs:
+    if type_regions:
         scene["types"] = type_regions
+    if pairs:
         scene["pair"] = pairs
     if clamps:
         scene["clamp"] = clamps
@@ -1774,7 +2417,7 @@ def deck_to_scene_dict(deck: LammpsDeck) -> dict:
         scene["output"] = output
     if any(face in "fm" for faces in d.boundary for face in faces):
         notes.append("boundary f/m: LAMMPS would stop the run if an atom left the box; pdjax has no box")
-    d.notes = notes
+    deck.notes = notes
     return scene
 
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import h5py
 import numpy as np
 
 AXES = "xyz"
@@ -126,15 +125,18 @@ def view3d(frame: dict, ax=None, *, cmap: str = "viridis", depth: float | None =
 
 def series(path: str | Path, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(step, time, value) of observable ``name`` in an output file; a vector observable (the indenter
-    force) as its component along the impact axis."""
-    with h5py.File(path, "r") as f:
+    force) as its component along the impact axis.  Works on a run in progress."""
+    from pdjax.output.h5md import open_file
+
+    with open_file(path) as f:
         if name not in f["observables"]:
             raise ValueError(f"{path}: no observable {name!r}; it has {', '.join(sorted(f['observables']))}")
         g = f[f"observables/{name}"]
-        value = g["value"][()]
+        n = min(g[k].shape[0] for k in ("step", "time", "value"))  # a frame being written is not complete
+        value = g["value"][:n]
         if value.ndim == 2:
             value = value[:, int(f["parameters/pdjax"].attrs.get("axis", 1))]
-        return g["step"][()], g["time"][()], value
+        return g["step"][:n], g["time"][:n], value
 
 
 def trace(path: str | Path, name: str = "pressure", ax=None, *, against: str = "step", label: str | None = None,

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pdjax import integrator, partition
+from pdjax import integrator, interrupt, partition
 from pdjax.model import Config, Model, Params, State
 from pdjax.observers import make_observer
 from pdjax.terms import pmb
@@ -90,12 +90,23 @@ class Runner:
 
     def start(self) -> State:
         """The state at step 0 (LAMMPS's set-up force call), with a contact list large enough for it."""
-        state = integrator.initial_state(self.model, self.config, self.params, self.v0)
+        start = lambda: jax.block_until_ready(integrator.initial_state(self.model, self.config, self.params, self.v0))
+        state = interrupt.call(start)  # traced and compiled here: Ctrl-C must not wait for it
         if self.config.contact and bool(state.contact.overflow):
             self.config = integrator.grown_capacities(self.config, np.asarray(state.contact.need), self.n_nodes)
             self.reallocations += 1
-            state = integrator.initial_state(self.model, self.config, self.params, self.v0)
+            state = interrupt.call(start)
         return state
+
+    def restore(self, state: State, grown: dict[str, int], reallocations: int = 0,
+                switched_at: int | None = None) -> State:
+        """``state`` (NumPy arrays, as `pdjax.output.checkpoint` reads it) made the state to advance,
+        with the capacities and counters of the run it was saved from."""
+        import dataclasses
+
+        self.config = dataclasses.replace(self.config, **grown)
+        self.reallocations, self.switched_at = reallocations, switched_at
+        return partition.place_state(jax.tree.map(jnp.asarray, state), self.config.nodes)
 
     def advance(self, state: State, n: int) -> State:
         """``state`` advanced by ``n`` steps: one compiled chunk, redone with a larger contact list
@@ -103,7 +114,7 @@ class Runner:
         while True:
             chunk = self._chunk(n, state)
             t0 = time.perf_counter()
-            new = jax.block_until_ready(chunk(state, self.model, self.params))
+            new = interrupt.wait_ready(chunk(state, self.model, self.params))
             self.step_s += time.perf_counter() - t0
             if not (self.config.contact and bool(new.contact.overflow)):
                 break
@@ -127,11 +138,12 @@ class Runner:
 
     def observe(self, state: State) -> dict:
         """The observables of ``state`` (`pdjax.observers`), under the current configuration."""
-        return _program("observer", self.config)(state, self.model, self.params)
+        observer = _program("observer", self.config)
+        return interrupt.call(lambda: jax.block_until_ready(observer(state, self.model, self.params)))
 
     def _chunk(self, n: int, state: State) -> Callable:
         t0 = time.perf_counter()  # compiled ahead of the call, so that compile time is apart
-        chunk = _compiled_chunk(self.config, n, state, self.model, self.params)
+        chunk = interrupt.call(lambda: _compiled_chunk(self.config, n, state, self.model, self.params))
         self.compile_s += time.perf_counter() - t0
         if self.first_step_at is None:
             self.first_step_at = time.perf_counter()

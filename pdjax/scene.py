@@ -123,6 +123,13 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "output": {
         "path": ("str", None, "HDF5 file; default <scene name>.h5"),
         "dump": ("str", None, "also write a LAMMPS text dump (id type x y z c_damage) to this file"),
+        "dump_columns": ("str", "id type x y z c_damage", "the dump's columns, LAMMPS names in any order: id, type, "
+                         "mass (the density), x, y, z, xu, yu, zu (= x, y, z), vx, vy, vz, fx, fy, fz (force "
+                         "density, N/m^3) and c_NAME (the damage, written under that name)"),
+        "dump_format": ("str", None, "one C format per dump column (LAMMPS dump_modify format line), e.g. "
+                        "'%d %d %.15g %.15g %.15g %g'; default %d for id and type, %.8g for c_NAME, %.10g else"),
+        "dump_every": ("count", None, "steps between dump frames (LAMMPS dump N: step 0 and every N steps), a "
+                       "multiple of run.output_every; default every output frame"),
         "stability_check": ("bool", True, "stop a run whose energy or positions blow up"),
         "warnings": ("bool", True, "print the warnings of pdjax.sanity (an indenter that starts inside the target, "
                      "one faster than half a lattice spacing per step, unused [[pair]] types)"),
@@ -376,6 +383,13 @@ def scene_from_dict(raw: dict) -> Scene:
     metrics = _section("metrics", raw.get("metrics", {}), SCHEMA["metrics"])
     damage = _section("damage", raw.get("damage", {}), SCHEMA["damage"])
     output = _section("output", raw.get("output", {}), SCHEMA["output"])
+    from pdjax.output.dump import settings_error
+
+    if (dump_error := settings_error(output["dump_columns"], output["dump_format"])) is not None:
+        raise SceneError(dump_error)
+    if output["dump_every"] is not None and output["dump_every"] % run["output_every"]:
+        raise SceneError(f"scene field 'output.dump_every' = {output['dump_every']!r}: must be a multiple of "
+                         f"run.output_every = {run['output_every']} (dump frames are written at output frames)")
     return Scene(name=top["name"], description=top["description"], material=material, lattice=lattice,
                  target=target, clamps=clamps, indenter=indenter,
                  velocities=tuple(velocities), types=tuple(types), pairs=tuple(pairs), run=run, terms=terms, contact=contact,

@@ -18,15 +18,16 @@ from typing import Any, Callable
 import jax.numpy as jnp
 import numpy as np
 
-from pdjax import lattice, metrics, partition, sanity
+from pdjax import interrupt, lattice, metrics, partition, sanity
 from pdjax.bonds import Family, build_family
 from pdjax.model import Config, Model, Params, State
 from pdjax.output import dump as dump_io
-from pdjax.output.h5md import H5MDWriter
+from pdjax.output.checkpoint import Checkpoint, grown_fields
+from pdjax.output.h5md import H5MDWriter, read_checkpoint
 from pdjax.runner import Runner
 from pdjax.lattice import AXES
 from pdjax.scene import Scene, SceneError
-from pdjax.stability import StepLimits, UnstableRunError, check_energy, energy_floor, step_limits
+from pdjax.stability import GuardContext, StepLimits, UnstableRunError, check_energy, energy_floor, step_limits
 
 
 @dataclass
@@ -256,12 +257,15 @@ def frame_metrics(sim: Simulation, position: np.ndarray, damage: np.ndarray) -> 
 def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path | None = None,
         progress: bool = True, check_stability: bool | None = None, limits: bool = True,
         log: Callable[[str], None] | None = print,
-        on_frame: Callable[[int, float, dict], None] | None = None) -> RunResult:
-    """Run the scene to the end.  Writes H5MD to ``output`` (None: no file) and a text dump if asked.
+        on_frame: Callable[[int, float, dict], None] | None = None, resume: Checkpoint | None = None) -> RunResult:
+    """Run the scene to the end (from ``resume``, a state read by `read_checkpoint` from ``output``,
+    when given: see `resume`).  Writes H5MD to ``output`` (None: no file) and a text dump if asked.
     ``on_frame(step, time, scalars)`` receives every output frame's scalar observables (NumPy), the
     first at step 0: a history without a file.
 
     Raises UnstableRunError (after closing the output, which stays readable) when the run blows up,
+    `pdjax.interrupt.Interrupted` (a KeyboardInterrupt) on Ctrl-C, with the output complete up to its
+    last frame and resumable,
     `pdjax.paths.PathError` before any work when ``output`` or ``dump`` cannot be written, and
     SceneError when the stability limits come out NaN or zero (`pdjax.sanity`).
     """
@@ -287,46 +291,78 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
         for w in sanity.warnings(scene, sim.x0, np.unique(node_types(scene, sim.x0))):
             say("WARNING: " + w)
     t_start = time.perf_counter()
-    runner = Runner(sim.model, config, p, sim.initial_velocities, n_nodes=sim.n_nodes, log=say)
-    state = runner.start()
-    obs = runner.observe(state)
-    e0 = float(obs["total_energy"])
-    floor = energy_floor(sim.model, p)
-    writer = None
-    if output is not None:
+    writer = None  # made before compiling: a run stopped at any point leaves a readable file
+    if output is not None and resume is not None:
+        writer = H5MDWriter.continued(output, resume.step, resume.frames, {"scene_toml": scene.to_toml()})  # run.steps may grow
+    elif output is not None:
         writer = H5MDWriter(output, reference_position=sim.x0, clamped=sim.clamped, scene_toml=scene.to_toml(),
                             attrs={"spacing": sim.model.spacing, "thickness": scene.thickness,
                                    "axis": scene.impact_axis, "dtype": config.dtype, "dt": dt,
                                    "nodes": sim.n_nodes, "bond_ends": sim.n_bond_ends})
-    dump_fh = open(dump, "w") if dump is not None else None
+    dump_fh = None
+    if dump is not None:
+        if resume is not None and resume.dump is not None and os.path.isfile(dump) and \
+                os.path.samefile(dump, resume.dump) and os.path.getsize(dump) >= resume.dump_bytes:
+            dump_fh = open(dump, "r+")
+            dump_fh.truncate(resume.dump_bytes)  # the frames after the resumed one go
+            dump_fh.seek(resume.dump_bytes)
+        else:
+            dump_fh = open(dump, "w")
+    runner = Runner(sim.model, config, p, sim.initial_velocities, n_nodes=sim.n_nodes, log=say)
+    devices = config.nodes.devices if config.nodes is not None else 1
+    e0 = 0.0
+    state = None
 
     def emit(state, obs):
         parts, scalars = _frame(sim, state, obs)
-        if writer is not None:
-            writer.append(int(state.step), float(state.step) * dt, parts, scalars)
-        if dump_fh is not None:
-            dump_io.write_frame(dump_fh, int(state.step), parts["position"], parts["damage"])
+        step = int(state.step)
+        with interrupt.deferred():  # a frame is written whole, its resume state included
+            if dump_fh is not None:
+                dump_io.write_state(dump_fh, sim, state, parts)  # the scene's columns, when the dump is due
+            if writer is not None:
+                keep = Checkpoint(step=step, frames=writer.n_frames + 1, state=state,
+                                  grown=grown_fields(runner.config), e0=e0, reallocations=runner.reallocations,
+                                  switched_at=runner.switched_at, devices=devices,
+                                  dump_bytes=dump_fh.tell() if dump_fh is not None else None,
+                                  dump=os.path.abspath(dump) if dump is not None else None)
+                writer.append(step, float(step) * dt, parts, scalars, checkpoint=keep)
         if on_frame is not None:
-            on_frame(int(state.step), float(state.step) * dt, scalars)
+            on_frame(step, float(step) * dt, scalars)
         return parts
 
     bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=steps, unit="step", desc=scene.name, dynamic_ncols=True)
     try:
-        parts = emit(state, obs)
-        done = 0
+        if resume is None:
+            state = runner.start()
+            obs = runner.observe(state)
+            e0 = float(obs["total_energy"])
+            parts = emit(state, obs)
+        else:
+            state = runner.restore(resume.state, resume.grown, resume.reallocations, resume.switched_at)
+            obs = runner.observe(state)
+            e0 = resume.e0
+            parts = _frame(sim, state, obs)[0]
+        floor = energy_floor(sim.model, p)
+        guard = GuardContext(dt=dt, limits=lim, spacing=sim.model.spacing,
+                             speed=float(np.linalg.norm(np.asarray(p.indenter_velocity))) if config.indenter else 0.0,
+                             radius=float(p.indenter_radius), stiffness=float(p.indenter_stiffness) if config.indenter else 0.0,
+                             density=float(np.max(np.asarray(p.density))), thickness=scene.thickness)
+        deepest = 0.0
+        done = int(state.step)
+        if progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=steps, initial=done, unit="step", desc=scene.name, dynamic_ncols=True)
         while done < steps:
             n = min(every, steps - done)
             state = runner.advance(state, n)
             done += n
             obs = runner.observe(state)
             parts = emit(state, obs)
+            deepest = max(deepest, float(obs["indenter_penetration"]))
             if check:
                 check_energy(obs, e0, int(state.step), dt, lim.sharp if lim else None, floor=floor,
-                             indenter_dt=lim.indenter_dt if lim else None)
+                             indenter_dt=lim.indenter_dt if lim else None, context=guard, deepest=deepest)
             if bar is not None:
                 bar.set_postfix(ke=f"{float(obs['kinetic_energy']):.3g}J", broken=int(obs["broken_bonds"]), refresh=False)
                 bar.update(n)
@@ -335,6 +371,12 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
             writer.set_attr("stopped", str(e))
             raise UnstableRunError(f"{e}\n(output up to step {int(state.step)} is in {writer.path})") from None
         raise
+    except KeyboardInterrupt:
+        step = int(state.step) if state is not None else 0
+        if writer is not None:
+            writer.close()
+        raise interrupt.Interrupted(step, writer.n_frames if writer else 0,
+                                    str(writer.path) if writer else None) from None
     finally:
         if bar is not None:
             bar.close()
@@ -349,3 +391,56 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
                      compile_s=runner.compile_s, step_s=runner.step_s,
                      observables={k: np.asarray(v) for k, v in obs.items()}, metrics=m, limits=lim, state=state,
                      contact_builds=builds, reallocations=runner.reallocations, first_step_at=runner.first_step_at)
+
+
+RESUME_KEYS = ("run.steps", "run.max_steps", "output.stability_check", "output.warnings")
+
+
+def resume_scene(path: str | Path, overrides: list[str] | dict | None = None) -> tuple[Scene, Any]:
+    """The scene stored in the output file ``path`` (with ``overrides`` of the keys in `RESUME_KEYS`
+    only: the rest would change the physics of a run half done) and the state of its last complete
+    frame (None when it stopped before writing one).  SceneError when the file cannot be resumed."""
+    import tomllib
+
+    from pdjax.output.h5md import _check_readable
+    from pdjax.scene import apply_overrides, parse_override, scene_from_dict
+
+    try:
+        _check_readable(path)
+        params, ck = read_checkpoint(path)
+    except (OSError, ValueError) as e:
+        raise SceneError(f"--resume: {e}" if str(path) in str(e) else f"--resume {path}: {e}") from None
+    items = overrides or []
+    keys = [".".join(parse_override(o)[0]) for o in items] if isinstance(items, list) else list(items)
+    for k in keys:
+        if k not in RESUME_KEYS:
+            raise SceneError(f"override {k}: a resumed run keeps its scene; only {', '.join(RESUME_KEYS)} can change")
+    raw = tomllib.loads(str(params["scene_toml"]))
+    scene = scene_from_dict(apply_overrides(raw, items) if items else raw)
+    if ck is not None and scene.run["steps"] < ck.step:
+        raise SceneError(f"scene field 'run.steps' = {scene.run['steps']}: {path} is already at step {ck.step}")
+    return scene, ck
+
+
+def resume(path: str | Path, overrides: list[str] | dict | None = None, *, devices=None, dump: str | Path | None = None,
+           **kwargs) -> RunResult:
+    """Continue the run whose output is ``path`` from its last complete frame, appending to the same
+    file, to the scene's ``run.steps`` (``overrides=["run.steps=2000"]`` runs it longer).  In float64
+    the frames equal an uninterrupted run's bit for bit.  ``devices`` (a count or a list, as
+    `pdjax.devices.pick` takes) must be what the run was split over; the text dump goes on in the
+    run's own (or to ``dump``); ``kwargs`` go to `run`.  A file with no frame yet (stopped during
+    compilation) runs its scene from the start."""
+    scene, ck = resume_scene(path, overrides)
+    dump = dump or scene.output["dump"] or (ck.dump if ck is not None else None)
+    sim = setup(scene)
+    if devices is not None and devices not in (1, "1"):
+        from pdjax.devices import pick
+
+        chosen = pick(str(devices))
+        if chosen:
+            sim = partition.split(sim, chosen)
+    have = sim.config.nodes.devices if sim.config.nodes is not None else 1
+    if ck is not None and ck.devices != have:
+        raise SceneError(f"--devices: {path} was run with its nodes split over {ck.devices} device(s); resume it "
+                         f"with --devices {ck.devices} (this run would use {have})")
+    return run(sim, output=path, dump=dump, resume=ck, **kwargs)

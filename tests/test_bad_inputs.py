@@ -28,6 +28,11 @@ def files(tmp_path, monkeypatch):
     (tmp_path / "broken.toml").write_text("[material\ndensity = \n")
     (tmp_path / "notes.h5").write_text("plain text, not HDF5\n")
     (tmp_path / "sub").mkdir()
+    _started_run(tmp_path / "started.h5")
+    import h5py
+
+    with h5py.File(tmp_path / "other.h5", "w") as f:
+        f["x"] = [1, 2, 3]
     (tmp_path / "cal.toml").write_text(CAL.format(params=GOOD_PARAMS, speed=300.0))
     (tmp_path / "cal-latin1.toml").write_bytes(CAL.format(params="# \xe9\n" + GOOD_PARAMS, speed=300.0).encode("latin-1"))
     for name, params in {"alpha15": "alpha = { init = 1.5 }", "s00neg": "s00 = { init = -0.001 }",
@@ -39,6 +44,17 @@ def files(tmp_path, monkeypatch):
     (tmp_path / "cal-notargets.toml").write_text(CAL.split("[[target]]")[0].format(params=GOOD_PARAMS))
     (tmp_path / "cal-field.toml").write_text("colour = 'red'\n" + CAL.format(params=GOOD_PARAMS, speed=300.0))
     return tmp_path
+
+
+def _started_run(path):
+    """The file of a plate-impact run stopped before its first frame (as Ctrl-C during compilation leaves it)."""
+    import numpy as np
+
+    from pdjax.output.h5md import H5MDWriter
+    from pdjax.scene import load_scene
+
+    H5MDWriter(path, reference_position=np.zeros((1, 3)), clamped=np.zeros(1, bool),
+               scene_toml=load_scene("plate-impact").to_toml(), attrs={}).close()
 
 
 def _builtin(name):
@@ -121,6 +137,17 @@ CASES = [
     ("plot of a missing file", ["plot", "none.h5"], ["none.h5"]),
     ("plot into a missing folder", ["plot", "notes.h5", "-o", "nowhere/p.png"], ["-o/--output", "does not exist"]),
     ("plot over its input", ["plot", "notes.h5", "-o", "notes.h5"], ["notes.h5", "input"]),
+    # --- resuming a run ---
+    ("resume a missing file", ["run", "--resume", "none.h5"], ["--resume", "none.h5", "no such file"]),
+    ("resume a text file", ["run", "--resume", "notes.h5"], ["notes.h5", "not an HDF5 file"]),
+    ("resume an HDF5 file pdjax did not write", ["run", "--resume", "other.h5"], ["other.h5", "not a pdjax output"]),
+    ("resume with a scene as well", ["run", "plate-impact", "--resume", "started.h5"], ["--resume", "no scene argument"]),
+    ("resume into another output", ["run", "--resume", "started.h5", "-o", "x.h5"], ["--resume", "-o/--output"]),
+    ("resume with other physics", ["run", "--resume", "started.h5", "--set", "material.alpha=0.1"],
+     ["material.alpha", "keeps its scene", "run.steps"]),
+    ("resume to fewer steps than done", ["run", "--resume", "started.h5", "--set", "run.steps=0"], ["run.steps"]),
+    ("resume writing the dump over the run", ["run", "--resume", "started.h5", "--dump", "started.h5"],
+     ["--dump", "--resume"]),
     # --- calibration files ---
     ("calibration file missing", ["calibrate", "none.toml"], ["none.toml"]),
     ("calibration file a folder", ["calibrate", "sub"], ["'sub'", "directory"]),

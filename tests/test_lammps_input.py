@@ -307,7 +307,8 @@ def test_step_before_the_box_is_an_error():
     ("pair_style peri/lps", ["pair_style peri/lps is not supported"]),
     ("compute 2 all ke/atom", ["compute style 'ke/atom'"]),
     ("velocity all create 300 4928", ["velocity style 'create'"]),
-    ("run 100 upto", ["run takes 1 argument", "run N (no keywords)"]),
+    ("run 100 every 10 NULL", ["run keyword 'every' is not supported", "upto, pre, post"]),
+    ("clear", ["clear starts a new simulation", "split the script"]),
     ("region r block 0 1 0 1 0 1 open 1", ["region keyword 'open' is not supported"]),
 ])
 def test_unsupported_commands_name_line_command_and_supported(command, words):
@@ -371,10 +372,11 @@ def test_multitype_with_identical_coefficients_and_dump():
     text = PLATE.replace("create_box 1 plate", "create_box 2 plate").replace(
         "group rim region rim", "group rim region rim\nregion top block INF INF -1 0 INF INF\nset region top type 2")
     text = text.replace("thermo 10", "thermo 10\ndump 1 all custom 10 plate.dump id type x y z c_d")
-    with pytest.raises(LammpsInputError, match="several atom types"):
-        _scene(text)
+    s = _scene(text)  # the dump's type column needs the types: [[types]] without [[pair]]
+    assert s.output["dump"] == "plate.dump" and s.output["dump_columns"] == "id type x y z c_d"
+    assert [t for t, _ in s.types] == [2] and not s.pairs
     s = _scene(text.replace("set region top type 2", ""))
-    assert s.output["dump"] == "plate.dump"
+    assert s.output["dump"] == "plate.dump" and not s.types
 
 
 @pytest.mark.parametrize("old, new, words", [
@@ -384,10 +386,10 @@ def test_multitype_with_identical_coefficients_and_dump():
     ("velocity all set 0 0 0 sum no units box", "velocity rim set 0 -1 0 sum no units box", "velocity on group rim"),
     ("velocity all set 0 0 0 sum no units box", "velocity all set 0 -1 0 sum no units box", "nonzero initial velocity"),
     ("fix 3 rim setforce 0.0 0.0 0.0", "fix 3 rim setforce 0.0 NULL 0.0", "other than 0 0 0"),
-    ("run 20", "run 20\nrun 20", "more than one run"),
+    ("run 20", "run 20\nfix 4 all nve\nrun 20", "fix between run commands"),
     ("fix 1 all nve", "fix 3 rim setforce 0.0 0.0 0.0\nfix 1 all nve", "setforce before fix indent"),
     ("pair_style peri/pmb", "create_atoms 1 region plate\npair_style peri/pmb", "more than one create_atoms"),
-    ("thermo 10", "thermo 10\ndump 1 all custom 10 p.dump id x y z", "dump columns"),
+    ("thermo 10", "thermo 10\ndump 1 all custom 10 p.dump id x y z q", "dump column q"),
 ])
 def test_unsupported_conversions_name_the_line(old, new, words):
     text = PLATE.replace(old, new)  # (a fix ID defined again keeps its place among the fixes, as in LAMMPS)

@@ -1,20 +1,107 @@
-"""LAMMPS-style text dump (``dump custom ... id type x y z c_damage``), which OVITO opens."""
+"""LAMMPS-style text dump (``dump custom ... id type x y z c_damage`` by default), which OVITO opens.
+
+The columns are LAMMPS's names (``output.dump_columns``), in any order: ``id`` (1-based node number, the
+order in which LAMMPS's create_atoms numbers the same lattice points), ``type``, ``mass`` (the density, as
+LAMMPS's per-atom mass of atom_style peri), ``x y z`` (and ``xu yu zu``, the same: pdjax has no periodic
+box), ``vx vy vz``, ``fx fy fz`` (force density, N/m^3, as LAMMPS's f for atom_style peri: bonds, contact
+and indenter, zero on clamped nodes) and ``c_NAME``, the damage, written under that name (LAMMPS's
+``c_ID`` of a compute damage/atom).
+"""
 
 from __future__ import annotations
 
-from typing import TextIO
+import re
+from typing import Any, Sequence, TextIO
 
 import numpy as np
 
+__all__ = ["COLUMNS", "DEFAULT_COLUMNS", "settings_error", "write_frame", "write_state"]
 
-def write_frame(fh: TextIO, step: int, x: np.ndarray, damage: np.ndarray) -> None:
-    """Append one frame; x is [N, 3]; ids are 1-based in node order, type 1."""
+#: The column names a dump may hold besides ``c_NAME`` (the damage).
+COLUMNS = ("id", "type", "mass", "x", "y", "z", "xu", "yu", "zu", "vx", "vy", "vz", "fx", "fy", "fz")
+DEFAULT_COLUMNS = "id type x y z c_damage"
+_INT_COLUMNS = ("id", "type")
+_FORMAT = re.compile(r"%[-+ 0#]*\d*(?:\.\d+)?(?:l|ll)?[dieEfFgG]")
+_NAME = re.compile(r"c_[A-Za-z0-9_]+")
+
+
+def _default_format(col: str) -> str:
+    return "%d" if col in _INT_COLUMNS else "%.8g" if col.startswith("c_") else "%.10g"
+
+
+def settings_error(columns: str, fmt: str | None) -> str | None:
+    """What is wrong with ``output.dump_columns`` / ``output.dump_format`` (a message naming the field,
+    the value and what is allowed), or None."""
+    cols = columns.split()
+    if not cols:
+        return f"scene field 'output.dump_columns' = {columns!r}: must name at least one column"
+    bad = [c for c in cols if c not in COLUMNS and not _NAME.fullmatch(c)]
+    if bad:
+        return (f"scene field 'output.dump_columns' = {columns!r}: unknown column {bad[0]!r}; allowed: "
+                f"{', '.join(COLUMNS)} and c_NAME (the damage, written under that name)")
+    if len([c for c in cols if c.startswith("c_")]) > 1 or len(set(cols)) != len(cols):
+        return f"scene field 'output.dump_columns' = {columns!r}: a column is named twice (one c_NAME at most)"
+    if fmt is None:
+        return None
+    words = fmt.split()
+    if len(words) != len(cols):
+        return (f"scene field 'output.dump_format' = {fmt!r}: {len(words)} formats for the {len(cols)} columns "
+                f"{columns!r}; give one per column")
+    wrong = [w for w in words if not _FORMAT.fullmatch(w)]
+    if wrong:
+        return (f"scene field 'output.dump_format' = {fmt!r}: {wrong[0]!r} is not one C format; allowed: %d or %i "
+                "(integers), %g, %e, %f with optional flags, width and precision, e.g. %20.15g")
+    return None
+
+
+def _header(fh: TextIO, step: int, x: np.ndarray, names: Sequence[str]) -> None:
     n = len(x)
     lo, hi = x.min(axis=0), x.max(axis=0)
     fh.write(f"ITEM: TIMESTEP\n{step}\nITEM: NUMBER OF ATOMS\n{n}\nITEM: BOX BOUNDS ss ss ss\n")
     for d in range(3):
         fh.write(f"{lo[d]:.10g} {hi[d]:.10g}\n")
-    fh.write("ITEM: ATOMS id type x y z c_damage\n")
-    table = np.column_stack([np.arange(1, n + 1), np.ones(n), x, damage])
-    np.savetxt(fh, table, fmt=["%d", "%d", "%.10g", "%.10g", "%.10g", "%.8g"])
+    fh.write(f"ITEM: ATOMS {' '.join(names)}\n")
+
+
+def write_frame(fh: TextIO, step: int, x: np.ndarray, damage: np.ndarray, *,
+                columns: str = DEFAULT_COLUMNS, fmt: str | None = None, v: np.ndarray | None = None,
+                f: np.ndarray | None = None, types: np.ndarray | None = None, mass: float | None = None) -> None:
+    """Append one frame of ``columns`` (see the module docstring); x, v and f are [N, 3] (v and f needed
+    only when a column asks for them), ``types`` [N] (default 1); ``fmt`` one C format per column."""
+    n = len(x)
+    names = columns.split()
+    source: dict[str, Any] = {"id": lambda: np.arange(1, n + 1),
+                              "type": lambda: np.ones(n, np.int64) if types is None else types,
+                              "mass": lambda: np.full(n, np.nan if mass is None else mass)}
+    for k, ax in enumerate("xyz"):
+        source[ax] = source[ax + "u"] = (lambda k=k: x[:, k])
+        source["v" + ax] = (lambda k=k: v[:, k])
+        source["f" + ax] = (lambda k=k: f[:, k])
+    for name in names:
+        if name in ("vx", "vy", "vz") and v is None or name in ("fx", "fy", "fz") and f is None:
+            raise ValueError(f"dump column {name}: no {'velocities' if name[0] == 'v' else 'forces'} given")
+    table = np.column_stack([damage if c.startswith("c_") else source[c]() for c in names]).astype(np.float64)
+    formats = fmt.split() if fmt else [_default_format(c) for c in names]
+    _header(fh, step, x, names)
+    np.savetxt(fh, table, fmt=formats)
     fh.flush()
+
+
+def write_state(fh: TextIO, sim, state, parts: dict) -> None:
+    """Write the frame of a run's ``state`` if the scene's dump is due at its step (``output.dump_every``;
+    default every output frame).  ``parts`` holds position, velocity and damage [N, ...] of the frame."""
+    out, step = sim.scene.output, int(state.step)
+    every = out.get("dump_every")
+    if every and step % every:
+        return
+    names = out.get("dump_columns") or DEFAULT_COLUMNS
+    cols = set(names.split())
+    n = sim.n_nodes  # a split plate's state has padding nodes after these (pdjax.partition)
+    f = np.asarray(state.f, np.float64)[:, :n].T if cols & {"fx", "fy", "fz"} else None
+    types = None
+    if "type" in cols and sim.scene.types:
+        from pdjax.simulation import node_types
+
+        types = node_types(sim.scene, sim.x0)
+    write_frame(fh, step, parts["position"], parts["damage"], columns=names, fmt=out.get("dump_format"),
+                v=parts["velocity"], f=f, types=types, mass=sim.scene.material["density"])
