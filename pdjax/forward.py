@@ -549,6 +549,9 @@ def make_forward(sim, *, steps: int | None = None, chunk: int | None = None, rem
         raise ValueError(f"damage = {damage!r}: must be 'sharp' or 'smooth'")
     if gradient not in ("full", "frozen"):
         raise ValueError(f"gradient = {gradient!r}: must be 'full' (exact) or 'frozen' (breaking at a frozen stretch)")
+    if scene.run["setup_at"]:
+        raise ValueError(f"scene field 'run.setup_at' = {list(scene.run['setup_at'])!r}: the differentiable forward "
+                         "runs the scene as one LAMMPS run; join the script's run commands, or use pdjax.run")
     history = sim.config.s0_history if alpha is None else bool(alpha) and sim.config.breakage
     config = dataclasses.replace(sim.config, damage=damage, s0_history=history,
                                  damage_gradient=gradient)

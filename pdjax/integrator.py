@@ -122,7 +122,7 @@ def make_forces(config: Config) -> Callable:
                 crit = breakage.threshold(s0 if config.s0_history else None, fam, k.s00)
                 if not config.s0_history:  # the history's DBL_MAX does this at step 1 (see initial_state)
                     never = smooth_breakage.NO_BONDS if config.damage == "smooth" else breakage.NEVER  # smooth: finite
-                    crit = jnp.where(step > 1, crit, never)
+                    crit = jnp.where(step >= config.first_break, crit, never)
                 if config.damage == "smooth":
                     # "frozen": breaking reads the stretch without its derivative (see pdjax.forward)
                     sb = jax.lax.stop_gradient(s) if config.damage_gradient == "frozen" else s
@@ -221,6 +221,23 @@ def initial_state(model: Model, config: Config, p: Params, v0=None) -> State:
     state = _with_bonds(config, State(step=jnp.asarray(0, jnp.int32), u=u, v=v, f=f, intact=None, s0=s0,
                                       contact=clist, indenter_force=f_ind, indenter_work=jnp.zeros((), dtype)), bonds)
     return constrain_state(state, config.nodes)
+
+
+def make_setup(config: Config) -> Callable[[State, Model, Params], State]:
+    """``setup(state, model, params)``: LAMMPS's set-up at a later run command of a script, at the same
+    step and positions: the forces recomputed without the bonds broken in the last step, the bonds
+    tested again and s0 updated from these stretches (LAMMPS 22 Jul 2025, `run 3` twice against `run 6`:
+    equal damage sums to the printed digits with it, 393.681 against 393.396 at step 4 without)."""
+    forces = make_forces(config)
+
+    @jax.jit
+    def setup(state: State, model: Model, p: Params) -> State:
+        f, bonds, s0, clist, f_ind = forces(model, state.u, bonds_of(config, state), state.s0, state.contact,
+                                            state.step, p)
+        out = _with_bonds(config, state._replace(f=f, s0=s0, contact=clist, indenter_force=f_ind), bonds)
+        return constrain_state(out, config.nodes)
+
+    return setup
 
 
 def _with_bonds(config: Config, state: State, bonds) -> State:

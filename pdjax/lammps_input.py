@@ -779,6 +779,7 @@ class RunCommand:
     steps: int
     cmd: Command
     start: int = 0
+    pre: bool = True  # pre no: a later run skips LAMMPS's set-up (no forces recomputed)
 
 
 @dataclass(frozen=True)
@@ -1746,7 +1747,8 @@ class _Reader:
         steps = n - self.step if upto else n
         if steps < 0:
             raise self.error(f"run {n} upto: the run is already at step {self.step}")
-        self.deck.runs.append(RunCommand(steps, cmd, self.step))
+        pre = not any(k == "pre" and v == "no" for k, v in zip(rest, rest[1:]))
+        self.deck.runs.append(RunCommand(steps, cmd, self.step, pre))
         self.step += steps
         d = self.deck  # what the run ran with: commands after the last run change nothing it ran
         d.at_last_run = {"fixes": dict(d.fixes), "dumps": dict(d.dumps), "computes": dict(d.computes),
@@ -2385,12 +2387,13 @@ def deck_to_scene_dict(deck: LammpsDeck) -> dict:
     output, every = _output(d, at, run.steps, issues, notes)
     if issues.items:
         raise issues.error()
-    if len([r for r in d.runs if r.steps > 0]) > 1:
-        notes.append(f"{len(d.runs)} run commands run as one run of {run.steps} steps (LAMMPS's thermo also prints at "
-                     "the end of every run; pdjax's frames come every run.output_every steps and at the last). While "
-                     "bonds break, LAMMPS's own result depends on where a script splits its run (its set-up at each "
-                     "run's start; 4 runs of 25 steps and one of 100 differ by 3.5e-7 m in "
-                     "tests/data/lammps_corpus/in.ramp_loop); pdjax follows the single run")
+    # LAMMPS sets up again at every later run (unless pre no): forces recomputed, bonds tested again
+    setup_at = sorted({r.start for r in d.runs[1:] if r.pre and r.start < run.steps})
+    if len(d.runs) > 1:
+        notes.append(f"{len(d.runs)} run commands run as one run of {run.steps} steps, with LAMMPS's set-up of each "
+                     f"later run repeated at step{'s' if len(setup_at) != 1 else ''} "
+                     f"{', '.join(map(str, setup_at)) or '(none: pre no)'} (run.setup_at); pdjax's frames come every "
+                     "run.output_every steps, at those steps and at the last")
 
     name = Path(d.source).name
     name = name[3:] if name.startswith("in.") else name[:-3] if name.endswith(".in") else name
@@ -2413,6 +2416,8 @@ def deck_to_scene_dict(deck: LammpsDeck) -> dict:
     if indenter:
         scene["indenter"] = indenter
     scene["run"] = {"dt": d.timestep, "steps": run.steps, "output_every": max(1, every)}
+    if setup_at:
+        scene["run"]["setup_at"] = setup_at
     if output:
         scene["output"] = output
     if any(face in "fm" for faces in d.boundary for face in faces):

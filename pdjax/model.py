@@ -48,6 +48,7 @@ class Config:
     rebuild_axis: Optional[str | tuple] = None  # vmap (and device) axes sharing contact-list rebuilds (Forward.map)
     nodes: Any = None  # pdjax.partition.NodeSplit: the nodes split over devices (None: one device)
     bond_gather: str = "coordinates"  # or "rows": how bond partners are read (pdjax.terms.pmb.partners)
+    first_break: int = 2  # no s0 history: the first step that can break bonds (1 after a set-up at step 0, integrator.initial_state)
 
 
 @partial(jax.tree_util.register_dataclass,

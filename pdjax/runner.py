@@ -46,8 +46,9 @@ def _remember(cache: OrderedDict, key: tuple, make: Callable[[], Any]):
 
 def _program(kind: str, config: Config, n: int = 0) -> Callable:
     # keyed by the stretch function too: tests swap it to compare arithmetics
-    return _remember(_PROGRAMS, (kind, config, n, pmb.stretch),
-                     lambda: integrator.make_chunk(config, n) if kind == "chunk" else make_observer(config))
+    make = {"chunk": lambda: integrator.make_chunk(config, n), "observer": lambda: make_observer(config),
+            "setup": lambda: integrator.make_setup(config)}[kind]
+    return _remember(_PROGRAMS, (kind, config, n, pmb.stretch), make)
 
 
 def _signature(*args) -> tuple:
@@ -135,6 +136,11 @@ class Runner:
                 self.log(f"contact list rebuilt at {builds} of the last {n} steps: from step {int(new.step)} "
                          f"the {switched.contact_fast} fastest nodes are searched at every step instead")
         return new
+
+    def setup_again(self, state: State) -> State:
+        """``state`` after LAMMPS's set-up of a later run command (`integrator.make_setup`)."""
+        setup = _program("setup", self.config)
+        return interrupt.call(lambda: jax.block_until_ready(setup(state, self.model, self.params)))
 
     def observe(self, state: State) -> dict:
         """The observables of ``state`` (`pdjax.observers`), under the current configuration."""

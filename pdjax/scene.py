@@ -86,6 +86,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "max_steps": ("count", 10_000_000, "refuse a run of more steps than this (a typo like 1e12 would run for "
                       "years); raise it to run longer"),
         "output_every": ("count", 100, "steps between output frames"),
+        "setup_at": ("steps", (), "steps at which LAMMPS's set-up runs again (a script's later run commands): the "
+                     "forces recomputed and the bonds tested again at the same positions; the LAMMPS reader fills it in; steps from run.steps on apply when a resumed run goes on)"),
         "dtype": ("choice:float64,float32", "float64", "floating-point precision"),
         "arithmetic": ("choice:lammps,displacement", None, "bond geometry: lammps (from absolute positions, rounded "
                        "as LAMMPS rounds them; float64 only) or displacement (from reference bond + displacements); "
@@ -171,6 +173,11 @@ def _check(path: str, kind: str, value: Any):
                 or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in value)):
             raise bad("must be two node types, integers >= 1, e.g. [2, 3]")
         return tuple(value)
+    if kind == "steps":
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0
+                                                           for v in value):
+            raise bad("must be a list of step numbers, integers >= 0, e.g. [25, 50]")
+        return tuple(sorted(set(value)))
     if kind == "count":
         if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
             raise bad("must be a positive integer")

@@ -142,7 +142,8 @@ def config_from_scene(scene: Scene, has_clamps: bool, n_nodes: int, tables: dict
                   cell_capacity=scene.contact["cell_capacity"], contact_rows=rows,
                   contact_fast=fast, contact_active=max(16, rows // 4),
                   contact_fast_active=max(8, fast // 8), contact_fast_auto=min(256, n_nodes // 16) if auto else 0,
-                  damage=scene.damage["model"], bond_gather=scene.run["gather"], **shape)
+                  damage=scene.damage["model"], bond_gather=scene.run["gather"],
+                  first_break=1 if 0 in scene.run["setup_at"] else 2, **shape)
 
 
 # Setting up plate-impact at 0.25 mm (45225 nodes, 29.5 M bond ends) peaks at 2.7 GB resident: about
@@ -332,8 +333,11 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
 
     bar = None
     try:
+        setups = scene.run["setup_at"]  # LAMMPS's set-up again: after the frame of that step (or before step 0's)
         if resume is None:
             state = runner.start()
+            if 0 in setups:
+                state = runner.setup_again(state)
             obs = runner.observe(state)
             e0 = float(obs["total_energy"])
             parts = emit(state, obs)
@@ -354,7 +358,9 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
 
             bar = tqdm(total=steps, initial=done, unit="step", desc=scene.name, dynamic_ncols=True)
         while done < steps:
-            n = min(every, steps - done)
+            if done in setups and done > 0:
+                state = runner.setup_again(state)
+            n = min([every, steps - done] + [k - done for k in setups if k > done])
             state = runner.advance(state, n)
             done += n
             obs = runner.observe(state)

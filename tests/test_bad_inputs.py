@@ -120,6 +120,8 @@ CASES = [
     ("steps zero", ["run", "--set", "run.steps=0"], ["run.steps", "positive integer"]),
     ("steps fractional", ["run", "--set", "run.steps=1.5"], ["run.steps", "1.5"]),
     ("output_every zero", ["run", "--set", "run.output_every=0"], ["run.output_every"]),
+    ("set-up at a negative step", ["run", "--set", "run.setup_at=[-5]"], ["run.setup_at", "[-5]", "integers >= 0"]),
+    ("set-up steps not a list", ["run", "--set", "run.setup_at=25"], ["run.setup_at", "list of step numbers"]),
     ("dtype float16", ["run", "--set", "run.dtype=float16"], ["run.dtype", "float16", "float32"]),
     ("arithmetic unknown", ["run", "--set", "run.arithmetic=exact"], ["run.arithmetic", "exact"]),
     ("stiffness zero", ["run", "--set", "indenter.stiffness=0"], ["indenter.stiffness"]),

@@ -10,7 +10,8 @@ Two parts:
   below).  Measured with LAMMPS 22 Jul 2025 (``python -m pytest -q tests/test_lammps_corpus.py -k corpus``,
   the numbers in CORPUS_MEASURED): positions agree to <= 2e-17 m (round-off of mm-sized coordinates),
   velocities to <= 6e-12 and forces to <= 1e-10 of their frame's largest value, damage to <= 2e-15; the
-  test's bounds are 1e-15 m, 1e-9 relative and 1e-12.
+  test's bounds are 1e-15 m, 1e-9 relative and 1e-12.  Scripts of several runs are compared as written:
+  LAMMPS's set-up at each later run is repeated (run.setup_at).
 """
 
 from __future__ import annotations
@@ -383,14 +384,13 @@ def _lammps(folder: Path, script: str) -> None:
         os.chdir(cwd)
 
 
-# LAMMPS's trajectory depends on where a script splits its run when bonds are breaking (its set-up at the start
-# of every run; measured on in.ramp_loop: 4 runs of 25 steps against one run of 100 differ by 3.5e-7 m at step 50,
-# and pdjax follows the single run to 5e-18 m), so in.ramp_loop is also checked against its loop joined into one run.
-JOINED = {"in.ramp_loop": lambda t: t.replace("variable        chunk loop 4", "run 100\nvariable        chunk loop 4")
-          .replace("  run           25", "  run 0")}
+# in.ramp_loop runs 4 x 25 steps: LAMMPS sets up again at steps 25, 50 and 75 (forces recomputed, bonds
+# tested again), which changes its trajectory by 3.5e-7 m at step 50 against one run of 100 steps; pdjax
+# repeats those set-ups (run.setup_at), so the script is compared as written.
 CORPUS_MEASURED = {  # max |pdjax - LAMMPS| over the frames: positions (m); velocities, forces / their frame's max; damage
     "in.block_plane": "x 2e-17, f 4e-11, damage 2e-15", "in.plate_impact": "x 6e-18, v 3e-13, damage 0",
-    "in.ramp_loop": "x 5e-18, v 2e-12, damage 1.4e-15 (joined)", "in.shifted_cylinder": "x 7e-18, damage 8e-16",
+    "in.ramp_loop": "x 5e-18, v 5e-12, damage 1.3e-15 (as written: set-ups at 25, 50, 75)",
+    "in.set_up_again": "x 1e-18, v 4e-13, f 4e-13, damage 1.3e-15 (set-ups at 0 and 6, none at 3)", "in.shifted_cylinder": "x 7e-18, damage 8e-16",
     "in.staged_output": "x 3e-18, v 6e-12, f 9e-11, damage 1.2e-15", "in.two_layers": "x 5e-18, v 1e-12, f 2e-12, damage identical (up to 0.62: the top layer starts at 40 m/s)",
 }
 
@@ -432,9 +432,15 @@ def test_corpus_against_lammps(name, tmp_path, capsys):
     out = capsys.readouterr().out
     assert f"LAMMPS script {name}" in out
     got = _read_dump(pdj / dump)
-    if name in JOINED:
-        _compare(ref, got, name, upto=25)  # the script as written, up to the end of its first run
-        (lam / "joined.in").write_text(JOINED[name]((CORPUS / name).read_text()))
-        _lammps(lam, "joined.in")
-        ref = _read_dump(lam / dump)
     _compare(ref, got, name)
+
+
+def test_later_runs_set_up_again_unless_pre_no():
+    """run.setup_at lists the steps where LAMMPS sets up again: each later run, not one with pre no; a
+    set-up at step 0 after a run 0 (the bonds then exist, so bonds can break at step 1)."""
+    text = BLOCK.replace("run 20\n", "run 0\nrun 10\nrun 5 pre no\nrun 5\n")
+    scene = _scene_dict(text)
+    assert scene["run"]["steps"] == 20 and scene["run"]["setup_at"] == [0, 15]
+    assert "setup_at" not in _scene_dict(BLOCK)["run"]
+    sim_cfg = __import__("pdjax").setup(scene_from_dict(scene)).config
+    assert sim_cfg.first_break == 1

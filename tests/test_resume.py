@@ -34,8 +34,9 @@ def _run(overrides, path, **kw):
                      progress=False, log=None, **kw)
 
 
-@pytest.mark.parametrize("extra", [["material.alpha=0.25"], ["damage.model=smooth", "material.alpha=0.25"]],
-                         ids=["sharp, s0 history", "smooth"])
+@pytest.mark.parametrize("extra", [["material.alpha=0.25"], ["damage.model=smooth", "material.alpha=0.25"],
+                                   ["run.setup_at=[100, 150]"]],
+                         ids=["sharp, s0 history", "smooth", "LAMMPS set-up at the resumed frame"])
 def test_resumed_run_equals_an_uninterrupted_one(tmp_path, extra):
     whole, half = tmp_path / "whole.h5", tmp_path / "half.h5"
     _run(extra + ["run.steps=300"], whole)
