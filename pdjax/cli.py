@@ -83,6 +83,9 @@ def _cmd_resume(args) -> int:
     except (SceneError, PathError) as e:
         print(f"pdjax: error: {e}", file=sys.stderr)
         return 2
+    if ck is not None and ck.step >= scene.run["steps"]:
+        print(f"{args.resume} is already at step {ck.step}, its run.steps: nothing to do (--set run.steps=N runs it longer)")
+        return 0
     where = f"step {ck.step} (frame {ck.frames - 1})" if ck is not None else "the start (it has no frame yet)"
     print(f"resuming {args.resume} from {where} to step {scene.run['steps']}")
     return _run_scene(args, scene, args.resume, dump, ck)

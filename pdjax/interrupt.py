@@ -91,3 +91,16 @@ def deferred() -> Iterator[None]:
                 old(signal.SIGINT, None)
             else:
                 raise KeyboardInterrupt
+
+
+@contextmanager
+def absorbed() -> Iterator[None]:
+    """Ctrl-C ignored until the block ends: a second press while a stopped run closes its file."""
+    if not _main():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, lambda sig, frame: None)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)

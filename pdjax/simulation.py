@@ -379,8 +379,11 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
         raise
     except KeyboardInterrupt:
         step = int(state.step) if state is not None else 0
-        if writer is not None:
-            writer.close()
+        with interrupt.absorbed():  # a second press must not cut the closing short
+            if writer is not None:
+                writer.close()
+            if dump_fh is not None:
+                dump_fh.close()
         raise interrupt.Interrupted(step, writer.n_frames if writer else 0,
                                     str(writer.path) if writer else None) from None
     finally:

@@ -160,6 +160,17 @@ def test_ctrl_c_before_the_first_frame_leaves_a_file_that_resumes(tmp_path):
     assert read_frame(out)["step"] == 100
 
 
+def test_resuming_a_finished_run_says_so_and_changes_nothing(tmp_path, capsys):
+    from pdjax.cli import main
+
+    out = tmp_path / "done.h5"
+    _run(["run.steps=100"], out)
+    before = out.read_bytes()
+    assert main(["run", "--resume", str(out), "--no-progress"]) == 0
+    assert "already at step 100, its run.steps: nothing to do" in capsys.readouterr().out
+    assert out.read_bytes() == before
+
+
 def test_resume_refuses_another_device_count(tmp_path, monkeypatch):
     from pdjax.scene import SceneError
 
