@@ -73,9 +73,15 @@ def test_resume_truncates_what_came_after_the_last_complete_frame(tmp_path):
     assert (tmp_path / "cut.dump").read_bytes() == (tmp_path / "whole.dump").read_bytes()
 
 
+def _sigint_default():
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _pdjax(*args, **kw):
+    """``pdjax`` as a terminal would start it: with SIGINT at its default, which a pytest-xdist worker
+    (like a shell's background job) has set to ignored, and a child would inherit."""
     return subprocess.Popen([sys.executable, "-m", "pdjax.cli", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, **kw)
+                            text=True, preexec_fn=_sigint_default, **kw)
 
 
 def _wait_frames(path, k, proc, timeout=240):
