@@ -73,15 +73,16 @@ def test_resume_truncates_what_came_after_the_last_complete_frame(tmp_path):
     assert (tmp_path / "cut.dump").read_bytes() == (tmp_path / "whole.dump").read_bytes()
 
 
-def _sigint_default():
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
+# pdjax as a terminal would start it: SIGINT handled, although a shell's background job (which may have
+# started this test run) ignores it and a child inherits that.  Set in the child itself: a preexec_fn
+# would fork this multithreaded process.
+_CLI = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+        "from pdjax.cli import main; sys.exit(main(sys.argv[1:]))")
 
 
 def _pdjax(*args, **kw):
-    """``pdjax`` as a terminal would start it: with SIGINT at its default, which a pytest-xdist worker
-    (like a shell's background job) has set to ignored, and a child would inherit."""
-    return subprocess.Popen([sys.executable, "-m", "pdjax.cli", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, preexec_fn=_sigint_default, **kw)
+    return subprocess.Popen([sys.executable, "-c", _CLI, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, **kw)
 
 
 def _wait_frames(path, k, proc, timeout=240):
