@@ -94,6 +94,7 @@ def _cmd_resume(args) -> int:
 def _run_scene(args, scene, out, dump, ck=None) -> int:
     import pdjax
     from pdjax.scene import SceneError
+    from pdjax.simulation import check_devices
     from pdjax.stability import UnstableRunError
 
     try:
@@ -112,10 +113,10 @@ def _run_scene(args, scene, out, dump, ck=None) -> int:
         except ValueError as e:
             print(f"pdjax: error: --devices: {e}", file=sys.stderr)
             return 2
-    have = sim.config.nodes.devices if sim.config.nodes is not None else 1
-    if ck is not None and ck.devices != have:
-        print(f"pdjax: error: --devices: {out} was run with its nodes split over {ck.devices} device(s); resume it "
-              f"with --devices {ck.devices}", file=sys.stderr)
+    try:
+        check_devices(ck, sim, out)
+    except SceneError as e:
+        print(f"pdjax: error: {e}", file=sys.stderr)
         return 2
     c = sim.config
     terms = [t for t, on in (("bonds", c.bonds), ("breakage", c.breakage), ("s0-history", c.s0_history),

@@ -411,12 +411,10 @@ def resume_scene(path: str | Path, overrides: list[str] | dict | None = None) ->
     frame (None when it stopped before writing one).  SceneError when the file cannot be resumed."""
     import tomllib
 
-    from pdjax.output.h5md import _check_readable
     from pdjax.scene import apply_overrides, parse_override, scene_from_dict
 
     try:
-        _check_readable(path)
-        params, ck = read_checkpoint(path)
+        params, ck = read_checkpoint(path)  # checks the path first
     except (OSError, ValueError) as e:
         raise SceneError(f"--resume: {e}" if str(path) in str(e) else f"--resume {path}: {e}") from None
     items = overrides or []
@@ -429,6 +427,14 @@ def resume_scene(path: str | Path, overrides: list[str] | dict | None = None) ->
     if ck is not None and scene.run["steps"] < ck.step:
         raise SceneError(f"scene field 'run.steps' = {scene.run['steps']}: {path} is already at step {ck.step}")
     return scene, ck
+
+
+def check_devices(ck: Any, sim: Simulation, path: str | Path) -> None:
+    """SceneError unless ``sim`` is split over as many devices as the run saved in ``ck`` was."""
+    have = sim.config.nodes.devices if sim.config.nodes is not None else 1
+    if ck is not None and ck.devices != have:
+        raise SceneError(f"--devices: {path} was run with its nodes split over {ck.devices} device(s); resume it "
+                         f"with --devices {ck.devices} (this run would use {have})")
 
 
 def resume(path: str | Path, overrides: list[str] | dict | None = None, *, devices=None, dump: str | Path | None = None,
@@ -448,8 +454,5 @@ def resume(path: str | Path, overrides: list[str] | dict | None = None, *, devic
         chosen = pick(str(devices))
         if chosen:
             sim = partition.split(sim, chosen)
-    have = sim.config.nodes.devices if sim.config.nodes is not None else 1
-    if ck is not None and ck.devices != have:
-        raise SceneError(f"--devices: {path} was run with its nodes split over {ck.devices} device(s); resume it "
-                         f"with --devices {ck.devices} (this run would use {have})")
+    check_devices(ck, sim, path)
     return run(sim, output=path, dump=dump, resume=ck, **kwargs)

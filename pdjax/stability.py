@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pdjax import cache, material
+from pdjax.sanity import FAST_FRACTION  # of a lattice spacing per step
 from pdjax.model import Model, Params
 
 
@@ -135,10 +136,9 @@ def step_limits(model: Model, p: Params, with_indenter: bool, iterations: int = 
         rho, k = float(p.density), float(p.indenter_stiffness)
         q = 2.0 / dt  # q * q, not 4 / dt**2: a dt of 1e-170 or 1e300 gives inf or 0, not an exception
         pmax = max((q * q - om**2) * rho / (2.0 * k), 0.0)
-        pen = expected_penetration(rho, k, float(np.linalg.norm(np.asarray(p.indenter_velocity))),
-                                   float(p.indenter_radius))
-        ind_dt = 2.0 / math.sqrt(om**2 + 2.0 * k * pen / rho)
         speed, radius = float(np.linalg.norm(np.asarray(p.indenter_velocity))), float(p.indenter_radius)
+        pen = expected_penetration(rho, k, speed, radius)
+        ind_dt = penalty_dt(k, om, rho, speed, radius)
         if radius > 0 and expected_penetration(rho, k, speed) > radius:
             hold = stiffness_to_hold(speed, rho, HOLD_FRACTION * radius)
     return StepLimits(silling_askari=silling_askari_dt(model, p), sharp=2.0 / om, omega_max=om,
@@ -191,7 +191,6 @@ class GuardContext:
 
 
 HOLD_FRACTION = 0.5  # of the sphere's radius (or the thickness): the depth a stiff enough indenter stops nodes at
-FAST_FRACTION = 0.5  # of a lattice spacing per step (as pdjax.sanity warns)
 
 
 def stiffness_to_hold(speed: float, density: float, depth: float) -> float:
