@@ -292,47 +292,45 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
         for w in sanity.warnings(scene, sim.x0, np.unique(node_types(scene, sim.x0))):
             say("WARNING: " + w)
     t_start = time.perf_counter()
-    writer = None  # made before compiling: a run stopped at any point leaves a readable file
-    if output is not None and resume is not None:
-        writer = H5MDWriter.continued(output, resume.step, resume.frames, {"scene_toml": scene.to_toml()})  # run.steps may grow
-    elif output is not None:
-        writer = H5MDWriter(output, reference_position=sim.x0, clamped=sim.clamped, scene_toml=scene.to_toml(),
-                            attrs={"spacing": sim.model.spacing, "thickness": scene.thickness,
-                                   "axis": scene.impact_axis, "dtype": config.dtype, "dt": dt,
-                                   "nodes": sim.n_nodes, "bond_ends": sim.n_bond_ends})
-    dump_fh = None
-    if dump is not None:
-        if resume is not None and resume.dump is not None and os.path.isfile(dump) and \
-                os.path.samefile(dump, resume.dump) and os.path.getsize(dump) >= resume.dump_bytes:
-            dump_fh = open(dump, "r+")
-            dump_fh.truncate(resume.dump_bytes)  # the frames after the resumed one go
-            dump_fh.seek(resume.dump_bytes)
-        else:
-            dump_fh = open(dump, "w")
-    runner = Runner(sim.model, config, p, sim.initial_velocities, n_nodes=sim.n_nodes, log=say)
-    devices = config.nodes.devices if config.nodes is not None else 1
-    e0 = 0.0
-    state = None
+    writer = dump_fh = bar = state = None
+    try:  # from before the file exists: a Ctrl-C at any point after leaves a readable file and one line
+        with interrupt.deferred():  # the file is made whole (scene and attributes) or not at all
+            if output is not None and resume is not None:
+                writer = H5MDWriter.continued(output, resume.step, resume.frames, {"scene_toml": scene.to_toml()})  # run.steps may grow
+            elif output is not None:
+                writer = H5MDWriter(output, reference_position=sim.x0, clamped=sim.clamped, scene_toml=scene.to_toml(),
+                                    attrs={"spacing": sim.model.spacing, "thickness": scene.thickness,
+                                           "axis": scene.impact_axis, "dtype": config.dtype, "dt": dt,
+                                           "nodes": sim.n_nodes, "bond_ends": sim.n_bond_ends})
+        if dump is not None:
+            if resume is not None and resume.dump is not None and os.path.isfile(dump) and \
+                    os.path.samefile(dump, resume.dump) and os.path.getsize(dump) >= resume.dump_bytes:
+                dump_fh = open(dump, "r+")
+                dump_fh.truncate(resume.dump_bytes)  # the frames after the resumed one go
+                dump_fh.seek(resume.dump_bytes)
+            else:
+                dump_fh = open(dump, "w")
+        runner = Runner(sim.model, config, p, sim.initial_velocities, n_nodes=sim.n_nodes, log=say)
+        devices = config.nodes.devices if config.nodes is not None else 1
+        e0 = 0.0
 
-    def emit(state, obs):
-        parts, scalars = _frame(sim, state, obs)
-        step = int(state.step)
-        with interrupt.deferred():  # a frame is written whole, its resume state included
-            if dump_fh is not None:
-                dump_io.write_state(dump_fh, sim, state, parts)  # the scene's columns, when the dump is due
-            if writer is not None:
-                keep = Checkpoint(step=step, frames=writer.n_frames + 1, state=state,
-                                  grown=grown_fields(runner.config), e0=e0, reallocations=runner.reallocations,
-                                  switched_at=runner.switched_at, devices=devices,
-                                  dump_bytes=dump_fh.tell() if dump_fh is not None else None,
-                                  dump=os.path.abspath(dump) if dump is not None else None)
-                writer.append(step, float(step) * dt, parts, scalars, checkpoint=keep)
-        if on_frame is not None:
-            on_frame(step, float(step) * dt, scalars)
-        return parts
+        def emit(state, obs):
+            parts, scalars = _frame(sim, state, obs)
+            step = int(state.step)
+            with interrupt.deferred():  # a frame is written whole, its resume state included
+                if dump_fh is not None:
+                    dump_io.write_state(dump_fh, sim, state, parts)  # the scene's columns, when the dump is due
+                if writer is not None:
+                    keep = Checkpoint(step=step, frames=writer.n_frames + 1, state=state,
+                                      grown=grown_fields(runner.config), e0=e0, reallocations=runner.reallocations,
+                                      switched_at=runner.switched_at, devices=devices,
+                                      dump_bytes=dump_fh.tell() if dump_fh is not None else None,
+                                      dump=os.path.abspath(dump) if dump is not None else None)
+                    writer.append(step, float(step) * dt, parts, scalars, checkpoint=keep)
+            if on_frame is not None:
+                on_frame(step, float(step) * dt, scalars)
+            return parts
 
-    bar = None
-    try:
         setups = scene.run["setup_at"]  # LAMMPS's set-up again: after the frame of that step (or before step 0's)
         if resume is None:
             state = runner.start()
