@@ -32,6 +32,8 @@ from inverse import transforms
 from pdjax.forward import hole_steps, make_forward
 from twin_calibration import REDUCED, SPEEDS, TRUTH, sharp_forward, sharp_radii
 
+pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
+
 
 def nelder_mead(f, x0, step=0.1, max_evals=40, callback=None):
     """Minimise f from x0 (standard coefficients 1, 2, 0.5, 0.5) with at most ``max_evals`` evaluations;

@@ -39,6 +39,7 @@ def main(argv=None) -> int:
     import pdjax
     from pdjax.forward import make_forward
 
+    pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
     sim = pdjax.setup(pdjax.load_scene("plate-impact", ["material.alpha=0.25"] + args.set))
     speeds = np.linspace(200.0, 400.0, args.members)
     one = make_forward(sim, steps=args.steps, damage="sharp", devices=None)

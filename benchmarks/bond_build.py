@@ -18,9 +18,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-import pdjax  # noqa: E402,F401  (enables float64)
+import pdjax  # noqa: E402
 from pdjax.bonds import build_family  # noqa: E402
 from pdjax.lattice import Region, fill  # noqa: E402
+
+pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
 
 
 def main() -> int:

@@ -35,6 +35,8 @@ import pdjax  # noqa: E402
 from pdjax import material  # noqa: E402
 from pdjax.terms import breakage, pmb  # noqa: E402
 
+pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
+
 STEPS = 20
 DRIFT = 0.5 * 1e-14 / 2700.0
 CALIBRATION = ["material.alpha=0.25", "indenter.velocity=[0,-200,0]"]

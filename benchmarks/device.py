@@ -97,6 +97,7 @@ def measure(case: str, dtype: str, steps: int, grad_steps: int, gradient: bool,
     import pdjax
     from pdjax.forward import make_forward
 
+    pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
     name, sets = scene_args(case)
     t0 = time.perf_counter()
     sets = sets + [f"run.gather={gathers[0]}"]

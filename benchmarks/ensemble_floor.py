@@ -50,6 +50,8 @@ from pdjax import metrics  # noqa: E402
 from pdjax.forward import make_forward  # noqa: E402
 from pdjax.smooth_metrics import Temperatures  # noqa: E402
 
+pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
+
 S00, ALPHA = 0.00627, 0.25
 SPEEDS = (200.0, 240.0, 280.0, 300.0, 320.0, 360.0, 400.0)
 SETS = {"3 speeds": (200.0, 300.0, 400.0), "6 speeds": (200.0, 240.0, 280.0, 320.0, 360.0, 400.0)}

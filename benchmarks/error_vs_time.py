@@ -179,8 +179,8 @@ def run_case(case: Case, plate: list[str], t_end: float, log=print) -> tuple[dic
     sets += [f"run.dt={dt!r}", f"run.steps={steps}", f"run.output_every={every}"]
     scene = pdjax.load_scene("plate-impact", sets)
     ax = scene.impact_axis
-    centers = ([np.asarray(scene.indenter["center"], float)] if case.centred else
-               impact_points.centers(scene.indenter["center"], case.a, ax, case.members))
+    centers = ([np.asarray(scene.indenter.center, float)] if case.centred else
+               impact_points.centers(scene.indenter.center, case.a, ax, case.members))
     radius = min(c.radius for c in scene.clamps) - GRID_SIGMA  # the free plate, less one smoothing width
     row = {**dataclasses.asdict(case), "sets": list(case.sets), "dt": dt, "steps": steps, "output_every": every,
            "sharp": sharp, "nodes": probe.n_nodes, "bonds": probe.n_bond_ends // 2, "members_run": []}
@@ -241,7 +241,7 @@ def calibration_time(plate: list[str]) -> float:
     from pdjax.forward import hole_steps
 
     scene = pdjax.load_scene("plate-impact", base_sets(plate))
-    return hole_steps(scene) * scene.run["dt"]
+    return hole_steps(scene) * scene.run.dt
 
 
 def answers(rows: list[dict], fields: dict) -> list[dict]:
@@ -423,7 +423,7 @@ def deflection_history(plate: list[str], t_end: float) -> None:
     from pdjax import impact_points, metrics
 
     sets = base_sets(plate) + lattice_sets(5e-4, HORIZON) + ["run.dt=1e-07", f"run.steps={round(t_end / 1e-7)}"]
-    c = impact_points.centers(pdjax.load_scene("plate-impact", sets).indenter["center"], 5e-4, 1, 1)[0]
+    c = impact_points.centers(pdjax.load_scene("plate-impact", sets).indenter.center, 5e-4, 1, 1)[0]
     sets.append(f"indenter.center={list(map(float, c))}")
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "member.h5"
@@ -455,6 +455,9 @@ def main(argv=None) -> int:
     ap.add_argument("--deflection-history", action="store_true",
                     help="only the base case's first member: its back-face deflection at every frame")
     args = ap.parse_args(argv)
+    import pdjax
+
+    pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
     plate = REDUCED if args.quick else []
     if args.deflection_history:
         deflection_history(plate, calibration_time(plate))

@@ -24,6 +24,8 @@ import jax
 import pdjax
 from pdjax.forward import make_forward
 
+pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
+
 CALIBRATION = ["material.alpha=0.25", "indenter.velocity=[0,-200,0]", "run.steps=600"]
 
 
@@ -55,7 +57,7 @@ def main() -> int:
     r_fwd = float(jax.block_until_ready(f(fwd)))
     fwd_s = time.perf_counter() - t0
     fwd_ms = 1e3 * fwd_s / fwd.steps
-    fast = fwd.config.contact_fast
+    fast = fwd.config.capacities.contact_fast
     same_ms, same_r, same_builds = run_ms(args.scene, sets + [f"contact.fast={fast}"]) if fast else (auto_ms, auto_r,
                                                                                                    auto_builds)
     print(f"pdjax run, contact.fast auto:     {auto_ms:7.2f} ms/step, {auto_builds} builds, radius {1e3 * auto_r:.3f} mm")

@@ -27,6 +27,7 @@ def case(steps: int, remat: str, chunk: int | None) -> dict:
     import pdjax
     from pdjax.forward import make_forward
 
+    pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
     scene = pdjax.load_scene("plate-impact", ["damage.model=smooth", "damage.width=0.1", "material.alpha=0.25",
                                               f"run.steps={steps}"])
     sim = pdjax.setup(scene)

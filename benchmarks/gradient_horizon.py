@@ -23,6 +23,8 @@ import numpy as np
 import pdjax
 from pdjax.forward import make_forward
 
+pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
+
 REDUCED = ["target.radius=0.004", "clamp.0.radius=0.003"]
 
 
@@ -46,10 +48,10 @@ def main() -> None:
         scene = pdjax.load_scene("plate-impact", over + ["damage.model=smooth", f"damage.width={w}",
                                                           f"material.alpha={args.alpha}", f"run.steps={max(steps_list)}"])
         sim = pdjax.setup(scene)
-        probe = [{"speed": args.speed, "s00": s * scene.material["s00"], "alpha": args.alpha + da}
+        probe = [{"speed": args.speed, "s00": s * scene.material.s00, "alpha": args.alpha + da}
                  for s, da in ((0.95, 0.0), (1.0, 0.0), (1.05, 0.0), (1.0, -0.05), (1.0, 0.05))]
         base = make_forward(sim, alpha=True).sized_for(probe)
-        s00 = scene.material["s00"]
+        s00 = scene.material.s00
         for n in steps_list:
             grads = {}
             for mode in ("full", "frozen"):

@@ -19,6 +19,8 @@ import numpy as np
 import pdjax
 from pdjax.forward import make_forward
 
+pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
+
 S00, ALPHA = 0.00627, 0.25
 
 

@@ -23,6 +23,8 @@ import pdjax  # noqa: E402
 from pdjax.forward import SETTLE_EVERY, SETTLE_WINDOW, hole_steps, make_forward, settled_at  # noqa: E402
 from pdjax.smooth_metrics import Temperatures  # noqa: E402
 
+pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
+
 
 def radius_at(steps: list[int], radii: list[float], step: int) -> float:
     """The radius at the last check at or before ``step``."""
@@ -51,7 +53,7 @@ def main() -> int:
         raise SystemExit(f"--every {args.every}: must divide {SETTLE_EVERY}")
     for alpha in args.alphas:
         sim = pdjax.setup(pdjax.load_scene(args.scene, args.sets + [f"material.alpha={alpha}"]))
-        cap = args.cap or sim.scene.run["steps"]
+        cap = args.cap or sim.scene.run.steps
         fwd = make_forward(sim, steps=cap, damage="sharp", alpha=True, temperatures=Temperatures(0.0, 0.0, 0.0))
         for v in args.speeds:
             t0 = time.perf_counter()

@@ -27,6 +27,8 @@ import pdjax
 from pdjax.forward import hole_steps
 from twin_calibration import sharp_forward
 
+pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
+
 SPEEDS = (200.0, 300.0, 400.0)
 S00, ALPHA = 0.00627, 0.25
 FACTORS = (0.90, 0.94, 0.96, 0.98, 0.99, 1.0, 1.01, 1.02, 1.04, 1.06, 1.10)

@@ -45,10 +45,13 @@ import numpy as np
 from scipy import optimize
 
 import inverse
+import pdjax
 from inverse import transforms
 from inverse.cli import build_models
 from inverse.spec import load_spec
 from pdjax.impact_points import halton
+
+pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
 
 GOAL = (3.0, 0.03)  # s00 error %, alpha error: the goal
 BOX = {"s00": (0.7, 1.3), "alpha": (0.1, 0.45)}  # s00 as factors of the truth, alpha absolute

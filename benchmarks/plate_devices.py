@@ -168,10 +168,11 @@ def main(argv=None) -> int:
     import pdjax
     from pdjax import partition, runner
 
+    pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
     sets = ["material.alpha=0.25", f"run.steps={args.steps}", f"run.output_every={args.every}"] + args.set
     sim = pdjax.setup(pdjax.load_scene(args.scene, sets))
     split = partition.split(sim, devices)
-    nodes = split.config.nodes
+    nodes = split.config.parallel.nodes
     dev = jax.devices()[0].platform
     print(f"{args.scene} ({sim.n_nodes} nodes, {sim.n_bond_ends} bond ends), {args.steps} steps, sharp, "
           f"{sim.config.dtype}; {dev}: 1 device against {args.devices} ({nodes.total} nodes with padding)", flush=True)
@@ -228,8 +229,8 @@ def bond_only(args, sets, devices) -> bool:
         st = integrator.initial_state(s.model, s.config, s.params)
         chunk = integrator.make_chunk(s.config, steps)
         results[label] = timed(lambda: chunk(st, s.model, s.params))
-    st = partition.place_state(integrator.initial_state(split.model, split.config, split.params), split.config.nodes)
-    state = (st.u, st.v, st.f, st.intact, st.s0, st.step)
+    st = partition.place_state(integrator.initial_state(split.model, split.config, split.params), split.config.parallel.nodes)
+    state = (st.u, st.v, st.f, st.bonds.intact, st.bonds.s0, st.step)
     results["halo exchange"] = timed(lambda: halo_chunk(state, steps))
     ref = np.asarray(results["1 device"][1].u)
     print(f"bond-only step (no contact, displacement arithmetic; halo K = {reach} nodes at each cut):")

@@ -23,6 +23,8 @@ import pdjax
 from pdjax.forward import hole_steps, make_forward
 from pdjax.smooth_metrics import Temperatures
 
+pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
+
 SPEEDS = (200.0, 300.0, 400.0)
 
 

@@ -26,6 +26,8 @@ import numpy as np
 
 import pdjax
 
+pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
+
 JITTER = 1e-9  # m/s
 
 

@@ -302,6 +302,9 @@ def main(argv=None) -> int:
     ap.add_argument("--analyse", type=Path, help="print the table (and --plot) of a saved scan")
     ap.add_argument("--resume", type=Path, help="the printed output of a scan that stopped: its cases are kept")
     args = ap.parse_args(argv)
+    import pdjax
+
+    pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
     if args.analyse:  # classified again: the rules may have changed since
         rows = [classify(r) if r["kind"] == "forward" else r for r in json.loads(args.analyse.read_text())["rows"]]
     else:

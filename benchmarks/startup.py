@@ -45,6 +45,7 @@ import time, sys
 t0 = time.perf_counter()
 import pdjax
 from pdjax import integrator, stability
+pdjax.enable_x64()
 t1 = time.perf_counter()
 scene = pdjax.load_scene(sys.argv[1], sys.argv[2:])
 sim = pdjax.setup(scene)
@@ -54,7 +55,7 @@ t3 = time.perf_counter()
 st = integrator.initial_state(sim.model, sim.config, sim.params)
 st.u.block_until_ready()
 t4 = time.perf_counter()
-integrator.make_chunk(sim.config, scene.run["output_every"]).lower(st, sim.model, sim.params).compile()
+integrator.make_chunk(sim.config, scene.run.output_every).lower(st, sim.model, sim.params).compile()
 t5 = time.perf_counter()
 print(f"PHASES imports {t1-t0:.2f} setup {t2-t1:.2f} limits {t3-t2:.2f} initial {t4-t3:.2f} compile {t5-t4:.2f}")
 """

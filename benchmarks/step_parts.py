@@ -27,6 +27,8 @@ import pdjax  # noqa: E402
 from pdjax import integrator  # noqa: E402
 from pdjax.runner import Runner  # noqa: E402
 
+pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
+
 CALIBRATION = ["material.alpha=0.25", "indenter.velocity=[0,-200,0]"]
 VARIANTS = [
     ("all terms", {}),
@@ -48,10 +50,10 @@ def case(scene: str, sets: list[str], dtype: str, at: int, steps: int) -> None:
         state = runner.advance(state, min(100, at - int(state.step)))
     cfg, model, p = runner.config, sim.model, sim.params
     print(f"{scene} {' '.join(sets)} {dtype}: from step {int(state.step)}, {steps} steps per chunk; contact list "
-          f"{cfg.contact_rows} rows, {cfg.contact_fast} fast nodes")
+          f"{cfg.capacities.contact_rows} rows, {cfg.capacities.contact_fast} fast nodes")
     full = None
     for name, off in VARIANTS:
-        c = dataclasses.replace(cfg, **off)
+        c = cfg.replace(**off)
         if c.absolute_positions == cfg.absolute_positions and name == "displacement arithmetic":
             continue  # float32 runs in the displacement form already
         chunk = integrator.make_chunk(c, steps).lower(state, model, p).compile()

@@ -29,6 +29,8 @@ from inverse.report import plot_history, summary
 from pdjax.forward import hole_steps, make_forward
 from pdjax.smooth_metrics import Temperatures
 
+pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
+
 TRUTH = {"s00": 0.00627, "alpha": 0.25}
 SPEEDS = (200.0, 300.0, 400.0)
 REDUCED = ["target.radius=0.006", "clamp.0.radius=0.005"]

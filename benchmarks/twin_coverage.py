@@ -47,7 +47,10 @@ from inverse.cli import build_models  # noqa: E402
 from inverse.optimizers import fit_trend, local_trends  # noqa: E402
 from inverse.uncertainty import ensemble_covariance, wider  # noqa: E402
 from inverse.spec import load_spec  # noqa: E402
+import pdjax  # noqa: E402
 from pdjax.impact_points import halton  # noqa: E402
+
+pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
 
 BOX = {"s00": (0.85, 1.15), "alpha": (0.15, 0.35)}
 CHI2_2D_95 = 5.991  # the 95 % quantile of chi^2 with 2 degrees of freedom

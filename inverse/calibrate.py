@@ -360,7 +360,7 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     against the loss along its long axis by `inverse.uncertainty.probe_long_axis`: 2 or more extra
     residual-only runs, each as dear as an iteration, and the axis widened to where the loss has risen
     by 2) or "auto" (default: "probe" when the points are ranked by the trend, i.e. with an ensemble,
-    where the linearised covariance missed twins' truths by 4-5 sigma along the valley of the reduced
+    where the linearised covariance misses twins' truths by 4-5 sigma along the valley of the reduced
     plate; benchmarks/twin_coverage.py).  ``settings["uncertainty"]`` records the probes.  With an
     impact-point ensemble, the covariance is first widened wherever the members' own noise says the
     fit knows less (`inverse.uncertainty.ensemble_covariance`: the rows' noise with its correlations,

@@ -100,7 +100,7 @@ def _calibration(path, overrides, max_iter, history, plot, quiet, write: bool) -
     points = ("the scene's impact point" if k == "scene" else
               f"the mean over {k} impact point{'s' if k > 1 else ''} at sub-lattice offsets (pdjax.impact_points)")
     print(f"calibrating {', '.join(sorted(spec.init))} of scene {spec.scene.name} ({fwd.model.n} nodes) against "
-          f"{len(spec.targets)} targets, each {points}: {horizons} (w = {spec.scene.damage['width']:g}, "
+          f"{len(spec.targets)} targets, each {points}: {horizons} (w = {spec.scene.damage.width:g}, "
           f"{spec.gradient} gradient, {spec.jacobian} mode); {opt['method']}")
     t0 = time.perf_counter()
     names = sorted(spec.init)

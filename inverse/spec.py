@@ -178,7 +178,7 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
         raise SpecError(f"{where}: residual_steps = {residual_steps!r} needs residuals = 'sharp': with 'smooth' one "
                         "model gives residuals and Jacobian, over `steps`")
 
-    has_sphere = scene.indenter is not None and scene.indenter["shape"] == "sphere"
+    has_sphere = scene.indenter is not None and scene.indenter.shape == "sphere"
     impact_points = raw.get("impact_points", DEFAULT_IMPACT_POINTS if has_sphere else "scene")
     if not (impact_points == "scene" or (isinstance(impact_points, int) and not isinstance(impact_points, bool)
                                          and 1 <= impact_points <= MAX_IMPACT_POINTS)):
@@ -267,7 +267,7 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
     limits = [("steps", steps)] if steps is not None else []
     if residuals == "sharp":
         limits.append(("residual_steps", residual_steps) if isinstance(residual_steps, int)
-                      else ("run.steps", scene.run["steps"]))
+                      else ("run.steps", scene.run.steps))
     for name, n in limits:
         if n < last:
             raise SpecError(f"{where}: {name} = {n}: an energy history reaches step {last} (history_steps), and the "
@@ -296,10 +296,10 @@ def default_steps(scene: Scene, targets: list[Target]) -> int:
 
     speeds = [t.overrides["speed"] for t in targets if "speed" in t.overrides]
     if speeds and len(speeds) < len(targets) and scene.indenter is not None:
-        speeds.append(math.hypot(*scene.indenter["velocity"]))
-    if speeds and scene.indenter is not None and scene.indenter["shape"] == "sphere":
+        speeds.append(math.hypot(*scene.indenter.velocity))
+    if speeds and scene.indenter is not None and scene.indenter.shape == "sphere":
         return max(hole_steps(scene, min(speeds)), last_history_step(targets))
-    return scene.run["steps"]
+    return scene.run.steps
 
 
 def residual_horizon(spec: Spec) -> tuple[int, list[int]]:
@@ -311,9 +311,9 @@ def residual_horizon(spec: Spec) -> tuple[int, list[int]]:
     from pdjax.forward import hole_steps
 
     rs, scene = spec.residual_steps, spec.scene
-    cap = rs if isinstance(rs, int) else scene.run["steps"]
+    cap = rs if isinstance(rs, int) else scene.run.steps
     history = [t.history_steps[-1] if t.history_steps else 0 for t in spec.targets]  # settled runs must reach it
-    if scene.indenter is None or scene.indenter["shape"] != "sphere":
+    if scene.indenter is None or scene.indenter.shape != "sphere":
         return cap, history
     return cap, [max(hole_steps(scene, t.overrides.get("speed"), margin=1.0), h)
                  for t, h in zip(spec.targets, history)]

@@ -3,7 +3,7 @@
 A calibration's covariance is the Gauss-Newton one, (J^T J)^-1 from a trend fitted through the points the
 optimiser visited.  Along a curved, flat valley (three radii pin one combination of s00 and alpha far
 better than the other) that linearisation can be far too short: on the reduced plate, twins whose
-truth lay 4-5 reported sigmas away had as low a loss at the truth as at the estimate
+truth lies 4-5 linearised sigmas away have as low a loss at the truth as at the estimate
 (benchmarks/twin_coverage.py).  `probe_long_axis` asks the loss: it evaluates the model at the estimate
 +- 2 sigma along the long axis, and where the loss has not risen by 2 (0.5 x 2^2, what a 2-sigma step
 costs if the covariance is right) it doubles the step until it has or a cap is reached, then widens that

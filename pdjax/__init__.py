@@ -4,22 +4,24 @@ Pipeline: scene (`pdjax.scene`) -> lattice and bonds (`pdjax.lattice`, `pdjax.bo
 (`pdjax.terms`) -> integrator (`pdjax.integrator`) -> observers and metrics (`pdjax.observers`,
 `pdjax.metrics`) -> output (`pdjax.output`).  `pdjax.simulation` ties them together.
 
-float64 is enabled on import (validation against LAMMPS needs it); a scene's ``run.dtype = "float32"``
-still runs every array in float32.  Compiled programs and per-scene set-up values are cached on
+Importing pdjax leaves JAX's 64-bit switch alone: a float64 run (``run.dtype = "float64"``, the
+default, which validation against LAMMPS needs) asks for it first with `enable_x64` (the ``pdjax``
+command line does), and `setup` raises SceneError when it was not (so does a float32 scene with
+contact, whose cell search uses 64-bit integers); ``run.dtype = "float32"`` runs every floating-point
+array in float32.  Compiled programs and per-scene set-up values are cached on
 disk (`pdjax.cache`; ``PDJAX_CACHE_DIR=off`` disables it), and compiled programs in memory
 (`clear_caches` frees them).
 """
 
 import jax as _jax
 
-_jax.config.update("jax_enable_x64", True)
-
-from pdjax import cache as _cache  # noqa: E402
+from pdjax import cache as _cache
 
 _cache.enable_compilation_cache()
 
 __version__ = "0.1.0"
 
+from pdjax.precision import enable_x64  # noqa: E402
 from pdjax.scene import Scene, SceneError, load_scene  # noqa: E402
 from pdjax.simulation import RunResult, Simulation, resume, run, setup  # noqa: E402
 from pdjax.stability import UnstableRunError  # noqa: E402
@@ -40,5 +42,5 @@ def clear_caches() -> None:
     gc.collect()
 
 
-__all__ = ["clear_caches", "Scene", "SceneError", "load_scene", "Simulation", "RunResult", "setup", "run", "resume",
-           "UnstableRunError", "__version__"]
+__all__ = ["clear_caches", "enable_x64", "Scene", "SceneError", "load_scene", "Simulation", "RunResult", "setup", "run",
+           "resume", "UnstableRunError", "__version__"]

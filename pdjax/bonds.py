@@ -133,7 +133,7 @@ def lattice_table(x0: np.ndarray, cutoff: float, spacing: float) -> tuple[np.nda
 
 
 # Set-up runs in NumPy: the same IEEE arithmetic as XLA for these elementwise formulas, and no
-# compilation (eager JAX compiled 21 small programs here, a second of every launch).
+# compilation (eager JAX would compile 21 small programs here, a second of every launch).
 def _exact_mask(x0, nbr, mask, horizon):
     """The bond test r0^2 <= horizon^2 on the float positions themselves."""
     d = np.stack([x0[nbr, k] - x0[:, k][:, None] for k in range(3)])

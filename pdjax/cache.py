@@ -4,9 +4,10 @@
   under a digest of every array they depend on.  On by default.
 - XLA's persistent compilation cache: a compiled chunk is stored under a digest of its program, so a
   run of a scene compiled before skips compilation (most of the start-up time of `pdjax run`).
-  ``PDJAX_XLA_CACHE=off`` turns it off alone.  Three crashes once blamed on it (in its write and
-  read) were the process running out of memory mappings, which crashes XLA without the cache too
-  (`pdjax.clear_caches`; docs/performance.md, start-up).
+  ``PDJAX_XLA_CACHE=off`` turns it off alone.  A crash inside its write or read comes from the
+  process running out of memory mappings (the cause of all three examined), which crashes XLA
+  without the cache too, so turning the cache off does not avoid it (`pdjax.clear_caches`;
+  docs/performance.md, start-up).
 
 Both live in ``$PDJAX_CACHE_DIR`` (default ``~/.cache/pdjax``); ``PDJAX_CACHE_DIR=off`` turns them off.
 A cache that cannot be written (read-only home, full disk) is skipped silently: it only saves time.

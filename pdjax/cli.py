@@ -23,7 +23,7 @@ def _cmd_scenes(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from pdjax.lammps_input import is_lammps_script, parse_lammps_script, scene_from_deck
+    from pdjax.lammps import is_lammps_script, parse_lammps_script, scene_from_deck
     from pdjax.paths import PathError, output_file
     from pdjax.scene import SceneError, load_scene
 
@@ -50,11 +50,11 @@ def _cmd_run(args) -> int:
     if args.print_scene:
         print(scene.to_toml())
         return 0
-    out = args.output or scene.output["path"] or f"{scene.name}.h5"
-    dump = args.dump or scene.output["dump"]
+    out = args.output or scene.output.path or f"{scene.name}.h5"
+    dump = args.dump or scene.output.dump
     try:  # before any work: a run that cannot write its output, or would write over its input, never starts
         inputs = [args.scene] if Path(args.scene).is_file() else []
-        out_opt = "-o/--output" if args.output else "output.path" if scene.output["path"] else "output (<name>.h5)"
+        out_opt = "-o/--output" if args.output else "output.path" if scene.output.path else "output (<name>.h5)"
         output_file(out, out_opt, inputs=inputs)
         if dump:
             output_file(dump, "--dump" if args.dump else "output.dump", inputs=inputs, others=[(out_opt, out)])
@@ -76,18 +76,18 @@ def _cmd_resume(args) -> int:
             return 2
     try:
         scene, ck = resume_scene(args.resume, args.set)
-        dump = args.dump or scene.output["dump"] or (ck.dump if ck is not None else None)
+        dump = args.dump or scene.output.dump or (ck.dump if ck is not None else None)
         output_file(args.resume, "--resume")
         if dump:
             output_file(dump, "--dump" if args.dump else "output.dump", others=[("--resume", args.resume)])
     except (SceneError, PathError) as e:
         print(f"pdjax: error: {e}", file=sys.stderr)
         return 2
-    if ck is not None and ck.step >= scene.run["steps"]:
+    if ck is not None and ck.step >= scene.run.steps:
         print(f"{args.resume} is already at step {ck.step}, its run.steps: nothing to do (--set run.steps=N runs it longer)")
         return 0
     where = f"step {ck.step} (frame {ck.frames - 1})" if ck is not None else "the start (it has no frame yet)"
-    print(f"resuming {args.resume} from {where} to step {scene.run['steps']}")
+    print(f"resuming {args.resume} from {where} to step {scene.run.steps}")
     return _run_scene(args, scene, args.resume, dump, ck)
 
 
@@ -122,14 +122,14 @@ def _run_scene(args, scene, out, dump, ck=None) -> int:
     terms = [t for t, on in (("bonds", c.bonds), ("breakage", c.breakage), ("s0-history", c.s0_history),
                              ("contact", c.contact), ("indenter", c.indenter), ("clamp", c.clamp)) if on]
     if c.breakage and c.damage == "smooth":
-        terms[terms.index("breakage")] = f"smooth breakage (w = {scene.damage['width']:g})"
+        terms[terms.index("breakage")] = f"smooth breakage (w = {scene.damage.width:g})"
     print(f"scene {scene.name}: {sim.n_nodes} nodes, {sim.n_bond_ends} bond ends "
           f"({sim.n_bond_ends / sim.n_nodes:.2f} per node), {int(sim.clamped.sum())} clamped; "
-          f"{scene.run['steps']} steps of {scene.run['dt']:g} s in {c.dtype}; terms: {', '.join(terms)}")
-    if c.nodes is not None:
-        dev = c.nodes.mesh.devices.flat[0].platform
-        print(f"  nodes split over {c.nodes.devices} {dev} devices, {c.nodes.total // c.nodes.devices} each"
-              + (f" ({c.nodes.total - c.nodes.n} inert padding nodes)" if c.nodes.total > c.nodes.n else ""))
+          f"{scene.run.steps} steps of {scene.run.dt:g} s in {c.dtype}; terms: {', '.join(terms)}")
+    if c.parallel.nodes is not None:
+        dev = c.parallel.nodes.mesh.devices.flat[0].platform
+        print(f"  nodes split over {c.parallel.nodes.devices} {dev} devices, {c.parallel.nodes.total // c.parallel.nodes.devices} each"
+              + (f" ({c.parallel.nodes.total - c.parallel.nodes.n} inert padding nodes)" if c.parallel.nodes.total > c.parallel.nodes.n else ""))
     try:
         res = pdjax.run(sim, output=out, dump=dump, progress=not args.no_progress, resume=ck)
     except UnstableRunError as e:
@@ -217,6 +217,9 @@ def _cmd_plot(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    import pdjax
+
+    pdjax.enable_x64()  # an application that runs float64 scenes: it asks for 64-bit JAX itself
     ap = argparse.ArgumentParser(prog="pdjax", description="Differentiable peridynamics impact simulations (JAX).")
     sub = ap.add_subparsers(dest="cmd")
     r = sub.add_parser("run", help="run a scene (default: plate-impact)")

@@ -51,10 +51,11 @@ import numpy as np
 
 from jax.sharding import PartitionSpec as P
 
-from pdjax import integrator, smooth_metrics, stability
+from pdjax import integrator, neighbor, smooth_metrics, stability
 from pdjax.devices import DEVICE_AXIS, batch_mesh, padded_size
 from pdjax.model import Config, Model, Params, State
 from pdjax.observers import make_observer
+from pdjax.precision import require_x64
 from pdjax.runner import Runner
 from pdjax.terms import breakage
 
@@ -78,8 +79,9 @@ class Outcome(NamedTuple):
     at the start and the indenter's work, what `pdjax run`'s guard watches, and energy_budget (J):
     |start energy| + |work| (`Forward.check` calls a run whose excess exceeds its budget unstable);
     finite (bool): no NaN/inf in the final state; overflow
-    (bool): the contact list ran out of room (the run is then invalid, see `Forward.sized_for`); contact_need [5]: the
-    capacities it needed (`pdjax.neighbor.ContactList`); contact_builds: how often it was built."""
+    (bool): the contact list ran out of room (the run is then invalid, see `Forward.sized_for`); contact_need: the
+    capacities it needed (`pdjax.neighbor.ContactNeed`, named by the Config fields they size);
+    contact_builds: how often it was built."""
 
     perforation_radius: jnp.ndarray
     back_face_deflection: jnp.ndarray
@@ -95,7 +97,7 @@ class Outcome(NamedTuple):
     energy_budget: jnp.ndarray
     finite: jnp.ndarray
     overflow: jnp.ndarray
-    contact_need: jnp.ndarray
+    contact_need: neighbor.ContactNeed
     contact_builds: jnp.ndarray
 
 
@@ -153,10 +155,10 @@ def _simulate(model: Model, p: Params, v0, *, config: Config, steps: int, chunk:
         works.append(w)
     excess = observe(state, model, p)["total_energy"] - e_start - state.indenter_work
     budget = jnp.abs(e_start) + jnp.abs(state.indenter_work)
-    live = integrator.live_bonds(config, integrator.bonds_of(config, state), model.family, p)
+    live = integrator.live_bonds(config, state, model, p)
     dmg = breakage.damage(live, model.family)
-    if config.nodes is not None:  # a split plate: its padding nodes are left out (pdjax.partition)
-        real = config.nodes.real
+    if config.parallel.nodes is not None:  # a split plate: its padding nodes are left out (pdjax.partition)
+        real = config.parallel.nodes.real
         state, dmg = state._replace(u=real(state.u), v=real(state.v)), real(dmg)
         model = dataclasses.replace(model, volume=real(model.volume))
     m = metric(state.u, dmg)
@@ -165,7 +167,8 @@ def _simulate(model: Model, p: Params, v0, *, config: Config, steps: int, chunk:
     if config.contact:
         overflow, need, builds = state.contact.overflow, state.contact.need, state.contact.builds
     else:
-        overflow, need, builds = jnp.asarray(False), jnp.zeros(5, jnp.int32), jnp.zeros((), jnp.int32)
+        overflow, builds = jnp.asarray(False), jnp.zeros((), jnp.int32)
+        need = neighbor.ContactNeed(*[jnp.zeros((), jnp.int32)] * len(neighbor.ContactNeed._fields))
     return Outcome(perforation_radius=m["perforation_radius"], back_face_deflection=m["back_face_deflection"],
                    ejected_fraction=m["ejected_fraction"], mean_damage=m["mean_damage"], damage=dmg,
                    u=state.u, v=state.v, kinetic_energy=0.5 * p.density * jnp.sum(model.volume * v2),
@@ -319,7 +322,7 @@ class Forward:
         """A copy whose `map` splits its batch over ``devices`` (`pdjax.devices.batch_mesh`: a list of
         jax devices, "auto" for all of them, None for one device)."""
         mesh = batch_mesh(devices)
-        if mesh is not None and self.config.nodes is not None:
+        if mesh is not None and self.config.parallel.nodes is not None:
             raise ValueError("devices: this forward's nodes are split over devices (pdjax.partition.split); a batch "
                              "can be split over devices only for an unsplit simulation")
         return self.replace(mesh=mesh)
@@ -405,8 +408,8 @@ class Forward:
                 while int(state.step) < horizon:
                     state = runner.advance(state, min(SIZING_CHUNK, horizon - int(state.step)))
                 needs.append(np.asarray(state.contact.need))
-                if runner.config.contact_fast:
-                    cfg = dataclasses.replace(cfg, contact_fast=runner.config.contact_fast)
+                if runner.config.capacities.contact_fast:
+                    cfg = cfg.replace(contact_fast=runner.config.capacities.contact_fast)
             fwd = fwd.replace(config=integrator.grown_capacities(cfg, np.max(needs, axis=0), self.model.n, margin))
             fwd = dataclasses.replace(fwd, _sized=_sizing_key(thetas, margin))
         return fwd, Settling(steps=horizon, runs=runs, every=every, window=window, cap=cap)
@@ -479,22 +482,22 @@ def hole_steps(scene, speed: float | None = None, margin: float = 1.25) -> int:
     ``margin``: by then the perforation radius has (nearly) stopped changing.  ``speed`` defaults to
     the scene's; pass the slowest of a batch."""
     ind = scene.indenter
-    if ind is None or ind["shape"] != "sphere":
+    if ind is None or ind.shape != "sphere":
         raise ValueError("hole_steps needs a scene with a sphere indenter")
     ax = scene.impact_axis
-    v = np.asarray(ind["velocity"], float)
+    v = np.asarray(ind.velocity, float)
     speed = float(np.linalg.norm(v)) if speed is None else float(speed)
     if speed <= 0:
         raise ValueError(f"speed = {speed!r}: must be > 0")
     lo, hi = _extent(scene, ax)
-    top = ind["center"][ax] + ind["radius"]
-    travel = (top - lo) if v[ax] <= 0 else (hi - (ind["center"][ax] - ind["radius"]))
-    return int(math.ceil(margin * travel / (speed * scene.run["dt"])))
+    top = ind.center[ax] + ind.radius
+    travel = (top - lo) if v[ax] <= 0 else (hi - (ind.center[ax] - ind.radius))
+    return int(math.ceil(margin * travel / (speed * scene.run.dt)))
 
 
 def _extent(scene, ax: int) -> tuple[float, float]:
     from pdjax import lattice
-    x0 = lattice.fill(scene.target, scene.lattice["spacing"])
+    x0 = lattice.fill(scene.target, scene.lattice.spacing)
     return float(x0[:, ax].min()), float(x0[:, ax].max())
 
 
@@ -514,7 +517,7 @@ def _build(model, params, direction, v0, geometry, *, config, steps, chunk, rema
 
     # a batch under vmap rebuilds its contact lists together: over the devices too, when it is split
     shared = BATCH_AXIS if mesh is None else (BATCH_AXIS, DEVICE_AXIS)
-    batched = dataclasses.replace(config, rebuild_axis=shared) if config.contact else config
+    batched = config.replace(rebuild_axis=shared) if config.contact else config
     return Forward(model=model, params=params, config=config, steps=steps, chunk=min(chunk, steps), remat=remat,
                    direction=direction, v0=v0, temperatures=temperatures, _fn=compiled(config), _geometry=geometry,
                    _fn_batched=compiled(batched), mesh=mesh)
@@ -540,30 +543,33 @@ def make_forward(sim, *, steps: int | None = None, chunk: int | None = None, rem
     derivative of the smooth model) or 'frozen' (breaking differentiated at a frozen stretch history,
     bounded over long horizons, see the module doc); temperatures: of the smooth metrics (default the
     scene's [metrics] temperatures); devices: what `Forward.map` splits its batch over
-    (`pdjax.devices`: "auto", every device of jax.devices(), when there are several; None: one)."""
+    (`pdjax.devices`: "auto", every device of jax.devices(), when there are several; None: one).
+    SceneError (a ValueError) when JAX is in 32-bit mode and the scene runs float64 or has contact
+    (`pdjax.enable_x64`)."""
     scene = sim.scene
-    steps = scene.run["steps"] if steps is None else steps
+    require_x64(scene.run.dtype, contact=sim.config.contact)
+    steps = scene.run.steps if steps is None else steps
     chunk = max(1, int(round(math.sqrt(steps)))) if chunk is None else chunk
-    damage = scene.damage["model"] if damage is None else damage
+    damage = scene.damage.model if damage is None else damage
     if damage not in ("sharp", "smooth"):
         raise ValueError(f"damage = {damage!r}: must be 'sharp' or 'smooth'")
     if gradient not in ("full", "frozen"):
         raise ValueError(f"gradient = {gradient!r}: must be 'full' (exact) or 'frozen' (breaking at a frozen stretch)")
-    if scene.run["setup_at"]:
-        raise ValueError(f"scene field 'run.setup_at' = {list(scene.run['setup_at'])!r}: the differentiable forward "
+    if scene.run.setup_at:
+        raise ValueError(f"scene field 'run.setup_at' = {list(scene.run.setup_at)!r}: the differentiable forward "
                          "runs the scene as one LAMMPS run; join the script's run commands, or use pdjax.run")
     history = sim.config.s0_history if alpha is None else bool(alpha) and sim.config.breakage
-    config = dataclasses.replace(sim.config, damage=damage, s0_history=history,
+    config = sim.config.replace(damage=damage, s0_history=history,
                                  damage_gradient=gradient)
     vel = np.asarray(sim.params.indenter_velocity, np.float64)
     speed = float(np.linalg.norm(vel))
     direction = tuple(float(d) for d in (vel / speed if speed > 0 else np.zeros(3)))
     v0 = sim.initial_velocities
-    temperatures = smooth_metrics.Temperatures(**{k: scene.metrics[f"{k}_temperature"] for k in
+    temperatures = smooth_metrics.Temperatures(**{k: getattr(scene.metrics, f"{k}_temperature") for k in
                                                   smooth_metrics.Temperatures._fields}) if temperatures is None else temperatures
     geometry = _Host((sim.x0, float(sim.model.spacing), float(scene.thickness), int(scene.impact_axis)))
     mesh = batch_mesh(devices)
-    if sim.config.nodes is not None:  # the devices hold this plate's nodes already (pdjax.partition.split)
+    if sim.config.parallel.nodes is not None:  # the devices hold this plate's nodes already (pdjax.partition.split)
         if mesh is not None and not isinstance(devices, str):
             raise ValueError("devices: this simulation's nodes are split over devices (pdjax.partition.split), so a "
                              "batch cannot be split over them too; pass devices=None, or split the batch of the "

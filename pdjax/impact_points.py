@@ -1,4 +1,4 @@
-"""Impact points at sub-lattice offsets: the ensemble whose mean radius is the model's answer (issue 11).
+"""Impact points at sub-lattice offsets: the ensemble whose mean radius is the model's answer.
 
 A sphere centred on a lattice column is a special case: the lattice around it is 8-fold symmetric,
 columns open in symmetric groups of 8, and on plate-impact its radius sits 7-22 % above the mean over

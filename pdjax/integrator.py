@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from functools import partial
-from typing import Callable
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -22,22 +22,21 @@ from pdjax import material, neighbor
 from pdjax.partition import constrain_state
 from pdjax.model import Config, Model, Params, State
 from pdjax.terms import breakage, contact, indenter, pmb, smooth_breakage
+from pdjax.terms.term import Frame, Term
 
 
 def contact_reach(model: Model, config: Config) -> tuple[float, float, float]:
     """(list cutoff + skin, skin, mobile threshold) of the contact Verlet list, in metres."""
-    skin = config.contact_skin * model.spacing
-    rc = contact.RANGE * model.spacing
-    return rc + skin, skin, neighbor.mobile_threshold(model.horizon, rc, skin)
+    return contact.reach(model.spacing, model.horizon, config.contact_skin)
 
 
 @partial(jax.jit, static_argnames="config")  # drivers call it between chunks: eagerly it compiles op by op
 def build_contact_list(model: Model, config: Config, u, x_prev=None) -> neighbor.ContactList:
     """A fresh contact list at displacements u; its fast nodes moved most since ``x_prev`` (positions)."""
     reach, _, mobile = contact_reach(model, config)
-    return neighbor.build(model.x0 + u, model.x0, reach, model.horizon, mobile, config.contact_rows,
-                          config.contact_capacity, config.cell_capacity, config.contact_fast, x_prev,
-                          config.contact_active, config.contact_fast_active)
+    return neighbor.build(model.x0 + u, model.x0, reach, model.horizon, mobile, config.capacities.contact_rows,
+                          config.capacities.contact_capacity, config.capacities.cell_capacity, config.capacities.contact_fast, x_prev,
+                          config.capacities.contact_active, config.capacities.contact_fast_active)
 
 
 def ladder(n: int) -> int:
@@ -45,8 +44,9 @@ def ladder(n: int) -> int:
 
     Grown capacities take these values only, so runs of one scene (the members of an ensemble, a sweep,
     a notebook's reruns) that overflow at slightly different sizes ask for the same shapes, and find
-    their compiled programs in the cache instead of compiling 3-4 s per size (8 compilations, 31 s of a
-    47 s run at 0.5 mm before this).  A capacity only pads: the results are the same bits."""
+    their compiled programs in the cache instead of compiling 3-4 s per size (measured without the
+    ladder: 8 compilations, 31 s of a 47 s run at 0.5 mm).  A capacity only pads: the results are the
+    same bits."""
     if n <= 2:
         return max(n, 1)
     p = 1 << (n - 1).bit_length()  # the power of 2 at or above n
@@ -55,15 +55,14 @@ def ladder(n: int) -> int:
 
 def grown_capacities(config: Config, need, n_nodes: int, margin: float = 1.5) -> Config:
     """``config`` with every contact-list capacity at least ``margin`` times what ``need`` (a list's
-    `need`, or the largest over a batch) asks for, rounded up to the `ladder`; rows are capped at the
-    node count.  The one rule every driver uses when a list overflowed or is sized beforehand."""
-    need = [int(v) for v in need]
+    `pdjax.neighbor.ContactNeed`, or its values in that order, the largest over a batch) asks for,
+    rounded up to the `ladder`; rows are capped at the node count.  The one rule every driver uses
+    when a list overflowed or is sized beforehand."""
+    need = neighbor.ContactNeed(*[int(v) for v in need])
     grow = lambda have, want: max(have, ladder(int(math.ceil(want * margin)) + 1))  # noqa: E731
-    return dataclasses.replace(config, contact_capacity=grow(config.contact_capacity, need[0]),
-                               cell_capacity=grow(config.cell_capacity, need[1]),
-                               contact_rows=min(grow(config.contact_rows, need[2]), n_nodes),
-                               contact_active=min(grow(config.contact_active, need[3]), n_nodes),
-                               contact_fast_active=min(grow(config.contact_fast_active, need[4]), config.contact_fast))
+    new = {k: grow(getattr(config.capacities, k), v) for k, v in need._asdict().items()}
+    cap = {"contact_rows": n_nodes, "contact_active": n_nodes, "contact_fast_active": config.capacities.contact_fast}
+    return config.replace(**{k: min(v, cap[k]) if k in cap else v for k, v in new.items()})
 
 
 def fast_if_due(config: Config, builds: int, steps: int, need) -> Config | None:
@@ -72,20 +71,11 @@ def fast_if_due(config: Config, builds: int, steps: int, need) -> Config | None:
     than 512 mobile rows (then a build costs about two plain steps or more, measured on plate-impact,
     while on lammps-example, 164 builds in 1000 steps of a few hundred rows, the search would cost
     more than it saves).  None when nothing changes."""
-    if config.contact_fast or not config.contact_fast_auto or 4 * builds <= steps or int(need[2]) <= 512:
+    cap = config.capacities
+    if cap.contact_fast or not cap.contact_fast_auto or 4 * builds <= steps or int(neighbor.ContactNeed(*need).contact_rows) <= 512:
         return None
-    k = config.contact_fast_auto
-    return dataclasses.replace(config, contact_fast=k, contact_fast_active=max(config.contact_fast_active, k // 8))
-
-
-def list_contact_force(model: Model, p: Params, x, clist: neighbor.ContactList):
-    """Contact force density [3, N] of the pairs outside the bond family: the Verlet list's and the
-    fast nodes'."""
-    f = 0.0
-    for rows in clist.parts:
-        c_l, h_l = material.pair_coefficients(model, p, rows.owner[:, None], rows.idx)
-        f = f + contact.list_force(x, rows, model.volume, c_l, h_l, model.spacing)
-    return f
+    k = cap.contact_fast_auto
+    return config.replace(contact_fast=k, contact_fast_active=max(cap.contact_fast_active, k // 8))
 
 
 def bond_state(config: Config, x, u, fam):
@@ -98,76 +88,80 @@ def bond_state(config: Config, x, u, fam):
     return geom, pmb.stretch(geom, fam)
 
 
+def breakage_model(config: Config) -> breakage.BreakageModel:
+    """The scene's breakage rule: sharp, smooth, or none (no breakage, or no bonds to break)."""
+    if not (config.bonds and config.breakage):
+        return breakage.unbreakable()
+    if config.damage == "smooth":
+        return smooth_breakage.smooth(config.s0_history, config.first_break, config.damage_gradient == "frozen")
+    return breakage.sharp(config.s0_history, config.first_break)
+
+
+def enabled_terms(config: Config) -> tuple[Term, ...]:
+    """The force terms a scene enables, in the order their forces are summed."""
+    terms = []
+    if config.bonds:
+        terms.append(pmb.term(breakage_model(config), breaks=config.breakage))
+    if config.contact:
+        terms.append(contact.term(config.contact_skin, config.capacities.contact_rows, config.capacities.cell_capacity, config.parallel.rebuild_axis))
+    if config.indenter:
+        terms.append(indenter.term(config.indenter_shape, config.indenter_axis, config.indenter_side))
+    return tuple(terms)
+
+
+def frame(config: Config, model: Model, p: Params, u, bonds, step, real=lambda a: a) -> Frame:
+    """The `Frame` the terms of one force call share: positions, bond geometry and stretch (when a
+    term acts on the bond family), live bonds, bond coefficients."""
+    x = model.x0 + u
+    fam = model.family
+    geom = s = None
+    if config.bonds or config.contact:
+        geom, s = bond_state(config, x, u, fam)
+    live = breakage_model(config).live(bonds, fam, p)
+    return Frame(model=model, p=p, u=u, x=x, geom=geom, s=s, live=live, k=material.bond_coefficients(model, p),
+                 step=step, real=real)
+
+
+def live_bonds(config: Config, state: State, model: Model, p: Params):
+    """What multiplies each bond's force in ``state``: intact (sharp), mu (smooth), or every bond of
+    the family without breakage."""
+    return breakage_model(config).live(state.bonds, model.family, p)
+
+
+class Forces(NamedTuple):
+    """One force call: force density f [3, N], and the terms' states after it (the bonds' breakage,
+    the contact list, the indenter's force on the nodes in newtons [3])."""
+
+    f: jnp.ndarray
+    bonds: Any
+    contact: Any
+    indenter_force: jnp.ndarray
+
+
 def make_forces(config: Config) -> Callable:
-    """forces(model, u, bonds, s0, clist, step, params) -> (f, bonds, s0, clist, f_indenter_total).
+    """``forces(model, u, bonds, clist, step, params) -> Forces`` at displacements u, from the bonds'
+    breakage state and the contact list of the state the step starts from."""
+    terms = enabled_terms(config)
 
-    ``bonds`` is the breakage state: the intact bonds [N, M] (bool) of the sharp model, or the
-    overstretch history h [N, M] of the smooth one (`pdjax.terms.smooth_breakage`)."""
-
-    tool = indenter.make(config.indenter_shape, config.indenter_axis, config.indenter_side)
-
-    def forces(model: Model, u, bonds, s0, clist, step, p: Params):
-        fam = model.family
-        reach, skin, mobile = contact_reach(model, config)
+    def forces(model: Model, u, bonds, clist, step, p: Params) -> Forces:
+        fr = frame(config, model, p, u, bonds, step)
+        states = {"bonds": bonds, "contact": clist, "indenter_force": jnp.zeros(3, u.dtype)}
         f = jnp.zeros_like(u)
-        x = model.x0 + u
         w = 0.0  # central-force weights of the terms acting on the bond family, reduced once
-        k = material.bond_coefficients(model, p)
-        if config.bonds or config.contact:
-            geom, s = bond_state(config, x, u, fam)
-        if config.bonds:
-            live = live_bonds(config, bonds, fam, p)
-            w = w + pmb.weight(geom, s, fam, live, k.c)
-            if config.breakage:
-                crit = breakage.threshold(s0 if config.s0_history else None, fam, k.s00)
-                if not config.s0_history:  # the history's DBL_MAX does this at step 1 (see initial_state)
-                    never = smooth_breakage.NO_BONDS if config.damage == "smooth" else breakage.NEVER  # smooth: finite
-                    crit = jnp.where(step >= config.first_break, crit, never)
-                if config.damage == "smooth":
-                    # "frozen": breaking reads the stretch without its derivative (see pdjax.forward)
-                    sb = jax.lax.stop_gradient(s) if config.damage_gradient == "frozen" else s
-                    new_bonds = smooth_breakage.update_history(bonds, sb, crit, k.s00)
-                    if config.s0_history:
-                        s0 = smooth_breakage.update_s0(live, sb, k.s00, k.alpha, p.damage_width)
-                else:
-                    new_bonds = breakage.break_bonds(bonds, s, crit)
-                    if config.s0_history:
-                        s0 = breakage.update_s0(bonds, s, k.s00, k.alpha)
-                bonds = new_bonds
-        if config.contact:
-            d_family = contact.family_distance(fam, model.spacing)
-            w = w + contact.family_weight(geom, fam, d_family, k.c, k.contact_horizon)
-        if config.bonds or config.contact:
-            f = f + pmb.pair_force(w, geom)
-        if config.contact:
-            clist = neighbor.update(x, model.x0, clist, reach, skin, model.horizon, mobile, config.contact_rows,
-                                    config.cell_capacity, config.rebuild_axis)
-            f = f + list_contact_force(model, p, x, clist)
-        f_ind = jnp.zeros(3, u.dtype)
-        if config.indenter:
-            ctr = indenter.center(step, p.dt, p.indenter_center, p.indenter_velocity)
-            fi = tool.force(x, ctr, p)
-            f_ind = jnp.sum(fi * model.volume, axis=1)
-            f = f + fi
+        for t in terms:
+            if t.weight is not None:
+                w = w + t.weight(fr, states[t.field])
+        if fr.geom is not None:
+            f = f + pmb.pair_force(w, fr.geom)
+        for t in terms:
+            f_t, states[t.field] = t.apply(fr, states[t.field])
+            if f_t is not None:
+                f = f + f_t
         if config.clamp:
             f = f * model.free
-        return f, bonds, s0, clist, f_ind
+        return Forces(f=f, **states)
 
     return forces
-
-
-def live_bonds(config: Config, bonds, fam, p: Params):
-    """What multiplies each bond's force: intact (sharp), mu (smooth), or every bond without breakage."""
-    if not (config.bonds and config.breakage):
-        return fam.mask
-    if config.damage == "smooth":
-        return smooth_breakage.intactness(bonds, p.damage_width, fam.mask)
-    return bonds
-
-
-def bonds_of(config: Config, state: State):
-    """The breakage state a `State` carries (see `make_forces`)."""
-    return state.history if config.damage == "smooth" else state.intact
 
 
 def make_step(config: Config) -> Callable[[State, Model, Params], State]:
@@ -184,14 +178,14 @@ def make_step(config: Config) -> Callable[[State, Model, Params], State]:
         else:  # float32 keeps the displacement form: absolute positions would lose its digits
             u = state.u + p.dt * v
         n = state.step + 1
-        f, bonds, s0, clist, f_ind = forces(model, u, bonds_of(config, state), state.s0, state.contact, n, p)
-        v = v + half * f
+        out = forces(model, u, state.bonds, state.contact, n, p)
+        v = v + half * out.f
         work = state.indenter_work
         if config.indenter:  # the moving penalty does work F . v_indenter on the body; trapezoid rule
-            work = work + 0.5 * p.dt * jnp.dot(state.indenter_force + f_ind, p.indenter_velocity)
-        out = _with_bonds(config, State(step=n, u=u, v=v, f=f, intact=None, s0=s0, contact=clist,
-                                        indenter_force=f_ind, indenter_work=work), bonds)
-        return constrain_state(out, config.nodes)  # a split plate: each step keeps the layout it started with
+            work = work + 0.5 * p.dt * jnp.dot(state.indenter_force + out.indenter_force, p.indenter_velocity)
+        new = State(step=n, u=u, v=v, f=out.f, bonds=out.bonds, contact=out.contact,
+                    indenter_force=out.indenter_force, indenter_work=work)
+        return constrain_state(new, config.parallel.nodes)  # a split plate: each step keeps the layout it started with
 
     return step
 
@@ -199,28 +193,23 @@ def make_step(config: Config) -> Callable[[State, Model, Params], State]:
 @partial(jax.jit, static_argnames="config")
 def initial_state(model: Model, config: Config, p: Params, v0=None) -> State:
     """State at step 0 with the set-up force call of LAMMPS.  That call finds no bonds yet (fix
-    peri/neigh builds them after it), so s0 stays DBL_MAX and no bond can break at step 1, with any
-    alpha: measured in LAMMPS 22 Jul 2025 on a block whose top half starts at 200 m/s, no bond breaks
-    at step 1 and 305.328 units of damage appear at step 2, as pdjax now gives (tests/test_breakage.py)."""
+    peri/neigh builds them after it), so s0 keeps its start value (DBL_MAX) and no bond can break at
+    step 1, with any alpha (LAMMPS 22 Jul 2025, a block whose top half starts at 200 m/s: no bond
+    breaks at step 1 and 305.328 units of damage appear at step 2; tests/test_breakage.py)."""
     dtype = jnp.dtype(config.dtype)
     n = model.n
     u = jnp.zeros((3, n), dtype)
     v = jnp.zeros((3, n), dtype) if v0 is None else jnp.asarray(v0, dtype) * model.free
-    bonds = s0 = None
-    if config.breakage and config.bonds:
-        smooth = config.damage == "smooth"
-        bonds = smooth_breakage.initial_history(model.family.mask, dtype) if smooth else model.family.mask
-        if config.s0_history:  # smooth: a finite start, so that no inf reaches a gradient
-            s0 = jnp.full((n,), smooth_breakage.NO_BONDS, dtype) if smooth else breakage.initial_s0(n, dtype)
+    bonds = breakage_model(config).init(model.family, dtype)
     clist = None
     if config.contact:
         clist = build_contact_list(model, config, u)._replace(builds=jnp.asarray(0, jnp.int32))
-    s0_start = s0
-    f, bonds, s0, clist, f_ind = make_forces(config)(model, u, bonds, s0, clist, jnp.asarray(0, jnp.int32), p)
-    s0 = s0_start  # LAMMPS's set-up call runs before fix peri/neigh has built the bonds: s0 stays DBL_MAX
-    state = _with_bonds(config, State(step=jnp.asarray(0, jnp.int32), u=u, v=v, f=f, intact=None, s0=s0,
-                                      contact=clist, indenter_force=f_ind, indenter_work=jnp.zeros((), dtype)), bonds)
-    return constrain_state(state, config.nodes)
+    out = make_forces(config)(model, u, bonds, clist, jnp.asarray(0, jnp.int32), p)
+    if bonds is not None and bonds.s0 is not None:  # the set-up call tests bonds but leaves s0 alone
+        out = out._replace(bonds=out.bonds._replace(s0=bonds.s0))
+    state = State(step=jnp.asarray(0, jnp.int32), u=u, v=v, f=out.f, bonds=out.bonds, contact=out.contact,
+                  indenter_force=out.indenter_force, indenter_work=jnp.zeros((), dtype))
+    return constrain_state(state, config.parallel.nodes)
 
 
 def make_setup(config: Config) -> Callable[[State, Model, Params], State]:
@@ -232,16 +221,11 @@ def make_setup(config: Config) -> Callable[[State, Model, Params], State]:
 
     @jax.jit
     def setup(state: State, model: Model, p: Params) -> State:
-        f, bonds, s0, clist, f_ind = forces(model, state.u, bonds_of(config, state), state.s0, state.contact,
-                                            state.step, p)
-        out = _with_bonds(config, state._replace(f=f, s0=s0, contact=clist, indenter_force=f_ind), bonds)
-        return constrain_state(out, config.nodes)
+        out = forces(model, state.u, state.bonds, state.contact, state.step, p)
+        new = state._replace(f=out.f, bonds=out.bonds, contact=out.contact, indenter_force=out.indenter_force)
+        return constrain_state(new, config.parallel.nodes)
 
     return setup
-
-
-def _with_bonds(config: Config, state: State, bonds) -> State:
-    return state._replace(history=bonds) if config.damage == "smooth" else state._replace(intact=bonds)
 
 
 def make_chunk(config: Config, steps: int) -> Callable[[State, Model, Params], State]:

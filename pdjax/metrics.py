@@ -1,4 +1,4 @@
-"""Impact metrics from (initial positions, current positions, damage), as the issue defines them.
+"""Impact metrics from (initial positions, current positions, damage), defined as follows.
 
 With the plate's thickness along the impact axis (y by default):
 - a node is *retained* if damage < 0.5 and |y - y0| < thickness;

@@ -1,6 +1,6 @@
 """The pieces a simulation is made of: static configuration, discretisation, parameters, state.
 
-- `Config`: what is switched on and array capacities.  Static: changing it recompiles, and a disabled
+- `Config`: what is switched on, the contact list's capacities, the parallel layout.  Static: changing it recompiles, and a disabled
   term is absent from the traced step, not multiplied by zero.
 - `Model`: the discretised body (reference positions, volumes, bond family, clamped nodes).
 - `Params`: the physical numbers, a pytree of scalars that jax.grad / jax.vmap can act on.
@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import partial
 from typing import Any, NamedTuple, Optional
@@ -21,8 +22,34 @@ from pdjax.neighbor import ContactList
 
 
 @dataclass(frozen=True)
+class Capacities:
+    """Array sizes of the contact list (`pdjax.neighbor`).  The run core grows them when a list
+    overflows (`pdjax.runner`); they only pad arrays, so no value of theirs changes a result."""
+
+    contact_capacity: int = 16  # partners per contact-list row
+    cell_capacity: int = 32
+    contact_rows: int = 64  # mobile nodes the contact list can hold
+    contact_fast: int = 0  # fastest nodes searched at every step instead of rebuilding the list (pdjax.neighbor)
+    contact_active: int = 64  # contact-list rows that found a partner (the rest are not kept)
+    contact_fast_active: int = 16  # fast nodes with a partner at one step
+    contact_fast_auto: int = 0  # contact_fast to switch to once list rebuilds dominate (integrator.fast_if_due)
+
+
+@dataclass(frozen=True)
+class Parallel:
+    """How a run is spread: the vmap (and device) axes over which the members of a batch share their
+    contact-list rebuilds (`pdjax.forward.Forward.map`), and the plate's nodes split over devices
+    (`pdjax.partition.NodeSplit`; None: one device)."""
+
+    rebuild_axis: Optional[str | tuple] = None
+    nodes: Any = None
+
+
+@dataclass(frozen=True)
 class Config:
-    """Static switches. ``s0_history`` is False when alpha == 0 (then s0 is the constant s00)."""
+    """Static choices: the terms switched on and how they compute (``s0_history`` is False when
+    alpha == 0, then s0 is the constant s00), the contact list's `Capacities` and the `Parallel`
+    layout.  `replace` takes a field of any of the three."""
 
     bonds: bool = True
     breakage: bool = True
@@ -32,23 +59,25 @@ class Config:
     clamp: bool = False
     dtype: str = "float64"
     contact_skin: float = 0.5  # lattice spacings
-    contact_capacity: int = 16  # partners per contact-list row
-    cell_capacity: int = 32
-    contact_rows: int = 64  # mobile nodes the contact list can hold
-    contact_fast: int = 0  # fastest nodes searched at every step instead of rebuilding the list (pdjax.neighbor)
-    contact_active: int = 64  # contact-list rows that found a partner (the rest are not kept)
-    contact_fast_active: int = 16  # fast nodes with a partner at one step
-    contact_fast_auto: int = 0  # contact_fast to switch to once list rebuilds dominate (integrator.fast_if_due)
     absolute_positions: bool = False  # float64: positions and stretches rounded as LAMMPS rounds them
     indenter_shape: str = "sphere"  # or "plane"
     indenter_axis: int = 1  # plane: the axis it is perpendicular to
     indenter_side: int = -1  # plane: +1 for side lo (pushes up the axis), -1 for side hi
     damage: str = "sharp"  # or "smooth" (pdjax.terms.smooth_breakage), with Params.damage_width
     damage_gradient: str = "full"  # or "frozen": smooth breaking differentiated at a frozen stretch
-    rebuild_axis: Optional[str | tuple] = None  # vmap (and device) axes sharing contact-list rebuilds (Forward.map)
-    nodes: Any = None  # pdjax.partition.NodeSplit: the nodes split over devices (None: one device)
     bond_gather: str = "coordinates"  # or "rows": how bond partners are read (pdjax.terms.pmb.partners)
     first_break: int = 2  # no s0 history: the first step that can break bonds (1 after a set-up at step 0, integrator.initial_state)
+    capacities: Capacities = Capacities()
+    parallel: Parallel = Parallel()
+
+    def replace(self, **changes: Any) -> "Config":
+        """A copy with ``changes``, each a field of Config, of its `Capacities` or of its `Parallel`."""
+        parts = {}
+        for name, cls in (("capacities", Capacities), ("parallel", Parallel)):
+            own = {k: changes.pop(k) for k in [f.name for f in dataclasses.fields(cls)] if k in changes}
+            if own:
+                parts[name] = dataclasses.replace(getattr(self, name), **own)
+        return dataclasses.replace(self, **changes, **parts)
 
 
 @partial(jax.tree_util.register_dataclass,
@@ -96,17 +125,15 @@ class Params(NamedTuple):
 
 class State(NamedTuple):
     """step; displacement u and velocity v [3, N]; force density f [3, N] at the current positions;
-    intact bonds [N, M] (sharp breakage, else None); s0 [N] (None without an s0 history); contact list
-    (None without contact); indenter force on the nodes (newtons, [3]) and the work it has done (J);
-    the overstretch history h [N, M] of smooth breakage (else None)."""
+    the bonds' breakage state (`pdjax.terms.breakage.SharpBonds` or
+    `pdjax.terms.smooth_breakage.SmoothBonds`; None without breakage); the contact list (None without
+    contact); the indenter's force on the nodes (newtons, [3]) and the work it has done (J)."""
 
     step: jnp.ndarray
     u: jnp.ndarray
     v: jnp.ndarray
     f: jnp.ndarray
-    intact: Optional[jnp.ndarray]
-    s0: Optional[jnp.ndarray]
+    bonds: Any
     contact: Optional[ContactList]
     indenter_force: jnp.ndarray
     indenter_work: jnp.ndarray
-    history: Optional[jnp.ndarray] = None

@@ -47,11 +47,26 @@ class Rows(NamedTuple):
     valid: jnp.ndarray
 
 
+class ContactNeed(NamedTuple):
+    """What a contact list needed at its fullest build or step so far (int32 scalars), each field
+    named after the `pdjax.model.Config` capacity it sizes: the largest row (partners per row), the
+    largest cell-row count, the mobile nodes, the rows with a partner, the fast rows with a partner."""
+
+    contact_capacity: jnp.ndarray
+    cell_capacity: jnp.ndarray
+    contact_rows: jnp.ndarray
+    contact_active: jnp.ndarray
+    contact_fast_active: jnp.ndarray
+
+
+def max_need(a: ContactNeed, b: ContactNeed) -> ContactNeed:
+    """The larger of two needs, field by field."""
+    return ContactNeed(*[jnp.maximum(x, y) for x, y in zip(a, b)])
+
+
 class ContactList(NamedTuple):
     """The rows that have a partner: owner [A] (the node of each row), idx [A, K] partners, valid
-    [A, K]; x_ref [3, N] positions at the last build; overflow (sticky); need [5] = (largest row,
-    largest cell-row count, mobile nodes, rows with a partner, fast rows with a partner) at the
-    fullest build or step so far;
+    [A, K]; x_ref [3, N] positions at the last build; overflow (sticky); need (`ContactNeed`);
     builds (number of builds).
 
     The fast nodes: fast [F] their indices, is_fast [N], fast_pairs [F, F] which pairs of them can
@@ -65,7 +80,7 @@ class ContactList(NamedTuple):
     valid: jnp.ndarray
     x_ref: jnp.ndarray
     overflow: jnp.ndarray
-    need: jnp.ndarray
+    need: ContactNeed
     builds: jnp.ndarray
     fast: jnp.ndarray
     is_fast: jnp.ndarray
@@ -165,8 +180,11 @@ def build(x: jnp.ndarray, x0: jnp.ndarray, reach: float, exclude: float, mobile:
     act = jnp.nonzero(found > 0, size=active, fill_value=0)[0]
     idx, valid = _pack(ok[act], cand[act], owner[act], capacity)
     valid &= (jnp.arange(active) < n_active)[:, None]
-    need = jnp.stack([jnp.max(found, initial=0), jnp.max(count, initial=0), n_mobile, n_active, 0]).astype(jnp.int32)
-    overflow = (need[0] > capacity) | (need[1] > cell_capacity) | (need[2] > rows) | (need[3] > active)
+    i32 = lambda a: jnp.asarray(a).astype(jnp.int32)  # noqa: E731
+    need = ContactNeed(contact_capacity=i32(jnp.max(found, initial=0)), cell_capacity=i32(jnp.max(count, initial=0)),
+                       contact_rows=i32(n_mobile), contact_active=i32(n_active), contact_fast_active=i32(0))
+    overflow = ((need.contact_capacity > capacity) | (need.cell_capacity > cell_capacity) | (need.contact_rows > rows)
+                | (need.contact_active > active))
     lst = ContactList(owner=owner[act], idx=idx, valid=valid, x_ref=x, overflow=overflow, need=need,
                       builds=jnp.asarray(1, jnp.int32), fast=fast_idx, is_fast=is_fast, skey=skey, order=order,
                       origin=origin, dim=dim, fast_pairs=_fast_pairs(x0, fast_idx, exclude),
@@ -221,7 +239,9 @@ def with_fast_rows(x: jnp.ndarray, x0: jnp.ndarray, lst: ContactList, reach: flo
     valid &= (jnp.arange(active) < n_active)[:, None]
     crowded = jnp.max(count, initial=0).astype(jnp.int32)
     most = jnp.max(found).astype(jnp.int32)
-    need = lst.need.at[0].max(most).at[1].max(crowded).at[4].max(n_active.astype(jnp.int32))
+    need = lst.need._replace(contact_capacity=jnp.maximum(lst.need.contact_capacity, most),
+                             cell_capacity=jnp.maximum(lst.need.cell_capacity, crowded),
+                             contact_fast_active=jnp.maximum(lst.need.contact_fast_active, n_active.astype(jnp.int32)))
     return lst._replace(fast_owner=lst.fast[act], fast_idx=idx, fast_valid=valid, need=need,
                         overflow=lst.overflow | (crowded > cell_capacity) | (most > capacity) | (n_active > active))
 
@@ -242,7 +262,7 @@ def update(x: jnp.ndarray, x0: jnp.ndarray, lst: ContactList, reach: float, skin
     def rebuild(_):
         new = build(x, x0, reach, exclude, mobile, rows, lst.idx.shape[1], cell_capacity, lst.fast.shape[0],
                     lst.x_ref, lst.owner.shape[0], lst.fast_owner.shape[0])
-        return new._replace(overflow=new.overflow | lst.overflow, need=jnp.maximum(new.need, lst.need),
+        return new._replace(overflow=new.overflow | lst.overflow, need=max_need(new.need, lst.need),
                             builds=lst.builds + 1)
 
     return jax.lax.cond(due, rebuild, lambda _: with_fast_rows(x, x0, lst, reach, exclude, cell_capacity), None)

@@ -16,76 +16,56 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
-from pdjax import material
-from pdjax.integrator import bond_state, bonds_of, live_bonds
+from pdjax.integrator import enabled_terms, frame
 from pdjax.model import Config, Model, Params, State
-from pdjax.terms import breakage, contact, indenter, pmb
+from pdjax.terms import breakage
 
 SHRINK_PAD = 1e-4  # LAMMPS pads a shrink-wrapped box by this fraction of its length on each side
+ENERGY = {"bond": "bond_energy", "contact": "contact_energy", "indenter": "indenter_energy"}  # by term name
 
 
 def make_observer(config: Config) -> Callable[[State, Model, Params], dict]:
     """``observe(state, model, params) -> dict`` of scalar/vector observables and per-node damage."""
 
-    tool = indenter.make(config.indenter_shape, config.indenter_axis, config.indenter_side)
+    terms = enabled_terms(config)
     # a split plate (pdjax.partition): its padding nodes have no volume, so only extents need them left out
-    real = (lambda a: a) if config.nodes is None else config.nodes.real
+    real = (lambda a: a) if config.parallel.nodes is None else config.parallel.nodes.real
 
     @jax.jit
     def observe(state: State, model: Model, p: Params) -> dict:
-        fam = model.family
-        x = model.x0 + state.u
-        vol = model.volume
+        fr = frame(config, model, p, state.u, state.bonds, state.step, real)
+        x, vol = fr.x, model.volume
         v2 = state.v[0] ** 2 + state.v[1] ** 2 + state.v[2] ** 2
         ke = 0.5 * p.density * jnp.sum(vol * v2)
         ke_density = 0.5 * p.density * jnp.sum(v2)
         zero = jnp.zeros((), x.dtype)
-        e_bond = e_contact = e_ind = virial = zero
-        live = live_bonds(config, bonds_of(config, state), fam, p)  # 0/1, or mu with smooth damage
-        k = material.bond_coefficients(model, p)
-        if config.bonds or config.contact:
-            geom, s = bond_state(config, x, state.u, fam)
-        if config.bonds:
-            e_bond = pmb.energy(s, fam, live, vol, k.c)
-            virial = virial + pmb.virial(geom, s, fam, live, vol, k.c)
-        if config.contact:
-            d = contact.family_distance(fam, model.spacing)
-            e1, w1 = contact.family_energy_virial(geom, fam, d, k.c, k.contact_horizon, vol)
-            e_contact, virial = e_contact + e1, virial + w1
-            for rows in state.contact.parts:
-                c_l, h_l = material.pair_coefficients(model, p, rows.owner[:, None], rows.idx)
-                e2, w2 = contact.list_energy_virial(x, rows, vol, c_l, h_l, model.spacing)
-                e_contact, virial = e_contact + e2, virial + w2
-        penetration = zero
-        if config.indenter:
-            ctr = indenter.center(state.step, p.dt, p.indenter_center, p.indenter_velocity)
-            pen = tool.depth(x, ctr, p)
-            e_ind = indenter.energy(pen, p.indenter_stiffness, vol)
-            penetration = jnp.max(real(pen))
+        energies = dict.fromkeys(ENERGY.values(), zero)
+        extra = {"indenter_penetration": zero, "broken_bonds": jnp.zeros((), jnp.int32)}
+        virial = zero
+        for t in terms:
+            e, parts, more = t.energy(fr, getattr(state, t.field))
+            energies[ENERGY[t.name]] = e
+            for w in parts:
+                virial = virial + w
+            extra.update(more)
         ext = jnp.max(real(x), axis=1) - jnp.min(real(x), axis=1)
         box = jnp.prod(ext * (1.0 + 2.0 * SHRINK_PAD))
         pressure = (2.0 * ke_density + virial) / (3.0 * box)
-        broken = jnp.zeros((), jnp.int32)
-        if config.bonds and config.breakage:  # smooth damage: bonds with mu < 1/2
-            broken = jnp.sum(fam.mask & (live < 0.5)) // 2
-        total = ke + e_bond + e_contact + e_ind
+        total = ke + energies["bond_energy"] + energies["contact_energy"] + energies["indenter_energy"]
         return {
             "kinetic_energy": ke,
-            "bond_energy": e_bond,
-            "contact_energy": e_contact,
-            "indenter_energy": e_ind,
+            **energies,
             "total_energy": total,
             "indenter_work": state.indenter_work,
             "indenter_force": 0.0 - state.indenter_force,  # force on the indenter (N); 0.0 - : no -0.0
-            "indenter_penetration": penetration,
-            "broken_bonds": broken,
+            "indenter_penetration": extra["indenter_penetration"],
+            "broken_bonds": extra["broken_bonds"],
             "ke_density": ke_density,
             "pressure": pressure,
             "virial": virial,
             "max_speed": jnp.sqrt(jnp.max(v2)),
             "finite": jnp.all(jnp.isfinite(state.u)) & jnp.all(jnp.isfinite(state.v)),
-            "damage": real(breakage.damage(live, fam)),
+            "damage": real(breakage.damage(fr.live, model.family)),
         }
 
     return observe
-

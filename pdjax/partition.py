@@ -105,10 +105,12 @@ def state_specs(state: State) -> State:
     node2, node1, rows = P(None, NODE_AXIS), P(NODE_AXIS), P(NODE_AXIS, None)
     clist = state.contact
     if clist is not None:
-        clist = type(clist)(*[P() for _ in clist])._replace(x_ref=node2, is_fast=node1)
-    return State(step=P(), u=node2, v=node2, f=node2, intact=None if state.intact is None else rows,
-                 s0=None if state.s0 is None else node1, contact=clist, indenter_force=P(), indenter_work=P(),
-                 history=None if state.history is None else rows)
+        clist = jax.tree.map(lambda _: P(), clist)._replace(x_ref=node2, is_fast=node1)
+    bonds = state.bonds
+    if bonds is not None:  # each breakage state: bond arrays [N, M] and s0 [N]
+        bonds = jax.tree.map(lambda a: rows if a.ndim == 2 else node1, bonds)
+    return State(step=P(), u=node2, v=node2, f=node2, bonds=bonds, contact=clist, indenter_force=P(),
+                 indenter_work=P())
 
 
 def place_state(state: State, nodes: NodeSplit | None) -> State:
@@ -179,9 +181,9 @@ def split(sim, devices: Sequence[Any] | str | None = "auto"):
     mesh = node_mesh(devices)
     if mesh is None:
         return sim
-    if sim.config.nodes is not None:
+    if sim.config.parallel.nodes is not None:
         raise ValueError("this simulation is split over devices already; split the one from pdjax.setup")
-    if sim.config.rebuild_axis is not None:
+    if sim.config.parallel.rebuild_axis is not None:
         raise ValueError("a split plate runs one simulation at a time: batches are split over devices by "
                          "make_forward(sim, devices=...) instead")
     n = sim.n_nodes
@@ -190,7 +192,7 @@ def split(sim, devices: Sequence[Any] | str | None = "auto"):
     padded = pad_model(sim.model, total)
     model = nodes.place(padded, model_specs(padded, total))
     # the padding nodes are clamped: a term that reached them (debris, a plane indenter) moves nothing
-    config = dataclasses.replace(sim.config, nodes=nodes, clamp=sim.config.clamp or total > n)
+    config = sim.config.replace(nodes=nodes, clamp=sim.config.clamp or total > n)
     return dataclasses.replace(sim, model=model, config=config)
 
 

@@ -19,16 +19,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pdjax import integrator, interrupt, partition
+from pdjax import integrator, interrupt, neighbor, partition
 from pdjax.model import Config, Model, Params, State
 from pdjax.observers import make_observer
 from pdjax.terms import pmb
 
 # Jitted chunks and observers of this process, and their ahead-of-time compiled chunks by argument
-# signature: a notebook, a calibration or a test session that runs the same scene again compiles
+# signature: a notebook, a calibration or a test run that runs the same scene again compiles
 # nothing.  Bounded, since each compiled program holds XLA:CPU code mappings (a new chunk length of
 # the reduced plate adds about 370), and a process that reaches the kernel's vm.max_map_count (65530) dies
-# inside XLA with a segmentation fault or an abort (seen late in full test runs).
+# inside XLA with a segmentation fault or an abort (late in a full test run, without the bound).
 _PROGRAMS: OrderedDict[tuple, Callable] = OrderedDict()
 _COMPILED: OrderedDict[tuple, Any] = OrderedDict()
 _KEEP = 16
@@ -60,7 +60,7 @@ def _signature(*args) -> tuple:
 def _compiled_chunk(config: Config, n: int, state: State, model: Model, params: Params):
     """The chunk of ``n`` steps compiled for these arguments' shapes and dtypes, once per process:
     ahead-of-time compilation has no in-memory cache of its own, so without this every new Runner
-    of the same scene compiled its chunks again (or read them back from XLA's disk cache)."""
+    of the same scene would compile its chunks again (or read them back from XLA's disk cache)."""
     return _remember(_COMPILED, (config, n, pmb.stretch, _signature(state, model, params)),
                      lambda: _program("chunk", config, n).lower(state, model, params).compile())
 
@@ -105,9 +105,9 @@ class Runner:
         with the capacities and counters of the run it was saved from."""
         import dataclasses
 
-        self.config = dataclasses.replace(self.config, **grown)
+        self.config = self.config.replace(**grown)
         self.reallocations, self.switched_at = reallocations, switched_at
-        return partition.place_state(jax.tree.map(jnp.asarray, state), self.config.nodes)
+        return partition.place_state(jax.tree.map(jnp.asarray, state), self.config.parallel.nodes)
 
     def advance(self, state: State, n: int) -> State:
         """``state`` advanced by ``n`` steps: one compiled chunk, redone with a larger contact list
@@ -123,9 +123,9 @@ class Runner:
             state = self._rebuilt(state)
             self.reallocations += 1
             c = self.config
-            self.log(f"contact list full before step {int(new.step)}: reallocated to {c.contact_rows} rows "
-                     f"({c.contact_active} with partners) of {c.contact_capacity} partners, "
-                     f"{c.cell_capacity} per cell row; redoing the chunk")
+            self.log(f"contact list full before step {int(new.step)}: reallocated to {c.capacities.contact_rows} rows "
+                     f"({c.capacities.contact_active} with partners) of {c.capacities.contact_capacity} partners, "
+                     f"{c.capacities.cell_capacity} per cell row; redoing the chunk")
         if self.config.contact:
             builds = int(new.contact.builds) - int(state.contact.builds)
             switched = integrator.fast_if_due(self.config, builds, n, np.asarray(new.contact.need))
@@ -134,7 +134,7 @@ class Runner:
                 self.switched_at = int(new.step)
                 new = self._rebuilt(new)
                 self.log(f"contact list rebuilt at {builds} of the last {n} steps: from step {int(new.step)} "
-                         f"the {switched.contact_fast} fastest nodes are searched at every step instead")
+                         f"the {switched.capacities.contact_fast} fastest nodes are searched at every step instead")
         return new
 
     def setup_again(self, state: State) -> State:
@@ -160,5 +160,5 @@ class Runner:
         the largest needs so far carried over)."""
         lst = integrator.build_contact_list(self.model, self.config, state.u, state.contact.x_ref)
         old = state.contact
-        state = state._replace(contact=lst._replace(builds=old.builds, need=jnp.maximum(lst.need, old.need)))
-        return partition.place_state(state, self.config.nodes)  # a split plate: the layout its chunks compiled for
+        state = state._replace(contact=lst._replace(builds=old.builds, need=neighbor.max_need(lst.need, old.need)))
+        return partition.place_state(state, self.config.parallel.nodes)  # a split plate: the layout its chunks compiled for

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pdjax.scene import SceneError
+from pdjax.scene import IndenterSection, SceneError
 
 # The indenter pushes a node while the node lies inside it; moving more than this many lattice spacings
 # per step, it meets a node for fewer than 1 / FAST_FRACTION = 2 steps, so the penalty acts as a few
@@ -26,8 +26,8 @@ def errors(scene, x0: np.ndarray, clamped_by_region: list[np.ndarray]) -> None:
         if not sel.any():
             raise SceneError(f"scene field 'clamp.{i}': the region selects none of the {len(x0)} target nodes, so it "
                              "clamps nothing; check its centre, radius and side ('out' keeps the outside)")
-    dt = scene.run["dt"]
-    if scene.run["dtype"] == "float32" and dt < np.finfo(np.float32).tiny:
+    dt = scene.run.dt
+    if scene.run.dtype == "float32" and dt < np.finfo(np.float32).tiny:
         raise SceneError(f"scene field 'run.dt' = {dt!r}: below float32's smallest normal number "
                          f"({np.finfo(np.float32).tiny:.3g}), so every step rounds it; use run.dtype = 'float64'")
 
@@ -38,7 +38,7 @@ def limits_errors(lim, scene) -> None:
     for name, value in (("sharp", lim.sharp), ("Silling-Askari", lim.silling_askari)):
         if not value > 0:  # NaN too
             m = scene.material
-            raise SceneError(f"scene fields 'material.density' = {m['density']!r} and the micromodulus "
+            raise SceneError(f"scene fields 'material.density' = {m.density!r} and the micromodulus "
                              f"{scene.micromodulus:.4g}: the {name} stability limit comes out {value!r} s, so no "
                              "time step can be checked; give physical values (aluminium: 2700 kg/m^3, 7.8e22 N/m^6)")
 
@@ -46,10 +46,10 @@ def limits_errors(lim, scene) -> None:
 def warnings(scene, x0: np.ndarray, present_types: np.ndarray) -> list[str]:
     """What a user may mean but should know, one sentence each."""
     out = []
-    a, dt = scene.lattice["spacing"], scene.run["dt"]
-    ind = scene.indenter if scene.terms.get("indenter", True) else None
+    a, dt = scene.lattice.spacing, scene.run.dt
+    ind = scene.indenter if scene.terms.indenter else None
     if ind is not None:
-        v = np.asarray(ind["velocity"], float)
+        v = np.asarray(ind.velocity, float)
         speed = float(np.linalg.norm(v))
         frac = speed * dt / a
         if frac > FAST_FRACTION:
@@ -63,19 +63,19 @@ def warnings(scene, x0: np.ndarray, present_types: np.ndarray) -> list[str]:
                        f"{1e3 * depth:.3g} mm in; they are pushed out at once with the force of that penetration "
                        "(indenter.center or indenter.position places it clear)")
     for i, pair in enumerate(scene.pairs):
-        missing = sorted(set(pair["types"]) - set(int(t) for t in present_types))
+        missing = sorted(set(pair.types) - set(int(t) for t in present_types))
         if missing:
-            out.append(f"[[pair]] {i + 1} (types {list(pair['types'])}): no node has type {missing[0]} (types present: "
+            out.append(f"[[pair]] {i + 1} (types {list(pair.types)}): no node has type {missing[0]} (types present: "
                        f"{', '.join(str(int(t)) for t in present_types)}), so these coefficients are never used")
     return out
 
 
-def _overlap(ind: dict, x0: np.ndarray) -> tuple[int, float]:
+def _overlap(ind: IndenterSection, x0: np.ndarray) -> tuple[int, float]:
     """(nodes inside the indenter at t = 0, the deepest penetration in m)."""
-    if ind["shape"] == "sphere":
-        d = ind["radius"] - np.linalg.norm(x0 - np.asarray(ind["center"], float), axis=1)
+    if ind.shape == "sphere":
+        d = ind.radius - np.linalg.norm(x0 - np.asarray(ind.center, float), axis=1)
     else:  # a plane: 'lo' pushes nodes below it up, 'hi' nodes above it down
-        ax = "xyz".index(ind["axis"])
-        d = (ind["position"] - x0[:, ax]) if ind["side"] == "lo" else (x0[:, ax] - ind["position"])
+        ax = "xyz".index(ind.axis)
+        d = (ind.position - x0[:, ax]) if ind.side == "lo" else (x0[:, ax] - ind.position)
     hit = d > 0
     return int(hit.sum()), float(d[hit].max()) if hit.any() else 0.0

@@ -4,6 +4,9 @@ A scene names the material, the lattice and target region, clamped regions, the 
 stepping, the output and which force terms are on.  `load_scene` reads a built-in scene by name or a
 TOML file; `--set key=value` overrides any field (``apply_overrides``).  Every error names the field,
 the value and what is allowed.  The README documents the schema.
+
+A validated `Scene` holds each table as a frozen dataclass made from the schema itself (`RunSection`,
+`MaterialSection`, ...; one attribute per field: ``scene.run.dt``); ``Scene.raw`` keeps the table as read.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ import copy
 import json
 import math
 import tomllib
+import dataclasses
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -141,6 +145,61 @@ TOP = {"name": ("name", "scene", "scene name (outputs default to <name>.h5)"), "
 SECTIONS_LIST = {"clamp", "velocity", "types", "pair"}
 
 
+# --- the validated tables as frozen dataclasses, their fields made from the schema ---------------------
+def _annotation(kind: str, default: Any) -> Any:
+    """The Python type of a validated value of ``kind`` (what `_check` returns); ``| None`` when the
+    field defaults to None."""
+    if kind in ("str", "name") or kind.startswith("choice:"):
+        t: Any = str
+    elif kind == "bool":
+        t = bool
+    elif kind in ("count", "count0"):
+        t = int
+    elif kind == "count0|auto":
+        t = int | str
+    elif kind == "types":
+        t = tuple[int, int]
+    elif kind == "steps":
+        t = tuple[int, ...]
+    elif kind.startswith("floats"):
+        t = tuple[float, ...]
+    else:
+        t = float
+    return t | None if default is None else t
+
+
+def _section_class(section: str) -> type:
+    """A frozen dataclass with one field per field of ``SCHEMA[section]``, in the schema's order, typed
+    from its kind and defaulting to its default (none for a required field; keyword-only)."""
+    fields = []
+    for key, (kind, default, _) in SCHEMA[section].items():
+        spec = field() if default is REQUIRED else field(default=default)
+        fields.append((key, _annotation(kind, default), spec))
+    name = "".join(part.capitalize() for part in section.split("_")) + "Section"
+    cls = dataclasses.make_dataclass(name, fields, frozen=True, eq=True, kw_only=True,
+                                     namespace={"__module__": __name__})
+    cls.__doc__ = (f"The validated [{'[' + section + ']' if section in SECTIONS_LIST else section}] table of a scene: "
+                   f"one attribute per field of ``SCHEMA[{section!r}]`` (see docs/scenes.md).")
+    return cls
+
+
+MaterialSection = _section_class("material")
+LatticeSection = _section_class("lattice")
+IndenterSection = _section_class("indenter")
+VelocitySection = _section_class("velocity")  # one [[velocity]] table
+PairSection = _section_class("pair")  # one [[pair]] table
+RunSection = _section_class("run")
+TermsSection = _section_class("terms")
+DamageSection = _section_class("damage")
+ContactSection = _section_class("contact")
+MetricsSection = _section_class("metrics")
+OutputSection = _section_class("output")
+SECTION_CLASSES: dict[str, type] = {
+    "material": MaterialSection, "lattice": LatticeSection, "indenter": IndenterSection,
+    "velocity": VelocitySection, "pair": PairSection, "run": RunSection, "terms": TermsSection,
+    "damage": DamageSection, "contact": ContactSection, "metrics": MetricsSection, "output": OutputSection}
+
+
 def _check(path: str, kind: str, value: Any):
     """Validate one value; return it normalised, or raise SceneError naming ``path``."""
 
@@ -227,7 +286,7 @@ def _section(name: str, raw: Any, schema: dict) -> dict:
     return out
 
 
-def _region(name: str, raw: dict) -> Region:
+def region_from_table(name: str, raw: dict) -> Region:
     r = _section(name, raw, _REGION)
     need = {"block": ["bounds"], "sphere": ["center", "radius"], "cylinder": ["center", "radius", "lo", "hi"]}[r["shape"]]
     for key in need:
@@ -255,41 +314,41 @@ class Scene:
 
     name: str
     description: str
-    material: dict
-    lattice: dict
+    material: MaterialSection
+    lattice: LatticeSection
     target: Region
     clamps: tuple[Region, ...]
-    indenter: dict | None
-    velocities: tuple[dict, ...]
+    indenter: IndenterSection | None
+    velocities: tuple[VelocitySection, ...]
     types: tuple[tuple[int, Region], ...]
-    pairs: tuple[dict, ...]
-    run: dict
-    terms: dict
-    contact: dict
-    metrics: dict
-    output: dict
-    damage: dict = field(default_factory=lambda: {"model": "sharp", "width": 0.1})
+    pairs: tuple[PairSection, ...]
+    run: RunSection
+    terms: TermsSection
+    contact: ContactSection
+    metrics: MetricsSection
+    output: OutputSection
+    damage: DamageSection = field(default_factory=DamageSection)
     raw: dict = field(repr=False, compare=False, default_factory=dict)
 
     @property
     def micromodulus(self) -> float:
         m = self.material
-        if m["micromodulus"] is not None:
-            return m["micromodulus"]
-        return 18.0 * m["bulk_modulus"] / (math.pi * m["horizon"] ** 4)
+        if m.micromodulus is not None:
+            return m.micromodulus
+        return 18.0 * m.bulk_modulus / (math.pi * m.horizon ** 4)
 
     @property
     def node_volume(self) -> float:
-        return self.lattice["volume"] or self.lattice["spacing"] ** 3
+        return self.lattice.volume or self.lattice.spacing ** 3
 
     @property
     def impact_axis(self) -> int:
-        return AXES[self.metrics["axis"]]
+        return AXES[self.metrics.axis]
 
     @property
     def thickness(self) -> float:
         """Plate thickness used by the metrics: the target's extent along the impact axis."""
-        return self.metrics["thickness"] or self.target.extent(self.impact_axis)
+        return self.metrics.thickness or self.target.extent(self.impact_axis)
 
     def to_toml(self) -> str:
         return dumps_toml(self.raw)
@@ -317,7 +376,7 @@ def scene_from_dict(raw: dict) -> Scene:
     if material["horizon"] < lattice["spacing"]:
         raise SceneError(f"scene field 'material.horizon' = {material['horizon']!r}: must be >= lattice.spacing = "
                          f"{lattice['spacing']!r} (a horizon below the spacing has no bonds); 3 spacings is usual")
-    target = _region("target", raw["target"])
+    target = region_from_table("target", raw["target"])
     if target.side == "out":
         raise SceneError("scene field 'target.side' = 'out': a target must be the inside of a region")
     clamps_raw = raw.get("clamp", [])
@@ -325,7 +384,7 @@ def scene_from_dict(raw: dict) -> Scene:
         clamps_raw = [clamps_raw]
     if not isinstance(clamps_raw, list):
         raise SceneError(f"scene field 'clamp' must be a list of region tables ([[clamp]]), got {clamps_raw!r}")
-    clamps = tuple(_region(f"clamp[{i}]", c) for i, c in enumerate(clamps_raw))
+    clamps = tuple(region_from_table(f"clamp[{i}]", c) for i, c in enumerate(clamps_raw))
     terms = _section("terms", raw.get("terms", {}), SCHEMA["terms"])
     indenter = None
     if "indenter" in raw:
@@ -368,7 +427,7 @@ def scene_from_dict(raw: dict) -> Scene:
         ty = _check(f"types[{i}].type", "count", t.pop("type", None)) if "type" in t else None
         if ty is None:
             raise SceneError(f"scene field 'types[{i}].type' is missing: the node type (an integer >= 1) of the region")
-        types.append((ty, _region(f"types[{i}]", t)))
+        types.append((ty, region_from_table(f"types[{i}]", t)))
     for i, t in enumerate(_table_list(raw, "pair")):
         pairs.append(_section(f"pair[{i}]", t, SCHEMA["pair"]))
     run = _section("run", raw["run"], SCHEMA["run"])
@@ -397,10 +456,13 @@ def scene_from_dict(raw: dict) -> Scene:
     if output["dump_every"] is not None and output["dump_every"] % run["output_every"]:
         raise SceneError(f"scene field 'output.dump_every' = {output['dump_every']!r}: must be a multiple of "
                          f"run.output_every = {run['output_every']} (dump frames are written at output frames)")
-    return Scene(name=top["name"], description=top["description"], material=material, lattice=lattice,
-                 target=target, clamps=clamps, indenter=indenter,
-                 velocities=tuple(velocities), types=tuple(types), pairs=tuple(pairs), run=run, terms=terms, contact=contact,
-                 metrics=metrics, output=output, damage=damage, raw=raw)
+    return Scene(name=top["name"], description=top["description"], material=MaterialSection(**material),
+                 lattice=LatticeSection(**lattice), target=target, clamps=clamps,
+                 indenter=None if indenter is None else IndenterSection(**indenter),
+                 velocities=tuple(VelocitySection(**v) for v in velocities), types=tuple(types),
+                 pairs=tuple(PairSection(**p) for p in pairs), run=RunSection(**run), terms=TermsSection(**terms),
+                 contact=ContactSection(**contact), metrics=MetricsSection(**metrics), output=OutputSection(**output),
+                 damage=DamageSection(**damage), raw=raw)
 
 
 def _table_list(raw: dict, key: str) -> list:
@@ -509,3 +571,68 @@ def dumps_toml(table: dict) -> str:
             for item in v:
                 lines += ["", f"[[{k}]]"] + [f"{kk} = {val(vv)}" for kk, vv in item.items()]
     return "\n".join(lines) + "\n"
+
+
+# --- the schema as a reference page: docs/scenes.md ---------------------------------------------------
+SCHEMA_DOC_COMMAND = "python -m pdjax.scene > docs/scenes.md"
+
+_KIND_TEXT = {"str": "string", "name": "plain name (no folders)", "bool": "true or false", "float": "number",
+              "positive": "number > 0", "nonnegative": "number >= 0", "fraction": "number, 0 <= x < 1",
+              "width": "number, 0 < x < 1", "count": "integer > 0", "count0": "integer >= 0",
+              "count0|auto": 'integer >= 0 or "auto"', "floats": "list of numbers",
+              "types": "two node types [I, J], integers >= 1", "steps": "list of step numbers (integers >= 0)"}
+
+
+def _kind_markdown(kind: str) -> str:
+    if kind.startswith("choice:"):
+        return "one of " + ", ".join(f'`"{o}"`' for o in kind.split(":", 1)[1].split(","))
+    if kind.startswith("floats:"):
+        return f"{kind.split(':')[1]} numbers"
+    return _KIND_TEXT[kind]
+
+
+def _default_markdown(default: Any) -> str:
+    if default is REQUIRED:
+        return "**required**"
+    if default is None:
+        return "(none)"
+    if isinstance(default, bool):
+        return f"`{'true' if default else 'false'}`"
+    if isinstance(default, str):
+        return f"`{json.dumps(default, ensure_ascii=False)}`"
+    if isinstance(default, (list, tuple)):
+        return "`[" + ", ".join(repr(v) for v in default) + "]`"
+    return f"`{default!r}`"
+
+
+def _text_markdown(text: str) -> str:
+    """``text`` in a Markdown table cell: ``|`` escaped, and ``<`` where it would open an HTML tag (<name>)."""
+    import re
+
+    return re.sub(r"<(?=[A-Za-z/!?])", "&lt;", text.replace("|", "\\|"))
+
+
+def schema_markdown() -> str:
+    """The scene schema (`SCHEMA`, `TOP`) as a Markdown reference: every table and field with its type or
+    allowed values, default and description.  ``python -m pdjax.scene`` prints it; docs/scenes.md holds it."""
+    lines = ["# Scene reference", "",
+             f"*Generated from the schema in `pdjax/scene.py` (`pdjax.scene.schema_markdown`); do not edit, "
+             f"regenerate with `{SCHEMA_DOC_COMMAND}`.*", "",
+             "Every field of a scene file (TOML: `pdjax run SCENE.toml`, `pdjax.load_scene`), by table. A field "
+             "left out takes its default; a **required** one must be given; a `[[table]]` is a list, one table "
+             "per entry. `--set TABLE.FIELD=VALUE` overrides any field (`--set clamp.0.radius=0.003` for a list "
+             "entry)."]
+    tables = [("top level (no table)", TOP)] + [
+        (f"[[{name}]]" if name in SECTIONS_LIST else f"[{name}]", fields) for name, fields in SCHEMA.items()]
+    for title, fields in tables:
+        lines += ["", f"## {title}", "", "| field | type | default | description |", "|---|---|---|---|"]
+        for key, (kind, default, text) in fields.items():
+            lines.append(f"| `{key}` | {_text_markdown(_kind_markdown(kind))} | {_default_markdown(default)} | "
+                         f"{_text_markdown(text)} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":  # python -m pdjax.scene: the package's own copy of this module, not this __main__ one
+    from pdjax import scene as _scene
+
+    print(_scene.schema_markdown(), end="")

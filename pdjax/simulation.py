@@ -25,8 +25,10 @@ from pdjax.output import dump as dump_io
 from pdjax.output.checkpoint import Checkpoint, grown_fields
 from pdjax.output.h5md import H5MDWriter, read_checkpoint
 from pdjax.runner import Runner
-from pdjax.lattice import AXES
 from pdjax.scene import Scene, SceneError
+# the scene set-up helpers, re-exported: pdjax.simulation.node_types ... stay importable
+from pdjax.scene_setup import (config_from_scene, initial_velocity, node_types, pair_tables,  # noqa: F401
+                         params_from_scene, velocity_field)
 from pdjax.stability import GuardContext, StepLimits, UnstableRunError, check_energy, energy_floor, step_limits
 
 
@@ -56,94 +58,7 @@ class Simulation:
         split plate, `pdjax.partition`), or None at rest."""
         if self.v0 is None:
             return None
-        return partition.pad_velocity(jnp.asarray(self.v0.T, self.model.x0.dtype), self.config.nodes)
-
-
-def node_types(scene: Scene, x0: np.ndarray) -> np.ndarray:
-    """Type of every node: 1, then each [[types]] region in order (LAMMPS ``set region R type T``)."""
-    t = np.ones(len(x0), dtype=np.int32)
-    for ty, region in scene.types:
-        t[region.inside(x0, scene.lattice["spacing"])] = ty
-    return t
-
-
-def pair_tables(scene: Scene, present: np.ndarray) -> dict[str, np.ndarray] | None:
-    """(T+1) x (T+1) tables of c, horizon, s00, alpha ([material] for every pair, then [[pair]]
-    entries), or None when the node types present all share the [material] coefficients."""
-    m = scene.material
-    t1 = int(max([int(present.max())] + [max(p["types"]) for p in scene.pairs])) + 1
-    base = {"c": scene.micromodulus, "horizon": m["horizon"], "s00": m["s00"], "alpha": m["alpha"]}
-    tab = {k: np.full((t1, t1), v, dtype=np.float64) for k, v in base.items()}
-    for p in scene.pairs:
-        i, j = p["types"]
-        for k, v in (("c", p["micromodulus"]), ("horizon", p["horizon"]), ("s00", p["s00"]), ("alpha", p["alpha"])):
-            tab[k][i, j] = tab[k][j, i] = v
-    live = np.ix_(present, present)
-    if all(np.all(tab[k][live] == base[k]) for k in tab):
-        return None
-    return tab
-
-
-def params_from_scene(scene: Scene, dtype, tables: dict | None = None) -> Params:
-    m, ind = scene.material, dict(scene.indenter or {})
-    a = lambda v: jnp.asarray(v, dtype)
-    if ind.get("shape") == "plane":
-        ind["center"] = tuple(ind["position"] if d == AXES[ind["axis"]] else 0.0 for d in range(3))
-        ind["radius"] = 0.0
-    c, s00, alpha = scene.micromodulus, m["s00"], m["alpha"]
-    if tables is not None:
-        c, s00, alpha = (tables[k].ravel() for k in ("c", "s00", "alpha"))
-    return Params(
-        micromodulus=a(c), density=a(m["density"]), s00=a(s00), alpha=a(alpha),
-        dt=a(scene.run["dt"]), indenter_stiffness=a(ind.get("stiffness", 0.0)),
-        indenter_radius=a(ind.get("radius") or 0.0), indenter_center=a(ind.get("center") or (0.0, 0.0, 0.0)),
-        indenter_velocity=a(ind.get("velocity", (0.0, 0.0, 0.0))), damage_width=a(scene.damage["width"]),
-    )
-
-
-def velocity_field(tables, x0: np.ndarray) -> np.ndarray:
-    """[N, 3] velocities of [[velocity]] tables applied in order (LAMMPS ``velocity all set`` / ``ramp``,
-    ``sum no|yes``; a ramp gives vlo below lo and vhi above hi)."""
-    v = np.zeros_like(x0)
-    for t in tables:
-        if t["kind"] == "set":
-            new = np.broadcast_to(np.asarray(t["value"]), x0.shape)
-            v = v + new if t["sum"] else np.array(new)
-        else:
-            c, ax = AXES[t["component"]], AXES[t["axis"]]
-            frac = np.clip((x0[:, ax] - t["lo"]) / (t["hi"] - t["lo"]), 0.0, 1.0)
-            ramp = t["vlo"] + frac * (t["vhi"] - t["vlo"])
-            v[:, c] = v[:, c] + ramp if t["sum"] else ramp
-    return v
-
-
-def initial_velocity(scene: Scene, x0: np.ndarray, clamped: np.ndarray) -> np.ndarray | None:
-    """Initial velocities of the scene, clamped nodes at rest; None when the scene starts at rest."""
-    if not scene.velocities:
-        return None
-    v = velocity_field(scene.velocities, x0)
-    v[clamped] = 0.0
-    return v if np.any(v) else None
-
-
-def config_from_scene(scene: Scene, has_clamps: bool, n_nodes: int, tables: dict | None = None) -> Config:
-    t, ind = scene.terms, scene.indenter or {}
-    breakage = t["breakage"] and t["bonds"]
-    any_alpha = scene.material["alpha"] != 0.0 if tables is None else bool(np.any(tables["alpha"] != 0.0))
-    plane = ind.get("shape") == "plane"
-    rows = min(max(64, n_nodes // 16), n_nodes)
-    auto = scene.contact["fast"] == "auto"
-    fast = 0 if auto else min(scene.contact["fast"], n_nodes - 1)
-    shape = dict(indenter_shape=ind.get("shape", "sphere"), indenter_axis=AXES[ind["axis"]] if plane else 1,
-                 indenter_side=(1 if ind["side"] == "lo" else -1) if plane else -1)
-    return Config(absolute_positions=scene.run["arithmetic"] == "lammps", bonds=t["bonds"], breakage=breakage, s0_history=breakage and any_alpha,
-                  contact=t["contact"], indenter=t["indenter"], clamp=has_clamps, dtype=scene.run["dtype"],
-                  contact_skin=scene.contact["skin"], contact_capacity=scene.contact["capacity"],
-                  cell_capacity=scene.contact["cell_capacity"], contact_rows=rows,
-                  contact_fast=fast, contact_active=max(16, rows // 4),
-                  contact_fast_active=max(8, fast // 8), contact_fast_auto=min(256, n_nodes // 16) if auto else 0,
-                  damage=scene.damage["model"], bond_gather=scene.run["gather"],
-                  first_break=1 if 0 in scene.run["setup_at"] else 2, **shape)
+        return partition.pad_velocity(jnp.asarray(self.v0.T, self.model.x0.dtype), self.config.parallel.nodes)
 
 
 # Setting up plate-impact at 0.25 mm (45225 nodes, 29.5 M bond ends) peaks at 2.7 GB resident: about
@@ -154,8 +69,8 @@ BYTES_PER_BOND_END = 100
 def memory_estimate(scene: Scene) -> tuple[float, float, float]:
     """About how many nodes, bond ends and bytes discretising ``scene`` takes, from the target's volume
     (a block's, a cylinder's or a sphere's own) and the widest horizon, before anything is built."""
-    a = scene.lattice["spacing"]
-    h = max([scene.material["horizon"]] + [t["horizon"] for t in scene.pairs])
+    a = scene.lattice.spacing
+    h = max([scene.material.horizon] + [t.horizon for t in scene.pairs])
     reg = scene.target
     if reg.side != "in":  # no finite target: lattice.fill refuses it with its own message
         return 0.0, 0.0, 0.0
@@ -175,9 +90,15 @@ def _physical_memory() -> float | None:
 
 
 def setup(scene: Scene) -> Simulation:
-    """Discretise ``scene``: nodes, bonds, clamped nodes, parameters and static configuration."""
-    a = scene.lattice["spacing"]
-    horizon = scene.material["horizon"]
+    """Discretise ``scene``: nodes, bonds, clamped nodes, parameters and static configuration.
+
+    SceneError when JAX is in 32-bit mode and the scene needs 64-bit mode: float64, or contact (see
+    `pdjax.enable_x64`)."""
+    from pdjax.precision import require_x64
+
+    require_x64(scene.run.dtype, contact=scene.terms.contact)
+    a = scene.lattice.spacing
+    horizon = scene.material.horizon
     nodes, ends, need = memory_estimate(scene)
     have = _physical_memory()
     if have is not None and need > have:
@@ -203,7 +124,7 @@ def setup(scene: Scene) -> Simulation:
     if clamped.all():
         raise SceneError(f"scene field 'clamp': the [[clamp]] regions hold every one of the {len(x0)} target nodes, "
                          "so nothing can move (side = 'out' selects the outside of a region)")
-    dtype = jnp.dtype(scene.run["dtype"])
+    dtype = jnp.dtype(scene.run.dtype)
     cast = lambda arr: arr.astype(dtype) if arr is not None and jnp.issubdtype(arr.dtype, jnp.floating) else arr
     typed = {}
     if tables is not None:  # contact stiffness 15 c / horizon: a horizon-0 pair gets none (see pdjax.material)
@@ -252,7 +173,7 @@ def _frame(sim: Simulation, state: State, obs: dict) -> tuple[dict, dict]:
 
 def frame_metrics(sim: Simulation, position: np.ndarray, damage: np.ndarray) -> dict[str, float]:
     s = sim.scene
-    return metrics.compute(sim.x0, position, damage, s.lattice["spacing"], s.thickness, s.impact_axis)
+    return metrics.compute(sim.x0, position, damage, s.lattice.spacing, s.thickness, s.impact_axis)
 
 
 def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path | None = None,
@@ -277,10 +198,10 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
     if dump is not None:
         output_file(dump, "dump", others=[("output", output)])
     scene, config, p = sim.scene, sim.config, sim.params
-    steps, every = scene.run["steps"], scene.run["output_every"]
-    dt = scene.run["dt"]
+    steps, every = scene.run.steps, scene.run.output_every
+    dt = scene.run.dt
     say = log or (lambda _msg: None)
-    check = scene.output["stability_check"] if check_stability is None else check_stability
+    check = scene.output.stability_check if check_stability is None else check_stability
     lim = None
     if limits and config.bonds:
         lim = step_limits(sim.model, p, config.indenter)
@@ -288,7 +209,7 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
         say(lim.report(dt, sim.model.spacing))
         for w in lim.warnings(dt, sim.model.spacing):
             say("WARNING: " + w)
-    if scene.output["warnings"]:
+    if scene.output.warnings:
         for w in sanity.warnings(scene, sim.x0, np.unique(node_types(scene, sim.x0))):
             say("WARNING: " + w)
     t_start = time.perf_counter()
@@ -311,7 +232,7 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
             else:
                 dump_fh = open(dump, "w")
         runner = Runner(sim.model, config, p, sim.initial_velocities, n_nodes=sim.n_nodes, log=say)
-        devices = config.nodes.devices if config.nodes is not None else 1
+        devices = config.parallel.nodes.devices if config.parallel.nodes is not None else 1
         e0 = 0.0
 
         def emit(state, obs):
@@ -331,7 +252,7 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
                 on_frame(step, float(step) * dt, scalars)
             return parts
 
-        setups = scene.run["setup_at"]  # LAMMPS's set-up again: after the frame of that step (or before step 0's)
+        setups = scene.run.setup_at  # LAMMPS's set-up again: after the frame of that step (or before step 0's)
         if resume is None:
             state = runner.start()
             if 0 in setups:
@@ -422,14 +343,14 @@ def resume_scene(path: str | Path, overrides: list[str] | dict | None = None) ->
             raise SceneError(f"override {k}: a resumed run keeps its scene; only {', '.join(RESUME_KEYS)} can change")
     raw = tomllib.loads(str(params["scene_toml"]))
     scene = scene_from_dict(apply_overrides(raw, items) if items else raw)
-    if ck is not None and scene.run["steps"] < ck.step:
-        raise SceneError(f"scene field 'run.steps' = {scene.run['steps']}: {path} is already at step {ck.step}")
+    if ck is not None and scene.run.steps < ck.step:
+        raise SceneError(f"scene field 'run.steps' = {scene.run.steps}: {path} is already at step {ck.step}")
     return scene, ck
 
 
 def check_devices(ck: Any, sim: Simulation, path: str | Path) -> None:
     """SceneError unless ``sim`` is split over as many devices as the run saved in ``ck`` was."""
-    have = sim.config.nodes.devices if sim.config.nodes is not None else 1
+    have = sim.config.parallel.nodes.devices if sim.config.parallel.nodes is not None else 1
     if ck is not None and ck.devices != have:
         raise SceneError(f"--devices: {path} was run with its nodes split over {ck.devices} device(s); resume it "
                          f"with --devices {ck.devices} (this run would use {have})")
@@ -444,7 +365,7 @@ def resume(path: str | Path, overrides: list[str] | dict | None = None, *, devic
     run's own (or to ``dump``); ``kwargs`` go to `run`.  A file with no frame yet (stopped during
     compilation) runs its scene from the start."""
     scene, ck = resume_scene(path, overrides)
-    dump = dump or scene.output["dump"] or (ck.dump if ck is not None else None)
+    dump = dump or scene.output.dump or (ck.dump if ck is not None else None)
     sim = setup(scene)
     if devices is not None and devices not in (1, "1"):
         from pdjax.devices import pick

@@ -105,7 +105,7 @@ def _power_iteration(model: Model, p: Params, iterations: int, seed: int):
     fam = model.family
     # At the reference state every stretch is 0, so the Hessian is the bond stiffness alone:
     # force density F_i = sum_j k_ij (xi . (w_j - w_i)) xi with k = c V_j lam / r0^3.  Written out it
-    # is three gathers per iteration; autodiff of the energy (jvp of grad) needs a scatter and was
+    # is three gathers per iteration; autodiff of the energy (jvp of grad) needs a scatter and is
     # 20x slower.  H = -V dF/du, so M^-1/2 H M^-1/2 w = -sqrt(V)/rho * F(w / sqrt(V)).
     k = material.bond_coefficients(model, p).c * fam.vlam * fam.inv_r0**3 * fam.mask
     root_v = jnp.sqrt(model.volume)
@@ -168,9 +168,10 @@ def energy_floor(model: Model, p: Params) -> float:
 def suggested_dt(dt: float, sharp: float | None, indenter_dt: float | None = None) -> float:
     """The time step an unstable run's message suggests: half the step, at most half the sharp limit
     and 0.8 of what the indenter's penalty needs (`StepLimits.indenter_dt`).  0.9 of the sharp limit
-    was not enough (benchmarks/stability_scan.py): Verlet's energy error at omega dt = 1.8 exceeds the
-    small budget of a light impact, so a run started at 2x the limit was stopped again there; and at
-    k = 1e22 half the sharp limit left the penalty at its own limit, energy 46 % off, unstopped."""
+    is not enough (benchmarks/stability_scan.py): Verlet's energy error at omega dt = 1.8 exceeds the
+    small budget of a light impact, so a run started at 2x the limit and rerun at 0.9 of it is stopped
+    again; and at k = 1e22 half the sharp limit alone leaves the penalty at its own limit, energy 46 %
+    off, unstopped."""
     out = 0.5 * dt if sharp is None else min(0.5 * dt, 0.5 * sharp)
     return out if indenter_dt is None else min(out, 0.8 * indenter_dt)
 

@@ -15,6 +15,7 @@ if os.environ.get("PYTEST_XDIST_WORKER"):
 
 import jax
 
+# importing pdjax leaves JAX in 32-bit mode (pdjax.enable_x64): the tests run float64 scenes, so ask for it
 jax.config.update("jax_enable_x64", True)
 
 

@@ -53,8 +53,14 @@ def _slot(fam, i, j):
 
 
 def _forces(history):
-    cfg = Config(bonds=True, breakage=True, s0_history=history, contact=False, indenter=False)
-    return integrator.make_forces(cfg)
+    """forces(model, u, intact, s0, clist, step, p) -> (f, intact, s0) of one force call."""
+    forces = integrator.make_forces(Config(bonds=True, breakage=True, s0_history=history, contact=False, indenter=False))
+
+    def call(model, u, intact, s0, clist, step, p):
+        out = forces(model, u, breakage.SharpBonds(intact=intact, s0=s0), clist, step, p)
+        return out.f, out.bonds.intact, out.bonds.s0
+
+    return call
 
 
 def test_bond_breaks_but_still_pulls_in_the_step_it_breaks():
@@ -62,7 +68,7 @@ def test_bond_breaks_but_still_pulls_in_the_step_it_breaks():
     fam = model.family
     forces = _forces(False)
     s01, s12 = 1.5 * S00, 0.5 * S00
-    f, intact, s0, _, _ = forces(model, _u(s01, s12), fam.mask, None, None, jnp.asarray(2), p)
+    f, intact, s0 = forces(model, _u(s01, s12), fam.mask, None, None, jnp.asarray(2), p)
     f = np.asarray(f)
     # still applied: node 0 pulled by bond 0-1 only
     assert f[0, 0] == pytest.approx(C * VOL[1] * s01, rel=1e-9)
@@ -73,7 +79,7 @@ def test_bond_breaks_but_still_pulls_in_the_step_it_breaks():
     assert intact[1, _slot(fam, 1, 2)] and intact[2, _slot(fam, 2, 1)]
     assert s0 is None
     # the next call (same positions) no longer sees bond 0-1
-    f2, intact2, _, _, _ = forces(model, _u(s01, s12), jnp.asarray(intact), None, None, jnp.asarray(3), p)
+    f2, intact2, _ = forces(model, _u(s01, s12), jnp.asarray(intact), None, None, jnp.asarray(3), p)
     f2 = np.asarray(f2)
     assert f2[0, 0] == 0.0
     assert f2[0, 1] == pytest.approx(C * VOL[2] * s12, rel=1e-9)
@@ -94,12 +100,12 @@ def test_no_bond_breaks_at_step_1(alpha):
     cfg = Config(bonds=True, breakage=True, s0_history=alpha > 0, contact=False, indenter=False)
     state = integrator.initial_state(model, cfg, p)
     if alpha > 0:
-        assert (np.asarray(state.s0) == np.finfo(np.float64).max).all()
+        assert (np.asarray(state.bonds.s0) == np.finfo(np.float64).max).all()
     forces = _forces(alpha > 0)
     u = _u(3.0 * S00, 3.0 * S00)
-    _, intact1, s0, _, _ = forces(model, u, state.intact, state.s0, None, jnp.asarray(1), p)
+    _, intact1, s0 = forces(model, u, state.bonds.intact, state.bonds.s0, None, jnp.asarray(1), p)
     np.testing.assert_array_equal(np.asarray(intact1), np.asarray(fam.mask))
-    _, intact2, _, _, _ = forces(model, u, intact1, s0, None, jnp.asarray(2), p)
+    _, intact2, _ = forces(model, u, intact1, s0, None, jnp.asarray(2), p)
     assert not np.asarray(intact2).any()
 
 
@@ -121,11 +127,11 @@ def test_s0_history_uses_bonds_intact_at_the_start():
     # a call at rest: s0 goes from DBL_MAX to s00 - alpha * 0 = s00 (initial_state then puts DBL_MAX back,
     # as LAMMPS's set-up call finds no bonds: test_no_bond_breaks_at_step_1)
     s0_init = breakage.initial_s0(3, jnp.float64)
-    _, intact, s0, _, _ = forces(model, jnp.zeros((3, 3)), fam.mask, s0_init, None, jnp.asarray(0), p)
+    _, intact, s0 = forces(model, jnp.zeros((3, 3)), fam.mask, s0_init, None, jnp.asarray(0), p)
     np.testing.assert_allclose(np.asarray(s0), S00, rtol=1e-15)
 
     s01, s12 = 1.2 * S00, 0.4 * S00
-    f, intact, s0, _, _ = forces(model, _u(s01, s12), intact, s0, None, jnp.asarray(2), p)
+    f, intact, s0 = forces(model, _u(s01, s12), intact, s0, None, jnp.asarray(2), p)
     intact = np.asarray(intact)
     assert not intact[0, _slot(fam, 0, 1)] and intact[1, _slot(fam, 1, 2)]
     # node 0's only bond broke in this call but was intact at its start: it still sets s0_0
@@ -136,7 +142,7 @@ def test_s0_history_uses_bonds_intact_at_the_start():
     # exceeds min(s0_1, s0_2) = s00 - alpha * 0.4 s00 = 0.9 s00, so it breaks although s < s00
     s0_prev = np.asarray(s0)
     s12b = 0.95 * S00
-    _, intact2, s0b, _, _ = forces(model, _u(s01, s12b), jnp.asarray(intact), s0, None, jnp.asarray(3), p)
+    _, intact2, s0b = forces(model, _u(s01, s12b), jnp.asarray(intact), s0, None, jnp.asarray(3), p)
     assert not np.asarray(intact2).any()
     assert s0_prev[0] < 1.0 and float(s0b[0]) == np.finfo(np.float64).max
     np.testing.assert_allclose(np.asarray(s0b)[1:], [S00 - alpha * s12b, S00 - alpha * s12b], rtol=1e-12)
@@ -152,7 +158,7 @@ def test_threshold_is_the_smaller_s0_of_the_two_ends():
     assert crit[1, _slot(fam, 1, 2)] == 0.02 and crit[2, _slot(fam, 2, 1)] == 0.02
     # a stretch of 0.005 on both bonds breaks only 0-1 (node 0's low s0), not 1-2
     f = _forces(True)
-    _, intact, _, _, _ = f(model, _u(0.005, 0.005), fam.mask, s0, None, jnp.asarray(2), _params(0.25))
+    _, intact, _ = f(model, _u(0.005, 0.005), fam.mask, s0, None, jnp.asarray(2), _params(0.25))
     intact = np.asarray(intact)
     assert not intact[0, _slot(fam, 0, 1)] and intact[1, _slot(fam, 1, 2)]
 
@@ -160,5 +166,5 @@ def test_threshold_is_the_smaller_s0_of_the_two_ends():
 def test_compression_never_breaks():
     model, p = _model(), _params(0.0)
     fam = model.family
-    _, intact, _, _, _ = _forces(False)(model, _u(-0.5, -0.3), fam.mask, None, None, jnp.asarray(1), p)
+    _, intact, _ = _forces(False)(model, _u(-0.5, -0.3), fam.mask, None, None, jnp.asarray(1), p)
     np.testing.assert_array_equal(np.asarray(intact), np.asarray(fam.mask))

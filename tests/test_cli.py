@@ -43,6 +43,7 @@ def test_no_command_prints_help(capsys):
     assert "usage" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_run_and_metrics(ran, capsys):
     d, toml = ran
     out = d / "tmp.h5"
@@ -97,7 +98,7 @@ def test_print_scene_round_trips(ran, capsys):
     path = toml.parent / "printed.toml"
     path.write_text(text)
     s = load_scene(path)
-    assert s.run["steps"] == 7 and s == load_scene(toml, ["run.steps=7"])
+    assert s.run.steps == 7 and s == load_scene(toml, ["run.steps=7"])
 
 
 def test_unstable_run_exits_3(ran, capsys):
@@ -112,6 +113,7 @@ def test_unstable_run_exits_3(ran, capsys):
         assert f["particles/target/position/step"].shape[0] >= 2
 
 
+@pytest.mark.slow
 def test_output_into_a_closed_pipe_is_no_traceback(ran):
     """`pdjax metrics F.h5 | head -1`: the reader may leave before pdjax writes; pdjax then stops quietly
     with 141 (128 + SIGPIPE). `true` leaves at once, long before pdjax has imported JAX."""

@@ -59,12 +59,13 @@ def scrambled(sim, seed):
     return u
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 1])
 def test_family_plus_list_equals_brute_force(sim, seed):
     u = scrambled(sim, seed)
     x = sim.x0 + u
     model = sim.model
-    cfg = dataclasses.replace(sim.config, contact_rows=sim.n_nodes, contact_capacity=64, cell_capacity=96,
+    cfg = sim.config.replace(contact_rows=sim.n_nodes, contact_capacity=64, cell_capacity=96,
                               contact_active=sim.n_nodes, contact_fast=32, contact_fast_active=32)
     fam = model.family
     ut = jnp.asarray(u.T)
@@ -72,7 +73,7 @@ def test_family_plus_list_equals_brute_force(sim, seed):
     f = contact.family_force(geom, fam, contact.family_distance(fam, A), C, HORIZON)
     lst = integrator.build_contact_list(model, cfg, ut, model.x0)  # the fast nodes: those thrown farthest
     assert not bool(lst.overflow) and int(lst.need[4]) > 0  # the fast nodes have contacts of their own
-    f = f + integrator.list_contact_force(model, sim.params, jnp.asarray(x.T), lst)
+    f = f + contact.list_contact_force(model, sim.params, jnp.asarray(x.T), lst)
     ref = brute_force_contact(sim.x0, x, np.asarray(model.volume))
     assert np.abs(ref).max() > 0 and int(lst.need[2]) > 0  # contacts exist, mobile nodes own rows
     np.testing.assert_allclose(np.asarray(f).T, ref, rtol=1e-10, atol=1e-12 * np.abs(ref).max())
@@ -84,6 +85,7 @@ def test_family_plus_list_equals_brute_force(sim, seed):
     assert all(np.linalg.norm(sim.x0[i] - sim.x0[j]) > HORIZON for i, j in pairs)
 
 
+@pytest.mark.slow
 def test_overflow_is_detected(sim):
     u = jnp.asarray(scrambled(sim, 0).T)
     model = sim.model
@@ -94,6 +96,7 @@ def test_overflow_is_detected(sim):
     assert need[0] > 1 and need[1] > 1 and need[2] > 8 and need[3] > 2 and need[4] > 2
 
 
+@pytest.mark.slow
 def test_reallocation_redoes_the_chunk():
     """A run whose lists start far too small ends where a run with ample capacity ends."""
     over = {"indenter.radius": 0.0015, "indenter.stiffness": 1e20, "indenter.center": [0.002, 0.00351, 0.002],
@@ -108,6 +111,7 @@ def test_reallocation_redoes_the_chunk():
     np.testing.assert_allclose(np.asarray(small.state.u), np.asarray(big.state.u), rtol=0, atol=1e-12 * A)
 
 
+@pytest.mark.slow
 def test_debris_run_never_misses_a_pair():
     """At every step of a run that shatters a block into fast debris, the Verlet list plus the fast
     nodes' search give the force of a brute-force sum over all never-bonded pairs in range."""
@@ -121,7 +125,7 @@ def test_debris_run_never_misses_a_pair():
                                               "axis": "y", "lo": 0.0, "hi": 0.002, "sum": False},))
     sim = pdjax.setup(sc)
     model, p = sim.model, sim.params
-    cfg = dataclasses.replace(sim.config, contact_rows=sim.n_nodes, contact_active=sim.n_nodes, contact_fast_active=24)
+    cfg = sim.config.replace(contact_rows=sim.n_nodes, contact_active=sim.n_nodes, contact_fast_active=24)
     step = integrator.make_step(cfg)
     x0 = model.x0
     d0 = jnp.sqrt(norm2(x0[:, :, None] - x0[:, None, :]))
@@ -140,7 +144,7 @@ def test_debris_run_never_misses_a_pair():
         def body(s, _):
             s = step(s, model, p)
             x = x0 + s.u
-            f_list = integrator.list_contact_force(model, p, x, s.contact)
+            f_list = contact.list_contact_force(model, p, x, s.contact)
             f_ref, pairs = brute(x)
             err = jnp.max(jnp.abs(f_list - f_ref)) / jnp.maximum(jnp.max(jnp.abs(f_ref)), 1e-300)
             return s, (err, pairs, jnp.sum(s.contact.fast_valid))
@@ -164,4 +168,4 @@ def test_grown_capacities_take_ladder_values_so_nearby_needs_share_programs():
         assert n <= m < 1.5 * n + 1 and m == integrator.ladder(m)
     sim = pdjax.setup(pdjax.load_scene("plate-impact", ["target.radius=0.004", "clamp.0.radius=0.003"]))
     grown = [integrator.grown_capacities(sim.config, [10, 20, need, 30, 5], 10**6) for need in (678 // 1.5, 681 // 1.5)]
-    assert grown[0] == grown[1] and grown[0].contact_rows == integrator.ladder(grown[0].contact_rows)
+    assert grown[0] == grown[1] and grown[0].capacities.contact_rows == integrator.ladder(grown[0].capacities.contact_rows)

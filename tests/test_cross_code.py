@@ -24,6 +24,8 @@ from inverse.spec import SHARP_DEFAULTS
 from pdjax.forward import hole_steps, make_forward
 from pdjax.smooth_metrics import Temperatures
 
+pytestmark = pytest.mark.slow  # minutes: the whole module runs the full plate or a calibration
+
 DATA = json.loads((Path(__file__).parent / "data" / "lammps_targets_reduced.json").read_text())
 PLATE = ["target.radius=0.006", "clamp.0.radius=0.005"]
 SPEEDS = (200.0, 300.0, 400.0)

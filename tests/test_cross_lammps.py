@@ -14,17 +14,20 @@ engine as of this file; the full-run tolerances are ``max(4 x spread, floor)``
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from pdjax.validation import compare as C  # first: sets OMP_WAIT_POLICY before LAMMPS loads OpenMP
-from pdjax.validation.lammps import lammps_available
-from pdjax.validation.report import SCENES
+from pdjax.lammps import lammps_available
+from pdjax.validation.report import scenes
 
-pytestmark = pytest.mark.skipif(not lammps_available(),
-                                reason="LAMMPS (Python module with the PERI package) is not installed")
+pytestmark = [pytest.mark.slow,  # every test shares LAMMPS and pdjax runs of several minutes
+              pytest.mark.skipif(not lammps_available(),
+                                 reason="LAMMPS (Python module with the PERI package) is not installed")]
 
-SPEC = {s.name: s for s in SCENES}
+SPEC = {s.name: s for s in scenes(Path(__file__).parent / "data")}
 
 @pytest.fixture(scope="module")
 def example() -> C.Study:

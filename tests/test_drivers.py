@@ -14,13 +14,14 @@ import pytest
 
 import pdjax
 from pdjax.forward import make_forward
-from pdjax.lammps_input import load_lammps_script
+from pdjax.lammps import load_lammps_script
 from pdjax.validation import compare
 
 SCRIPT = Path(__file__).parent / "data" / "in.plate-alpha0"
 STEPS = 150
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("arithmetic", ["lammps", "displacement"])
 def test_every_driver_gives_the_same_trajectory(arithmetic):
     over = [f"run.arithmetic={arithmetic}", f"run.steps={STEPS}", "run.output_every=50"]
@@ -48,10 +49,11 @@ def test_every_driver_gives_the_same_trajectory(arithmetic):
 def test_float32_cannot_take_lammps_arithmetic():
     with pytest.raises(pdjax.SceneError, match="run.arithmetic"):
         pdjax.load_scene("plate-impact", ["run.dtype=float32", "run.arithmetic=lammps"])
-    assert pdjax.load_scene("plate-impact", ["run.dtype=float32"]).run["arithmetic"] == "displacement"
-    assert pdjax.load_scene("plate-impact").run["arithmetic"] == "lammps"
+    assert pdjax.load_scene("plate-impact", ["run.dtype=float32"]).run.arithmetic == "displacement"
+    assert pdjax.load_scene("plate-impact").run.arithmetic == "lammps"
 
 
+@pytest.mark.slow
 def test_reallocation_redoes_only_the_chunk_and_keeps_the_trajectory():
     """A run core started with a contact list far too small (one row of one partner) grows it and redoes
     the chunks that overflowed; it must end where a run with room from the start ends."""
@@ -61,7 +63,7 @@ def test_reallocation_redoes_only_the_chunk_and_keeps_the_trajectory():
 
     sim = pdjax.setup(load_lammps_script(SCRIPT, [f"run.steps={STEPS}"]))
     roomy = Runner(sim.model, sim.config, sim.params)
-    tiny = Runner(sim.model, dataclasses.replace(sim.config, contact_rows=1, contact_active=1, contact_capacity=1,
+    tiny = Runner(sim.model, sim.config.replace(contact_rows=1, contact_active=1, contact_capacity=1,
                                                  cell_capacity=1), sim.params)
     states = []
     for r in (roomy, tiny):
@@ -73,7 +75,7 @@ def test_reallocation_redoes_only_the_chunk_and_keeps_the_trajectory():
     assert int(states[1].step) == STEPS
     scale = np.abs(np.asarray(states[0].u)).max()
     np.testing.assert_allclose(np.asarray(states[1].u), np.asarray(states[0].u), rtol=0, atol=1e-12 * scale)
-    np.testing.assert_array_equal(np.asarray(states[1].intact), np.asarray(states[0].intact))
+    np.testing.assert_array_equal(np.asarray(states[1].bonds.intact), np.asarray(states[0].bonds.intact))
 
 
 def _code_mappings() -> int:

@@ -7,6 +7,7 @@ clamps), 60 steps.  Measured: max |u32 - u64| = 1.8e-5 of max |u64|; the same bo
 import copy
 
 import jax.numpy as jnp
+import pytest
 import numpy as np
 
 import pdjax
@@ -33,17 +34,19 @@ def _run(dtype):
     return sim, pdjax.run(sim, output=None, progress=False, log=None)
 
 
+@pytest.mark.slow
 def test_float32_run_matches_float64():
     sim32, r32 = _run("float32")
     _, r64 = _run("float64")
     st = r32.state
-    for name in ("u", "v", "f", "s0", "indenter_force", "indenter_work"):
-        assert getattr(st, name).dtype == jnp.float32, name
+    for name, a in (("u", st.u), ("v", st.v), ("f", st.f), ("s0", st.bonds.s0), ("indenter_force", st.indenter_force),
+                    ("indenter_work", st.indenter_work)):
+        assert a.dtype == jnp.float32, name
     assert sim32.model.x0.dtype == jnp.float32 and sim32.model.family.vlam.dtype == jnp.float32
     assert r64.state.u.dtype == jnp.float64
     u32, u64 = np.asarray(st.u, np.float64), np.asarray(r64.state.u)
     assert np.abs(u64).max() > 1e-6  # the indenter moved the disc
     assert np.abs(u32 - u64).max() < 2e-4 * np.abs(u64).max()
-    np.testing.assert_array_equal(np.asarray(st.intact), np.asarray(r64.state.intact))
+    np.testing.assert_array_equal(np.asarray(st.bonds.intact), np.asarray(r64.state.bonds.intact))
     e32, e64 = float(r32.observables["total_energy"]), float(r64.observables["total_energy"])
     assert abs(e32 - e64) < 1e-4 * abs(e64)

@@ -99,7 +99,7 @@ def _run_errors(sim, amplitude, factor, steps, every):
 
 def test_energy_conserved_contact_off(bar_off):
     err, drift, get, st = _errors(bar_off, 1.0, 0.5, 400, 5)
-    assert st.contact is None and st.intact is None
+    assert st.contact is None and st.bonds is None
     assert err < 5e-3, err       # measured 1.11e-3
     assert drift < 5e-5, drift   # measured 4e-7 to 8e-6 depending on the sampling
     # energy really moves between kinetic and bond energy (the mode oscillates ~5 periods)
@@ -138,6 +138,7 @@ def test_small_amplitude_contact_on_equals_contact_off(bar_off, bar_on):
     np.testing.assert_allclose(np.asarray(s2.u), np.asarray(s1.u), rtol=0, atol=1e-12 * float(jnp.max(jnp.abs(s1.u))))
 
 
+@pytest.mark.slow
 def test_indenter_energy_balance():
     """E(t) - E(0) equals the work of the moving indenter (trapezoid rule in the step)."""
     n = (9, 5, 9)

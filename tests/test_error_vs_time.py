@@ -63,7 +63,7 @@ def test_damage_grid_is_the_same_field_on_any_lattice_and_l1_is_the_damaged_area
 def test_the_m3_path_holds_the_fracture_energy_and_the_paper_micromodulus():
     import pdjax
 
-    assert evt.micromodulus(evt.HORIZON) == pytest.approx(pdjax.load_scene("plate-impact").material["micromodulus"],
+    assert evt.micromodulus(evt.HORIZON) == pytest.approx(pdjax.load_scene("plate-impact").material.micromodulus,
                                                           rel=1e-4)
     g0 = [9 / 5 * evt.BULK * h * evt.fixed_g0_s00(h) ** 2 for h in (1.5e-3, 7.5e-4, 5e-4)]
     assert g0 == pytest.approx([g0[0]] * 3, rel=1e-12)
@@ -76,6 +76,7 @@ def test_pareto_keeps_what_nothing_beats():
     assert evt.pareto(pts) == [True, True, False, True, True]
 
 
+@pytest.mark.slow
 def test_quick_study(tmp_path):
     """Three cases on the 985-node plate through the script: the reference compares to 0 with itself, the
     base case reads what `pdjax.run` gives for its first member, and a rerun redoes nothing."""

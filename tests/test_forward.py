@@ -24,6 +24,8 @@ import pdjax
 from pdjax import integrator
 from pdjax.forward import ForwardError, make_forward
 
+pytestmark = pytest.mark.slow  # minutes: the whole module runs the full plate or a calibration
+
 REDUCED = ["target.radius=0.004", "clamp.0.radius=0.003", "material.alpha=0.25", "damage.model=smooth",
            "damage.width=0.3", "run.steps=80"]
 S00, ALPHA = 0.00627, 0.25
@@ -122,10 +124,10 @@ def test_sharp_forward_is_the_integrator_run(sim):
     fwd = make_forward(sim, damage="sharp", steps=40, chunk=9).sized_for([{}])
     out = fwd({})
     cfg = fwd.config
-    assert cfg.damage == "sharp" and cfg.absolute_positions == (sim.scene.run["arithmetic"] == "lammps")
+    assert cfg.damage == "sharp" and cfg.absolute_positions == (sim.scene.run.arithmetic == "lammps")
     st = integrator.make_chunk(cfg, 40)(integrator.initial_state(sim.model, cfg, sim.params), sim.model, sim.params)
     np.testing.assert_allclose(np.asarray(out.u), np.asarray(st.u), rtol=0, atol=1e-15)
-    live = np.asarray(st.intact)
+    live = np.asarray(st.bonds.intact)
     np.testing.assert_allclose(np.asarray(out.damage), np.asarray(pdjax.terms.breakage.damage(live, sim.model.family)))
     # the absorbed energy is the integrator's indenter work, after every step (inside the chunks of 9 and
     # in the last 4 steps, which are not a whole chunk) and at the end
@@ -141,7 +143,7 @@ def test_sharp_forward_is_the_integrator_run(sim):
 
 def test_overflow_is_reported(sim):
     small = make_forward(sim, steps=80, chunk=10)
-    small = small.replace(config=dataclasses.replace(small.config, contact_rows=8, contact_capacity=1, cell_capacity=1))
+    small = small.replace(config=small.config.replace(contact_rows=8, contact_capacity=1, cell_capacity=1))
     out = small({})
     assert bool(out.overflow)
     with pytest.raises(ForwardError, match="sized_for"):

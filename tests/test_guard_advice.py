@@ -30,6 +30,7 @@ def _value(pattern, text):
     (["run.dt=3e-7"], 60, "Cause: the time step: run.dt = 3e-07 s is above the bond network's"),
     (["indenter.stiffness=1e24"], 200, "Cause: the indenter's stiffness: at indenter.stiffness = 1e+24"),
 ], ids=["time step", "stiff indenter"])
+@pytest.mark.slow
 def test_a_runaway_names_its_cause_and_the_step_it_suggests_runs(tmp_path, capsys, sets, steps, cause):
     rc, err = _run(sets + [f"run.steps={steps}", "run.output_every=20"], tmp_path, capsys)
     assert rc == 3 and cause in err, err
@@ -40,6 +41,7 @@ def test_a_runaway_names_its_cause_and_the_step_it_suggests_runs(tmp_path, capsy
     assert rc == 0, err
 
 
+@pytest.mark.slow
 def test_a_stiff_indenter_can_instead_be_softened_to_the_stiffness_named(tmp_path, capsys):
     rc, err = _run(["indenter.stiffness=1e24", "run.steps=200"], tmp_path, capsys)
     k = _value(r"lower indenter\.stiffness from 1e\+24 to ([0-9.e+-]+) or less", err)
@@ -48,6 +50,7 @@ def test_a_stiff_indenter_can_instead_be_softened_to_the_stiffness_named(tmp_pat
     assert rc == 0, err
 
 
+@pytest.mark.slow
 def test_a_soft_indenter_is_not_called_unstable_and_the_stiffness_named_runs(tmp_path, capsys):
     """k = 1e17 at 400 m/s: the sphere passes through the plate's nodes; the energy the balance misses
     is not runaway motion, so the advice is a stiffer indenter (or no check), not a smaller step."""

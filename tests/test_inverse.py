@@ -20,6 +20,8 @@ from pdjax.cli import main
 from pdjax.forward import make_forward
 from pdjax.smooth_metrics import Temperatures
 
+pytestmark = pytest.mark.slow  # minutes: the whole module runs the full plate or a calibration
+
 REDUCED = ["target.radius=0.004", "clamp.0.radius=0.003", "material.alpha=0.25", "damage.model=smooth",
            "damage.width=0.3"]
 S00, ALPHA = 0.00627, 0.25

@@ -24,6 +24,8 @@ import pdjax
 from pdjax.forward import hole_steps, make_forward
 from pdjax.smooth_metrics import Temperatures
 
+pytestmark = pytest.mark.slow  # minutes: the whole module runs the full plate or a calibration
+
 PLATE = ["target.radius=0.006", "clamp.0.radius=0.005"]
 TRUTH = {"s00": 0.00627, "alpha": 0.25}
 SPEEDS = (200.0, 300.0, 400.0)

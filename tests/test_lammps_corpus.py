@@ -24,11 +24,10 @@ import numpy as np
 import pytest
 
 from pdjax import cli
-from pdjax.lammps_input import (IGNORED_COMMANDS, LammpsInputError, deck_to_scene_dict, load_lammps_script,
-                                parse_lammps_script, parse_lammps_text)
+from pdjax.lammps import (IGNORED_COMMANDS, LammpsInputError, deck_to_scene_dict, lammps_available, load_lammps_script,
+                          parse_lammps_script, parse_lammps_text)
 from pdjax.output import dump as dump_io
 from pdjax.scene import SceneError, scene_from_dict
-from pdjax.validation.lammps import lammps_available
 
 CORPUS = Path(__file__).parent / "data" / "lammps_corpus"
 SCRIPTS = sorted(p.name for p in CORPUS.glob("in.*"))
@@ -130,7 +129,7 @@ def test_include_reads_the_file_next_to_the_script(tmp_path):
         s = load_lammps_script(script)
     finally:
         os.chdir(cwd)
-    assert s.material["density"] == 2700.0 and s.node_volume == 1.25e-10
+    assert s.material.density == 2700.0 and s.node_volume == 1.25e-10
 
 
 def test_include_errors_name_the_file_and_line(tmp_path):
@@ -237,9 +236,9 @@ run 40""")
     d = _deck(text)
     s = scene_from_dict(deck_to_scene_dict(d))
     out = s.output
-    assert out["dump_columns"] == "fx id c_dmg vz x type mass xu" and out["dump_every"] == 20
-    assert out["dump_format"] == "%20.15g %5d %20.15g %20.15g %20.15g %d %20.15g %20.15g"
-    assert s.run["output_every"] == 10
+    assert out.dump_columns == "fx id c_dmg vz x type mass xu" and out.dump_every == 20
+    assert out.dump_format == "%20.15g %5d %20.15g %20.15g %20.15g %d %20.15g %20.15g"
+    assert s.run.output_every == 10
     assert any("dump_modify flush, pad, colname ignored" in n for n in d.notices)
 
 
@@ -357,7 +356,7 @@ def test_displace_atoms():
 def test_corpus_scripts_convert():
     for name in SCRIPTS:
         s = load_lammps_script(CORPUS / name)
-        assert s.output["dump"], name
+        assert s.output.dump, name
 
 
 def _read_dump(path: Path) -> list[tuple[int, list[str], np.ndarray]]:
@@ -372,7 +371,7 @@ def _read_dump(path: Path) -> list[tuple[int, list[str], np.ndarray]]:
 
 
 def _lammps(folder: Path, script: str) -> None:
-    from pdjax.validation.lammps import _open_lammps
+    from pdjax.lammps.runner import _open_lammps
 
     cwd = os.getcwd()
     os.chdir(folder)  # LAMMPS opens include and dump files relative to its working folder
@@ -414,13 +413,14 @@ def _compare(ref: list, got: list, name: str, upto: int | None = None) -> None:
                 assert np.abs(p - r).max() <= 1e-9 * max(np.abs(r).max(), 1e-300), where
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not lammps_available(), reason="LAMMPS (Python module with the PERI package) is not installed")
 @pytest.mark.parametrize("name", SCRIPTS)
 def test_corpus_against_lammps(name, tmp_path, capsys):
     lam, pdj = tmp_path / "lammps", tmp_path / "pdjax"
     shutil.copytree(CORPUS, lam)
     shutil.copytree(CORPUS, pdj)
-    dump = load_lammps_script(CORPUS / name).output["dump"]
+    dump = load_lammps_script(CORPUS / name).output.dump
     _lammps(lam, name)
     ref = _read_dump(lam / dump)
     cwd = os.getcwd()

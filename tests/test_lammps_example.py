@@ -54,4 +54,4 @@ def test_first_50_steps_match_lammps(sim, ref):
         du = np.linalg.norm(np.asarray(state.u).T - u_ref) / np.linalg.norm(u_ref)
         dv = np.linalg.norm(np.asarray(state.v).T - v_ref) / np.linalg.norm(v_ref)
         assert du < 1e-8 and dv < 1e-8, (k, du, dv)
-    assert not np.any(np.asarray(sim.model.family.mask & ~state.intact))
+    assert not np.any(np.asarray(sim.model.family.mask & ~state.bonds.intact))

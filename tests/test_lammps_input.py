@@ -1,4 +1,4 @@
-"""LAMMPS input scripts (`pdjax.lammps_input`): reading, formulas, conversion to scenes, `pdjax run SCRIPT`.
+"""LAMMPS input scripts (`pdjax.lammps`): reading, formulas, conversion to scenes, `pdjax run SCRIPT`.
 
 tests/data/in.lammps-example is LAMMPS's examples/peri/in.peri.pmb unchanged; tests/data/in.notched-block is
 LAMMPS's bench/POTENTIALS/in.peri unchanged (crack growth in a notched block: three atom types and a 2-3 pair
@@ -14,10 +14,9 @@ import pytest
 
 import pdjax
 from pdjax import cli
-from pdjax.lammps_input import (SUPPORTED_COMMANDS, LammpsInputError, deck_to_scene_dict, evaluate_formula,
-                                is_lammps_script, load_lammps_script, parse_lammps_script, parse_lammps_text)
+from pdjax.lammps import (SUPPORTED_COMMANDS, LammpsInputError, deck_to_scene_dict, evaluate_formula, is_lammps_script,
+                          lammps_available, load_lammps_script, parse_lammps_script, parse_lammps_text)
 from pdjax.scene import SceneError
-from pdjax.validation.lammps import lammps_available
 
 EXAMPLE = "tests/data/in.lammps-example"
 NOTCHED = "tests/data/in.notched-block"
@@ -60,7 +59,7 @@ def _run_both(text: str, steps: int):
     """The same script in LAMMPS and in pdjax for ``steps`` steps: (sim, pdjax state, LAMMPS run, LAMMPS
     u and v at the end in pdjax's node order)."""
     from pdjax import integrator
-    from pdjax.validation.lammps import run_lammps
+    from pdjax.lammps import run_lammps
 
     ref = run_lammps(text, run_steps=steps, sample_every=steps)
     sim = pdjax.setup(_scene(text))
@@ -157,7 +156,7 @@ def test_notched_block_converts_with_three_types():
     """The notch is the 2-3 pair with horizon 0: three node types, one [[pair]] entry differs."""
     s = load_lammps_script(NOTCHED)
     assert [t for t, _ in s.types] == [2, 3]
-    assert len(s.pairs) == 1 and s.pairs[0]["types"] == (2, 3) and s.pairs[0]["horizon"] == 0.0
+    assert len(s.pairs) == 1 and s.pairs[0].types == (2, 3) and s.pairs[0].horizon == 0.0
     sim = pdjax.setup(s)
     fam = sim.model.family
     t = np.asarray(sim.model.types)
@@ -168,13 +167,14 @@ def test_notched_block_converts_with_three_types():
     assert sim.v0[:, 0].min() == -10.0 and sim.v0[:, 0].max() == pytest.approx(-10.0 + 20.0 * 39 / 39.5, rel=1e-14)
 
 
+@pytest.mark.slow
 @needs_lammps
 def test_notched_block_against_lammps():
     """LAMMPS's bench/POTENTIALS/in.peri unchanged, 100 steps (velocity ramp, three types, bonds breaking):
     per-node bond counts equal; displacements 7.9e-13 and velocities 1.4e-11 relative (measured);
     damage per node equal."""
     from pdjax import integrator, observers
-    from pdjax.validation.lammps import run_lammps
+    from pdjax.lammps import run_lammps
 
     ref = run_lammps(open(NOTCHED).read(), run_steps=100, sample_every=100, with_bonds=True)
     sim = pdjax.setup(load_lammps_script(NOTCHED))
@@ -237,7 +237,7 @@ def test_formula_circular_reference():
 @needs_lammps
 def test_formulas_against_lammps():
     """Each formula evaluated by LAMMPS itself (equal-style variables read back through its library)."""
-    from pdjax.validation.lammps import _open_lammps
+    from pdjax.lammps.runner import _open_lammps
 
     exprs = ["2^3^2", "-2^2", "2^-2^2", "1+2*3^2", "10/4*2", "3-2-1", "log(100)", "round(-2.5)", "round(2.5)",
              "-7%3", "2>1>0.5", "!-1", "1e-7*3", "ceil(-1.5)", "floor(2.7)", "sqrt(2)*PI", "exp(1.5)/ln(3)",
@@ -352,10 +352,10 @@ def test_clamped_plate_conversion():
     assert clamp.lo < -4 * a and clamp.hi > 0  # INF: beyond every atom, finite for the scene
     ind = s.indenter
     # numbers scaled by the lattice (units lattice), the v_y variable not (fix indent manual)
-    assert ind["radius"] == pytest.approx(3 * a) and ind["center"] == (0.0, 1.05e-3, 0.0)
-    assert ind["velocity"] == (0.0, -300.0, 0.0) and ind["stiffness"] == 1e19
-    assert (s.run["dt"], s.run["steps"], s.run["output_every"]) == (1e-7, 20, 10)
-    assert s.material["alpha"] == 0.25 and s.node_volume == 1.25e-10
+    assert ind.radius == pytest.approx(3 * a) and ind.center == (0.0, 1.05e-3, 0.0)
+    assert ind.velocity == (0.0, -300.0, 0.0) and ind.stiffness == 1e19
+    assert (s.run.dt, s.run.steps, s.run.output_every) == (1e-7, 20, 10)
+    assert s.material.alpha == 0.25 and s.node_volume == 1.25e-10
     sim = pdjax.setup(s)
     assert sim.n_nodes == 17 * 5 * 17 and int(sim.clamped.sum()) == 17 * 5 * 17 - 5 * 113
 
@@ -373,10 +373,10 @@ def test_multitype_with_identical_coefficients_and_dump():
         "group rim region rim", "group rim region rim\nregion top block INF INF -1 0 INF INF\nset region top type 2")
     text = text.replace("thermo 10", "thermo 10\ndump 1 all custom 10 plate.dump id type x y z c_d")
     s = _scene(text)  # the dump's type column needs the types: [[types]] without [[pair]]
-    assert s.output["dump"] == "plate.dump" and s.output["dump_columns"] == "id type x y z c_d"
+    assert s.output.dump == "plate.dump" and s.output.dump_columns == "id type x y z c_d"
     assert [t for t, _ in s.types] == [2] and not s.pairs
     s = _scene(text.replace("set region top type 2", ""))
-    assert s.output["dump"] == "plate.dump" and not s.types
+    assert s.output.dump == "plate.dump" and not s.types
 
 
 @pytest.mark.parametrize("old, new, words", [
@@ -425,7 +425,7 @@ group low region e
 @needs_lammps
 @pytest.mark.parametrize("case", list(COUNT_CASES))
 def test_node_and_group_counts_against_lammps(case):
-    from pdjax.validation.lammps import _open_lammps
+    from pdjax.lammps.runner import _open_lammps
 
     text = COUNT_CASES[case]
     body = text.split("pair_style")[0]
@@ -472,8 +472,8 @@ run 40
 def test_plane_indenter_conversion():
     s = _scene(PLANE)
     ind = s.indenter
-    assert ind["shape"] == "plane" and ind["axis"] == "y" and ind["side"] == "hi"
-    assert ind["position"] == pytest.approx(1e-4) and list(ind["velocity"]) == [0.0, -150.0, 0.0]
+    assert ind.shape == "plane" and ind.axis == "y" and ind.side == "hi"
+    assert ind.position == pytest.approx(1e-4) and list(ind.velocity) == [0.0, -150.0, 0.0]
 
 
 @needs_lammps
@@ -493,7 +493,7 @@ RAMP = PLANE.replace("velocity all set 0.0 0.0 0.0 sum no units box",
 
 def test_velocity_ramp_conversion():
     s = _scene(RAMP)
-    assert [v["kind"] for v in s.velocities] == ["ramp", "set"]
+    assert [v.kind for v in s.velocities] == ["ramp", "set"]
     sim = pdjax.setup(s)
     vx = sim.v0[:, 0]
     assert vx.min() == pytest.approx(-20.0) and vx.max() == pytest.approx(20.0)

@@ -62,7 +62,7 @@ def test_momentum_stays_zero_with_breakage():
     assert broken[0] > 0 and broken[-1] > broken[0]
     assert broken[-1] > 0.1 * sim.n_bond_ends / 2
     # the intact mask stays symmetric: a bond is broken at both of its ends
-    intact, nbr = np.asarray(st.intact), np.asarray(sim.model.family.nbr)
+    intact, nbr = np.asarray(st.bonds.intact), np.asarray(sim.model.family.nbr)
     mask = np.asarray(sim.model.family.mask)
     i, k = np.nonzero(mask)
     pair = {(a, b): intact[a, kk] for a, b, kk in zip(i, nbr[i, k], k)}

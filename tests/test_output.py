@@ -123,7 +123,7 @@ def test_scene_is_stored_and_reloadable(result):
         text = f["parameters/pdjax"].attrs["scene_toml"]
     again = scene_from_dict(tomllib.loads(text))
     assert again == sim.scene
-    assert again.clamps[0].side == "out" and again.indenter["velocity"] == (0.0, -100.0, 0.0)
+    assert again.clamps[0].side == "out" and again.indenter.velocity == (0.0, -100.0, 0.0)
     np.testing.assert_array_equal(pdjax.setup(again).x0, sim.x0)
 
 

@@ -25,13 +25,15 @@ import pdjax
 from pdjax import partition
 from pdjax.devices import pick
 
+pytestmark = pytest.mark.slow  # minutes: the whole module runs the full plate or a calibration
+
 CHECK = textwrap.dedent("""
     import json, os, sys, time
     import h5py, jax, jax.numpy as jnp, numpy as np
     import pdjax
     from pdjax import partition
     from pdjax.forward import make_forward
-    from pdjax.lammps_input import load_lammps_script
+    from pdjax.lammps import load_lammps_script
 
     assert len(jax.devices()) == 2, jax.devices()
     report = {}
@@ -55,10 +57,10 @@ CHECK = textwrap.dedent("""
             obs = {k: rel(fa[f"observables/{k}/value"][()], fb[f"observables/{k}/value"][()])
                    for k in fa["observables"]}
         report[name] = {
-            "nodes": n, "total": split.config.nodes.total, "padded_u": int(b.u.shape[1]),
+            "nodes": n, "total": split.config.parallel.nodes.total, "padded_u": int(b.u.shape[1]),
             "u_equal": bool(np.array_equal(np.asarray(a.u), np.asarray(b.u)[:, :n])),
             "v_equal": bool(np.array_equal(np.asarray(a.v), np.asarray(b.v)[:, :n])),
-            "bonds_equal": bool(np.array_equal(np.asarray(a.intact), np.asarray(b.intact)[:n])),
+            "bonds_equal": bool(np.array_equal(np.asarray(a.bonds.intact), np.asarray(b.bonds.intact)[:n])),
             "padding_still": float(np.max(np.abs(np.asarray(b.u)[:, n:]), initial=0.0)),
             "frames_equal": frames, "observables": obs, "metrics": [res[0].metrics, res[1].metrics],
             "builds": [res[0].contact_builds, res[1].contact_builds], "sharding": [str(x) for x in b.u.sharding.spec],

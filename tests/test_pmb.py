@@ -133,6 +133,7 @@ def test_contact_energy_of_one_pair():
     assert f[0, 1] == pytest.approx(15 * C * 1e-10 * 0.1 * A / HORIZON, rel=1e-10)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
 def test_both_bond_gathers_give_the_same_bits(dtype):
     """run.gather = "rows" reads each partner's three values at once instead of one coordinate at a

@@ -34,6 +34,7 @@ def _run(overrides, path, **kw):
                      progress=False, log=None, **kw)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("extra", [["material.alpha=0.25"], ["damage.model=smooth", "material.alpha=0.25"],
                                    ["run.setup_at=[100, 150]"]],
                          ids=["sharp, s0 history", "smooth", "LAMMPS set-up at the resumed frame"])
@@ -43,7 +44,7 @@ def test_resumed_run_equals_an_uninterrupted_one(tmp_path, extra):
     _run(extra + ["run.steps=100"], half)
     _, ck = read_checkpoint(half)
     assert ck.step == 100 and ck.frames == 2
-    assert (ck.state.history if "damage.model=smooth" in extra else ck.state.intact) is not None
+    assert (ck.state.bonds.history if "damage.model=smooth" in extra else ck.state.bonds.intact) is not None
     res = resume(half, ["run.steps=300"], progress=False, log=None)
     assert res.steps == 300 and int(res.state.step) == 300
     _same_frames(whole, half)
@@ -102,6 +103,7 @@ def _wait_frames(path, k, proc, timeout=240):
     raise AssertionError(f"no {k} frames in {timeout} s")
 
 
+@pytest.mark.slow
 def test_ctrl_c_kill_and_resume_end_to_end(tmp_path):
     """The command line: a run read while it runs (`pdjax metrics`), stopped by SIGKILL, resumed,
     stopped by Ctrl-C (exit 130, one line, no traceback), resumed to the end: its frames and dump
@@ -143,6 +145,7 @@ def test_ctrl_c_kill_and_resume_end_to_end(tmp_path):
     assert (tmp_path / "r.dump").read_bytes() == (tmp_path / "ref.dump").read_bytes()
 
 
+@pytest.mark.slow
 def test_ctrl_c_before_the_first_frame_leaves_a_file_that_resumes(tmp_path):
     """Ctrl-C while the run compiles (no disk cache, so compilation takes seconds): exit 130 at once,
     a valid file with the scene and no frame, which --resume runs from the start."""

@@ -1,6 +1,7 @@
 """Bad scenes stop with pdjax.SceneError naming the field (and the offending value where there is one)."""
 
 import copy
+import dataclasses
 import math
 
 import pytest
@@ -44,7 +45,7 @@ def _error(raw) -> str:
 def test_base_scene_is_valid():
     s = scene_from_dict(BASE)
     assert s.micromodulus == 7.8092e22 and s.node_volume == pytest.approx(A**3)
-    assert s.terms == {"bonds": True, "breakage": True, "contact": True, "indenter": True}
+    assert dataclasses.asdict(s.terms) == {"bonds": True, "breakage": True, "contact": True, "indenter": True}
     assert s.thickness == pytest.approx(1e-3) and s.impact_axis == 1
     assert pdjax.setup(s).n_nodes == 3 * 49
 
@@ -198,7 +199,7 @@ def test_indenter_switched_on_without_table():
     raw = _with(**{"indenter": None, "terms.indenter": True})
     assert "'terms.indenter'" in _error(raw)
     # left at its default, a scene without [indenter] simply has no indenter
-    assert scene_from_dict(_with(indenter=None)).terms["indenter"] is False
+    assert scene_from_dict(_with(indenter=None)).terms.indenter is False
 
 
 def test_region_bounds_order_and_target_side():
@@ -243,12 +244,12 @@ def test_bad_override():
 def test_overrides_apply():
     s = load_scene("plate-impact", ["material.alpha=0.25", "indenter.velocity=[0,-200,0]", "clamp.0.radius=0.008",
                                     "run.dtype=float32"])
-    assert s.material["alpha"] == 0.25 and s.indenter["velocity"] == (0.0, -200.0, 0.0)
-    assert s.clamps[0].radius == 0.008 and s.run["dtype"] == "float32"
+    assert s.material.alpha == 0.25 and s.indenter.velocity == (0.0, -200.0, 0.0)
+    assert s.clamps[0].radius == 0.008 and s.run.dtype == "float32"
     raw = apply_overrides(BASE, {"run.steps": 3})
     assert raw["run"]["steps"] == 3 and BASE["run"]["steps"] == 10  # a copy
     t = s.with_overrides(["material.s00=0.005"])
-    assert t.material["s00"] == 0.005 and t.material["alpha"] == 0.25 and s.material["s00"] == 0.00627
+    assert t.material.s00 == 0.005 and t.material.alpha == 0.25 and s.material.s00 == 0.00627
     with pytest.raises(SceneError, match="material.s00"):
         s.with_overrides({"material.s00": -1.0})
 
@@ -265,5 +266,5 @@ def test_smooth_damage_fields(field, value, allowed):
 
 def test_smooth_damage_scene_is_valid():
     s = scene_from_dict(_with(**{"damage.model": "smooth", "damage.width": 0.03}))
-    assert s.damage == {"model": "smooth", "width": 0.03}
-    assert scene_from_dict(BASE).damage == {"model": "sharp", "width": 0.1}
+    assert dataclasses.asdict(s.damage) == {"model": "smooth", "width": 0.03}
+    assert dataclasses.asdict(scene_from_dict(BASE).damage) == {"model": "sharp", "width": 0.1}

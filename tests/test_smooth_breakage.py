@@ -32,8 +32,15 @@ def _params(alpha, width):
 
 
 def _forces(history):
+    """forces(model, u, h, s0, clist, step, p) -> (f, h, s0) of one force call."""
     cfg = Config(bonds=True, breakage=True, s0_history=history, contact=False, indenter=False, damage="smooth")
-    return jax.jit(integrator.make_forces(cfg))
+    forces = jax.jit(integrator.make_forces(cfg))
+
+    def call(model, u, h, s0, clist, step, p):
+        out = forces(model, u, smooth_breakage.SmoothBonds(history=h, s0=s0), clist, step, p)
+        return out.f, out.bonds.history, out.bonds.s0
+
+    return call
 
 
 def _mu(h, p, fam):
@@ -66,12 +73,12 @@ def test_no_leak_at_constant_stretch():
     for s01 in (0.5 * S00, 0.95 * S00):
         u = _u(s01, 0.0)
         h = smooth_breakage.initial_history(fam.mask, jnp.float64)
-        f1, h, _, _, _ = forces(model, u, h, None, None, jnp.asarray(2), p)  # from step 2 (none breaks at step 1)
+        f1, h, _ = forces(model, u, h, None, None, jnp.asarray(2), p)  # from step 2 (none breaks at step 1)
         mu1 = _mu(h, p, fam)
-        f2, h2, _, _, _ = forces(model, u, h, None, None, jnp.asarray(3), p)
+        f2, h2, _ = forces(model, u, h, None, None, jnp.asarray(3), p)
 
         def body(carry, _):
-            f, hh, _, _, _ = forces(model, u, carry, None, None, jnp.asarray(4), p)
+            f, hh, _ = forces(model, u, carry, None, None, jnp.asarray(4), p)
             return hh, f
 
         h_end, f_all = jax.lax.scan(body, h2, None, length=2000)
@@ -90,7 +97,7 @@ def test_irreversible_when_the_stretch_comes_back():
     h = smooth_breakage.initial_history(fam.mask, jnp.float64)
     mus = []
     for s01 in (0.5, 0.9, 1.0, 1.1, 0.9, 0.0, -0.5, 1.05, 1.3, 0.0):
-        _, h, _, _, _ = forces(model, _u(s01 * S00, 0.0), h, None, None, jnp.asarray(2), p)
+        _, h, _ = forces(model, _u(s01 * S00, 0.0), h, None, None, jnp.asarray(2), p)
         mus.append(_mu(h, p, fam)[0][np.asarray(fam.mask)[0]].min())
     mus = np.array(mus)
     assert np.all(np.diff(mus) <= 0.0)
@@ -105,8 +112,8 @@ def test_forces_use_mu_of_the_start_of_the_step():
     forces = _forces(False)
     h = smooth_breakage.initial_history(fam.mask, jnp.float64)
     u = _u(2.0 * S00, 0.0)
-    f1, h, _, _, _ = forces(model, u, h, None, None, jnp.asarray(2), p)
-    f2, _, _, _, _ = forces(model, u, h, None, None, jnp.asarray(2), p)
+    f1, h, _ = forces(model, u, h, None, None, jnp.asarray(2), p)
+    f2, _, _ = forces(model, u, h, None, None, jnp.asarray(2), p)
     assert float(f1[0, 0]) == pytest.approx(C * VOL[1] * 2.0 * S00, rel=1e-10)  # node 0 pulled towards 1
     assert float(f2[0, 0]) == 0.0  # broken for good: mu = 0 exactly
 
@@ -145,18 +152,19 @@ REDUCED = ["target.radius=0.004", "clamp.0.radius=0.003", "run.steps=100", "mate
 
 def _damage_after(scene_over, steps=100):
     sim = pdjax.setup(pdjax.load_scene("plate-impact", REDUCED + scene_over))
-    cfg = dataclasses.replace(sim.config, absolute_positions=False, contact_rows=sim.n_nodes, contact_capacity=48)
+    cfg = sim.config.replace(absolute_positions=False, contact_rows=sim.n_nodes, contact_capacity=48)
     st = integrator.initial_state(sim.model, cfg, sim.params)
     chunk = integrator.make_chunk(cfg, 20)
     mus = []
     for _ in range(steps // 20):
         st = chunk(st, sim.model, sim.params)
-        live = integrator.live_bonds(cfg, integrator.bonds_of(cfg, st), sim.model.family, sim.params)
+        live = integrator.live_bonds(cfg, st, sim.model, sim.params)
         mus.append(np.asarray(live, np.float64))
     assert not bool(st.contact.overflow)
     return np.asarray(breakage.damage(jnp.asarray(mus[-1]), sim.model.family)), mus
 
 
+@pytest.mark.slow
 def test_impact_converges_to_sharp_and_mu_never_increases():
     sharp, _ = _damage_after([])
     tiny, mus = _damage_after(["damage.model=smooth", "damage.width=1e-9"])

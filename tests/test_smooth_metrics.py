@@ -124,6 +124,7 @@ def _fd(f, s=1.0, h=1e-6):
     return (f(s + h) - f(s - h)) / (2 * h)
 
 
+@pytest.mark.slow
 def test_gradients_match_finite_differences():
     u, damage = _fields(np.random.default_rng(3), 2.5 * A, margin=False)
     damage = np.where(RHO < 2.5 * A, damage, np.random.default_rng(4).uniform(0.3, 0.7, N))  # near 0.5
@@ -143,6 +144,7 @@ def test_gradients_match_finite_differences():
         assert ad == pytest.approx(fd, rel=1e-6), name
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("t", [Temperatures(0.05), Temperatures(1e-3), Temperatures(0.0, None, None),
                                Temperatures(0.05, 0.0, None)])
 def test_gradients_finite_when_nothing_open_or_no_bottom_node_retained(t):

@@ -12,6 +12,7 @@ def _run(dt):
     return pdjax.run(pdjax.setup(scene), progress=False, log=None)
 
 
+@pytest.mark.slow
 def test_sharp_limit_between_lammps_stable_and_unstable():
     res = _run(1.45e-7)
     assert 1.45e-7 < res.limits.sharp < 1.5e-7

@@ -20,6 +20,8 @@ import pdjax
 from pdjax.forward import ForwardError, make_forward
 from pdjax.stability import step_limits, suggested_dt
 
+pytestmark = pytest.mark.slow  # minutes: the whole module runs the full plate or a calibration
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 REDUCED = ["target.radius=0.004", "clamp.0.radius=0.003", "material.alpha=0.25"]
 

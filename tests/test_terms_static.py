@@ -19,6 +19,7 @@ import pdjax
 from pdjax import integrator
 from pdjax.model import Params
 from pdjax.scene import scene_from_dict
+from pdjax.terms.smooth_breakage import SmoothBonds
 
 A = 5e-4
 
@@ -70,7 +71,7 @@ def _used(jaxpr, var) -> bool:
 
 
 def _trace(sim, **off):
-    cfg = dataclasses.replace(sim.config, **off)
+    cfg = sim.config.replace(**off)
     state = integrator.initial_state(sim.model, cfg, sim.params)
     closed = jax.make_jaxpr(integrator.make_step(cfg))(state, sim.model, sim.params)
     jaxpr = closed.jaxpr
@@ -90,10 +91,10 @@ def test_all_on_reads_every_parameter(sim):
     # the smooth damage width is the one parameter the (default) sharp model does not read
     assert not used["damage_width"]
     assert all(v for k, v in used.items() if k != "damage_width"), used
-    assert state.contact is not None and state.intact is not None and state.s0 is not None
+    assert state.contact is not None and state.bonds.intact is not None and state.bonds.s0 is not None
     state, used, _, _ = _trace(sim, damage="smooth")
     assert all(used.values()), used
-    assert state.intact is None and state.history is not None
+    assert isinstance(state.bonds, SmoothBonds) and state.bonds.history is not None
 
 
 def test_contact_off(sim):
@@ -126,7 +127,7 @@ def test_breakage_off(sim):
     n, m = sim.model.family.nbr.shape
     _, used_on, on, eq_on = _trace(sim, contact=False, indenter=False)
     state, used, off, eq_off = _trace(sim, contact=False, indenter=False, breakage=False, s0_history=False)
-    assert state.intact is None and state.s0 is None
+    assert state.bonds is None
     assert used_on["s00"] and not used["s00"] and not used["alpha"]
     # the break test s > crit is a `gt` on [N, M] that goes (the float64 bond length keeps its r2 > 0)
     assert _nm_outputs(eq_on, "gt", (n, m)) >= 1
@@ -138,7 +139,7 @@ def test_s0_history_off(sim):
     n, m = sim.model.family.nbr.shape
     _, used_on, on, eq_on = _trace(sim, contact=False, indenter=False)
     state, used, off, eq_off = _trace(sim, contact=False, indenter=False, s0_history=False)
-    assert state.s0 is None and state.intact is not None
+    assert state.bonds.s0 is None and state.bonds.intact is not None
     assert used_on["alpha"] and not used["alpha"] and used["s00"]
     # s0[nbr] (a gather producing [N, M]) and the row maximum of s00 - alpha s (Eq. 8) are gone
     assert _nm_outputs(eq_off, "gather", (n, m)) == _nm_outputs(eq_on, "gather", (n, m)) - 1
@@ -153,4 +154,4 @@ def test_alpha_zero_scene_has_no_s0_history():
     sim = pdjax.setup(scene_from_dict(raw))
     assert sim.config.breakage and not sim.config.s0_history
     state = integrator.initial_state(sim.model, sim.config, sim.params)
-    assert state.s0 is None and state.contact is None
+    assert state.bonds.s0 is None and state.contact is None

@@ -20,14 +20,15 @@ from typing import Any
 import jax
 import numpy as np
 
-from pdjax.model import Config, State
-from pdjax.neighbor import ContactList
+from pdjax.model import Capacities, Config, State
+from pdjax.neighbor import ContactList, ContactNeed
+from pdjax.terms.breakage import SharpBonds
+from pdjax.terms.smooth_breakage import SmoothBonds
 
-_TYPES = {"State": State, "ContactList": ContactList}
-# Config fields the run core changes while it runs (pdjax.runner); the others come from the scene
-GROWN = ("contact_capacity", "cell_capacity", "contact_rows", "contact_fast", "contact_active",
-         "contact_fast_active", "contact_fast_auto")
-FORMAT = 1
+_TYPES = {t.__name__: t for t in (State, ContactList, ContactNeed, SharpBonds, SmoothBonds)}
+# what the run core changes while it runs (pdjax.runner); the rest of Config comes from the scene
+GROWN = tuple(f.name for f in dataclasses.fields(Capacities))
+FORMAT = 2  # the stored layout (2: the bonds' breakage as one field of State); `unpack` refuses any other
 
 
 @dataclass
@@ -49,7 +50,7 @@ class Checkpoint:
 
     def config(self, base: Config) -> Config:
         """``base`` (the scene's configuration) with the capacities this run had grown to."""
-        return dataclasses.replace(base, **self.grown)
+        return base.replace(**self.grown)
 
 
 def _encode(tree: Any, arrays: list[np.ndarray]) -> Any:
@@ -101,4 +102,4 @@ def unpack(blob: np.ndarray, meta_bytes: np.ndarray) -> Checkpoint:
 
 
 def grown_fields(config: Config) -> dict[str, int]:
-    return {k: int(getattr(config, k)) for k in GROWN}
+    return {k: int(getattr(config.capacities, k)) for k in GROWN}

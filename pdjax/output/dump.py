@@ -91,17 +91,17 @@ def write_state(fh: TextIO, sim, state, parts: dict) -> None:
     """Write the frame of a run's ``state`` if the scene's dump is due at its step (``output.dump_every``;
     default every output frame).  ``parts`` holds position, velocity and damage [N, ...] of the frame."""
     out, step = sim.scene.output, int(state.step)
-    every = out.get("dump_every")
+    every = out.dump_every
     if every and step % every:
         return
-    names = out.get("dump_columns") or DEFAULT_COLUMNS
+    names = out.dump_columns or DEFAULT_COLUMNS
     cols = set(names.split())
     n = sim.n_nodes  # a split plate's state has padding nodes after these (pdjax.partition)
     f = np.asarray(state.f, np.float64)[:, :n].T if cols & {"fx", "fy", "fz"} else None
     types = None
     if "type" in cols and sim.scene.types:
-        from pdjax.simulation import node_types
+        from pdjax.scene_setup import node_types
 
         types = node_types(sim.scene, sim.x0)
-    write_frame(fh, step, parts["position"], parts["damage"], columns=names, fmt=out.get("dump_format"),
-                v=parts["velocity"], f=f, types=types, mass=sim.scene.material["density"])
+    write_frame(fh, step, parts["position"], parts["damage"], columns=names, fmt=out.dump_format,
+                v=parts["velocity"], f=f, types=types, mass=sim.scene.material.density)

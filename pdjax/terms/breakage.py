@@ -10,6 +10,8 @@ s0 history the threshold of step 1 is infinite instead.
 
 from __future__ import annotations
 
+from typing import Any, Callable, NamedTuple, Optional
+
 import jax
 import jax.numpy as jnp
 
@@ -59,3 +61,54 @@ def damage(live: jnp.ndarray, family: Family) -> jnp.ndarray:
     total = jnp.sum(family.vol * family.mask, axis=-1)
     kept = jnp.sum(family.vol * live, axis=-1)
     return jnp.where(total > 0, 1.0 - kept / jnp.where(total > 0, total, 1.0), 0.0)
+
+
+class SharpBonds(NamedTuple):
+    """The sharp model's state: the intact bonds [N, M] and s0 [N] (None without an s0 history)."""
+
+    intact: jnp.ndarray
+    s0: Optional[jnp.ndarray]
+
+
+class BreakageModel(NamedTuple):
+    """A rule for breaking bonds, in the init/apply style of jax-md: the sharp rule here and the
+    smooth one of `pdjax.terms.smooth_breakage` implement it, each with its own state pytree.
+
+    - ``init(family, dtype) -> state`` before LAMMPS's set-up call;
+    - ``live(state, family, params) -> [N, M]``, what multiplies each bond's force (0/1, or mu);
+    - ``update(state, live, s, family, coefficients, params, step) -> state`` after the forces of
+      ``step``, from the stretches s [N, M] and the bonds live at its start;
+    - ``s0(state)``: the critical stretches [N] (None without an s0 history)."""
+
+    init: Callable[[Family, Any], Any]
+    live: Callable[..., jnp.ndarray]
+    update: Callable[..., Any]
+    s0: Callable[[Any], Optional[jnp.ndarray]]
+
+
+def sharp(s0_history: bool, first_break: int = 2) -> BreakageModel:
+    """The sharp rule.  Without an s0 history (alpha = 0) the threshold is s00 from step
+    ``first_break`` on and infinite before (LAMMPS's DBL_MAX s0 does this with a history)."""
+
+    def init(family: Family, dtype) -> SharpBonds:
+        n = family.mask.shape[0]
+        return SharpBonds(intact=family.mask, s0=initial_s0(n, dtype) if s0_history else None)
+
+    def live(state: SharpBonds, family: Family, p) -> jnp.ndarray:
+        return state.intact
+
+    def update(state: SharpBonds, live, s, family: Family, k, p, step) -> SharpBonds:
+        crit = threshold(state.s0 if s0_history else None, family, k.s00)
+        if not s0_history:
+            crit = jnp.where(step >= first_break, crit, NEVER)
+        intact = break_bonds(state.intact, s, crit)
+        s0 = update_s0(state.intact, s, k.s00, k.alpha) if s0_history else None
+        return SharpBonds(intact=intact, s0=s0)
+
+    return BreakageModel(init=init, live=live, update=update, s0=lambda state: state.s0)
+
+
+def unbreakable() -> BreakageModel:
+    """No breakage: no state, every bond of the family at full strength."""
+    return BreakageModel(init=lambda family, dtype: None, live=lambda state, family, p: family.mask,
+                         update=lambda state, *args: state, s0=lambda state: None)

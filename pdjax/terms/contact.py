@@ -13,11 +13,13 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from pdjax import material, neighbor
 from pdjax.bonds import Family
 from pdjax.neighbor import ContactList
 from pdjax.terms import pmb
 from pdjax.terms.pmb import BondGeometry
 from pdjax.space import norm2
+from pdjax.terms.term import Frame, Term
 
 RANGE = 1.35  # contact range in lattice spacings
 SCALE = 15.0
@@ -77,3 +79,50 @@ def list_energy_virial(x, lst: ContactList, volume, c, horizon, spacing):
     k = SCALE * c / horizon
     vv = volume[lst.owner][:, None] * volume[lst.idx]
     return jnp.sum(0.5 * k * vv * gap * gap), jnp.sum(-k * vv * gap * r)
+
+
+def reach(spacing: float, horizon: float, skin: float) -> tuple[float, float, float]:
+    """(list cutoff + skin, skin, mobile threshold) of the contact Verlet list in metres, for a skin
+    in lattice spacings."""
+    skin = skin * spacing
+    rc = RANGE * spacing
+    return rc + skin, skin, neighbor.mobile_threshold(horizon, rc, skin)
+
+
+def term(skin: float, rows: int, cell_capacity: int, rebuild_axis=None) -> Term:
+    """The contact term, which owns the Verlet list (`pdjax.neighbor`) of the pairs outside the bond
+    family: its ``skin`` in lattice spacings, ``rows`` and ``cell_capacity`` its capacities,
+    ``rebuild_axis`` the vmap or device axes sharing rebuilds."""
+
+    def weight(fr: Frame, clist):
+        d = family_distance(fr.family, fr.model.spacing)
+        return family_weight(fr.geom, fr.family, d, fr.k.c, fr.k.contact_horizon)
+
+    def apply(fr: Frame, clist):
+        m = fr.model
+        cut, sk, mobile = reach(m.spacing, m.horizon, skin)
+        clist = neighbor.update(fr.x, m.x0, clist, cut, sk, m.horizon, mobile, rows, cell_capacity, rebuild_axis)
+        return list_contact_force(m, fr.p, fr.x, clist), clist
+
+    def contact_energy(fr: Frame, clist):
+        m = fr.model
+        e1, w1 = family_energy_virial(fr.geom, fr.family, family_distance(fr.family, m.spacing), fr.k.c,
+                                      fr.k.contact_horizon, m.volume)
+        e, parts = jnp.zeros((), fr.x.dtype) + e1, [w1]
+        for lst in clist.parts:
+            c_l, h_l = material.pair_coefficients(m, fr.p, lst.owner[:, None], lst.idx)
+            e2, w2 = list_energy_virial(fr.x, lst, m.volume, c_l, h_l, m.spacing)
+            e, parts = e + e2, parts + [w2]
+        return e, tuple(parts), {}
+
+    return Term(name="contact", field="contact", weight=weight, apply=apply, energy=contact_energy)
+
+
+def list_contact_force(model, p, x, clist: ContactList):
+    """Contact force density [3, N] of the pairs outside the bond family: the Verlet list's and the
+    fast nodes'."""
+    f = 0.0
+    for rows in clist.parts:
+        c_l, h_l = material.pair_coefficients(model, p, rows.owner[:, None], rows.idx)
+        f = f + list_force(x, rows, model.volume, c_l, h_l, model.spacing)
+    return f

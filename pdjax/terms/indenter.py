@@ -13,6 +13,7 @@ from typing import Callable, NamedTuple
 import jax.numpy as jnp
 
 from pdjax.space import norm2
+from pdjax.terms.term import Frame, Term
 
 
 def center(step, dt, c0, velocity):
@@ -65,3 +66,21 @@ def make(shape: str, axis: int = 1, side: int = -1) -> Indenter:
 def energy(pen: jnp.ndarray, stiffness, volume) -> jnp.ndarray:
     """Penalty energy in joules from the penetration depths [N]."""
     return jnp.sum(volume * stiffness * pen**3 / 3.0)
+
+
+def term(shape: str, axis: int = 1, side: int = -1) -> Term:
+    """The indenter term (LAMMPS fix indent), whose state is its force on the nodes in newtons [3]."""
+    tool = make(shape, axis, side)
+
+    def apply(fr: Frame, f_prev):
+        ctr = center(fr.step, fr.p.dt, fr.p.indenter_center, fr.p.indenter_velocity)
+        fi = tool.force(fr.x, ctr, fr.p)
+        return fi, jnp.sum(fi * fr.model.volume, axis=1)
+
+    def indenter_energy(fr: Frame, f_now):
+        ctr = center(fr.step, fr.p.dt, fr.p.indenter_center, fr.p.indenter_velocity)
+        pen = tool.depth(fr.x, ctr, fr.p)
+        return (energy(pen, fr.p.indenter_stiffness, fr.model.volume), (),
+                {"indenter_penetration": jnp.max(fr.real(pen))})
+
+    return Term(name="indenter", field="indenter_force", weight=None, apply=apply, energy=indenter_energy)

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 
 from pdjax.bonds import Family
 from pdjax.space import norm2
+from pdjax.terms.term import Frame, Term
 
 
 NEAR_ZERO = 2.2204e-16  # LAMMPS peri/pmb: |r - r0| below this counts as zero
@@ -43,7 +44,7 @@ def geometry(u: jnp.ndarray, family: Family, gather: str = "coordinates") -> Bon
     uj = partners(u, family, gather)
     dx = jnp.stack([family.xi[d] + uj[d] - u[d][:, None] for d in range(3)])
     r2 = norm2(dx)  # padding slots hold a dummy 1 m bond (see Family), never zero
-    # sqrt and a division, not lax.rsqrt: XLA:CPU left float32 rsqrt unfused and scalar, 2.7 of a
+    # sqrt and a division, not lax.rsqrt: XLA:CPU leaves float32 rsqrt unfused and scalar, 2.7 of a
     # 5.6 ms step on lammps-example (float64 expands it; measured with jax.profiler)
     r = jnp.sqrt(r2)
     return BondGeometry(dx=dx, r=r, inv_r=1.0 / r)
@@ -114,3 +115,22 @@ def energy(s: jnp.ndarray, family: Family, live: jnp.ndarray, volume: jnp.ndarra
 def virial(geom: BondGeometry, s: jnp.ndarray, family: Family, live: jnp.ndarray, volume, c) -> jnp.ndarray:
     """Trace of the pair virial sum r . F (joules), with forces F = V_i f_i as LAMMPS tallies them."""
     return jnp.sum(volume * jnp.sum(-0.5 * c * family.vlam * s * geom.r * live, axis=-1))
+
+
+def term(breaking, breaks: bool) -> Term:
+    """The bond term, which owns the bonds' breakage state: ``breaking`` is a
+    `pdjax.terms.breakage.BreakageModel` (``breaks`` False: `breakage.unbreakable`, no state)."""
+
+    def bond_weight(fr: Frame, bonds):
+        return weight(fr.geom, fr.s, fr.family, fr.live, fr.k.c)
+
+    def apply(fr: Frame, bonds):  # bonds broken after the force, which used those live at the start
+        return None, breaking.update(bonds, fr.live, fr.s, fr.family, fr.k, fr.p, fr.step)
+
+    def bond_energy(fr: Frame, bonds):
+        vol = fr.model.volume
+        extra = {"broken_bonds": jnp.sum(fr.family.mask & (fr.live < 0.5)) // 2} if breaks else {}  # smooth: mu < 1/2
+        return (energy(fr.s, fr.family, fr.live, vol, fr.k.c),
+                (virial(fr.geom, fr.s, fr.family, fr.live, vol, fr.k.c),), extra)
+
+    return Term(name="bond", field="bonds", weight=bond_weight, apply=apply, energy=bond_energy)

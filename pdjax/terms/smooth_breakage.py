@@ -34,8 +34,13 @@ formula above).
 
 from __future__ import annotations
 
+from typing import NamedTuple, Optional
+
 import jax
 import jax.numpy as jnp
+
+from pdjax.bonds import Family
+from pdjax.terms.breakage import BreakageModel, threshold
 
 
 START = -1.0  # history before the first step: -1 is an unloaded bond, and g(-1/w) = 1 for any w < 1
@@ -79,3 +84,35 @@ _update_s0 = jax.vmap(_node_s0, in_axes=(0, 0, 0, 0, None))
 def update_s0(mu: jnp.ndarray, s: jnp.ndarray, s00, alpha, width) -> jnp.ndarray:
     """Smooth Eq. 8, vmapped over nodes, with the intactness mu [N, M] at the start of the step."""
     return _update_s0(mu, s, jnp.broadcast_to(s00, s.shape), jnp.broadcast_to(alpha, s.shape), width)
+
+
+class SmoothBonds(NamedTuple):
+    """The smooth model's state: the overstretch history h [N, M] and s0 [N] (None without an s0
+    history)."""
+
+    history: jnp.ndarray
+    s0: Optional[jnp.ndarray]
+
+
+def smooth(s0_history: bool, first_break: int = 2, frozen_gradient: bool = False) -> BreakageModel:
+    """The smooth rule, a `pdjax.terms.breakage.BreakageModel`.  ``frozen_gradient``: breaking reads
+    the stretch without its derivative (``damage.gradient = "frozen"``, see `pdjax.forward`)."""
+
+    def init(family: Family, dtype) -> SmoothBonds:
+        n = family.mask.shape[0]
+        s0 = jnp.full((n,), NO_BONDS, dtype) if s0_history else None  # finite, so no inf reaches a gradient
+        return SmoothBonds(history=initial_history(family.mask, dtype), s0=s0)
+
+    def live(state: SmoothBonds, family: Family, p) -> jnp.ndarray:
+        return intactness(state.history, p.damage_width, family.mask)
+
+    def update(state: SmoothBonds, live, s, family: Family, k, p, step) -> SmoothBonds:
+        crit = threshold(state.s0 if s0_history else None, family, k.s00)
+        if not s0_history:
+            crit = jnp.where(step >= first_break, crit, NO_BONDS)
+        sb = jax.lax.stop_gradient(s) if frozen_gradient else s
+        history = update_history(state.history, sb, crit, k.s00)
+        s0 = update_s0(live, sb, k.s00, k.alpha, p.damage_width) if s0_history else None
+        return SmoothBonds(history=history, s0=s0)
+
+    return BreakageModel(init=init, live=live, update=update, s0=lambda state: state.s0)

@@ -1,16 +1,17 @@
 """Run one LAMMPS PERI input script in pdjax and in LAMMPS and compare the two, quantity by quantity.
 
 This is the measuring half of the pdjax-vs-LAMMPS cross-validation: ``pdjax.validation.report``
-prints the table, ``tests/test_cross_lammps.py`` asserts it.  Everything is float64.
+prints the table (rows from :mod:`pdjax.validation.tables`), ``tests/test_cross_lammps.py`` asserts it.
+Everything is float64.
 
 Runs
 ----
-:func:`run_pdjax` reads the script with :func:`pdjax.lammps_input.load_lammps_script`, discretises it
+:func:`run_pdjax` reads the script with :func:`pdjax.lammps.load_lammps_script`, discretises it
 with :func:`pdjax.setup`, starts from :func:`pdjax.integrator.initial_state` (LAMMPS's ``run 0``
 set-up force call) and advances it with :func:`pdjax.integrator.make_chunk` one sample interval at a
 time, recording displacements ``u``, velocities ``v``, damage and the LAMMPS thermo ``ke`` and
 ``press`` of :func:`pdjax.observers.make_observer` at every sample.  :func:`run_lammps_script` runs
-the same script with :func:`pdjax.validation.lammps.run_lammps`, sampled at the same steps (LAMMPS's
+the same script with :func:`pdjax.lammps.run_lammps`, sampled at the same steps (LAMMPS's
 absolute positions become displacements ``x - x(step 0)``).  Both return a :class:`Trajectory`.
 Sampling does not change LAMMPS's trajectory on the two validation scenes: 1000 (600) steps sampled
 every 10 or every 100 steps give bit-identical velocities, damage and thermo (measured).
@@ -45,7 +46,8 @@ Tolerances: the round-off spread
 Fracture is chaotic: after bonds break, two correct codes drift apart, so the tolerance of each
 full-run quantity is measured, not chosen.  Two LAMMPS runs that differ only at round-off level are
 compared with LAMMPS (:func:`compare_runs` on them gives the *spread*), and the tolerance is
-``max(K_SPREAD * spread, floor)`` (:func:`tolerance`; floors in :data:`FLOORS`):
+``max(K_SPREAD * spread, floor)`` (:func:`tolerance`; floors in :data:`FLOORS`; both in
+:mod:`pdjax.validation.tolerances`):
 
 * ``threads``: 1 versus 2 OpenMP threads (``-sf omp``).  Measured: these stay *bit-identical* for
   the first ~300 steps of the LAMMPS example and ~50 of the plate (LAMMPS's per-atom bond sums do
@@ -73,21 +75,26 @@ from typing import Any, Optional
 import numpy as np
 from numpy.typing import NDArray
 
+from pdjax.validation.tolerances import (
+    EARLY_BOUND,
+    FLOORS,
+    K_SPREAD,
+    column_resolution,
+    tolerance,
+)
+
 # LAMMPS's OpenMP threads busy-wait by default; on a loaded 2-core machine that makes the 2-thread run
 # 5x slower (measured).  The wait policy changes no result; it only works before libgomp is loaded.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 __all__ = [
-    "Trajectory", "FirstBreak", "Differences", "SceneSpec", "Study", "Row", "K_SPREAD", "FLOORS",
+    "Trajectory", "FirstBreak", "Differences", "SceneSpec", "Study", "K_SPREAD", "FLOORS",
     "HIST_BINS", "JITTER", "EARLY_BOUND", "run_pdjax", "run_lammps_script", "node_keys", "match_nodes",
     "align", "relative_difference", "field_differences", "first_break", "same_first_break",
     "thermo_differences", "box_volume", "damage_histogram", "histogram_distance", "impact_metrics",
     "compare_runs", "tolerance", "column_resolution", "steps_until_break",
-    "study", "rows",
+    "study",
 ]
-
-#: Multiple of the measured LAMMPS-vs-LAMMPS spread that a pdjax-vs-LAMMPS difference may reach.
-K_SPREAD = 4.0
 
 #: Damage histogram bins on [0, 1].
 HIST_BINS = 10
@@ -95,28 +102,6 @@ HIST_BINS = 10
 #: Amplitude (m) of the random displacement of the ``jitter`` spread run.
 JITTER = 1e-18
 
-#: The issue's bound on relative u and v differences at every output step before the first break.
-EARLY_BOUND = 1e-8
-
-
-#: Floors of the tolerances, for quantities whose spread is smaller than their resolution (or 0).
-#: ``"2/N"``, ``"1/N"`` and ``"column"`` are resolved per scene by :func:`tolerance`.
-#:
-#: * ``ke``, ``press_v``: 2e-8 relative.  Where the LAMMPS runs have not drifted apart yet their spread
-#:   is ~0, and the finest requirement on the two codes there is the 1e-8 relative agreement of the
-#:   fields (:data:`EARLY_BOUND`); ke is quadratic in v and press_v (2 ke + W)/3 is quadratic in u
-#:   and v, so 2 x 1e-8.
-#: * ``hist``: 2 / N: one node changing damage bin.
-#: * ``perforation_radius``: one lattice column, sqrt((n+1) a^2/pi) - sqrt(n a^2/pi) at LAMMPS's
-#:   radius (the metric counts whole columns).
-#: * ``ejected_fraction``: 1 / N: one node.
-FLOORS: dict[str, Any] = {
-    "ke": 2e-8,
-    "press_v": 2e-8,
-    "hist": "2/N",
-    "perforation_radius": "column",
-    "ejected_fraction": "1/N",
-}
 
 
 # ==================================================================================================
@@ -201,7 +186,7 @@ def run_pdjax(script: str | Path, steps: int, sample_every: int, overrides: list
     import jax  # noqa: PLC0415 - keep ``import pdjax.validation.compare`` light
 
     import pdjax  # noqa: PLC0415
-    from pdjax.lammps_input import load_lammps_script  # noqa: PLC0415
+    from pdjax.lammps import load_lammps_script  # noqa: PLC0415
     from pdjax.runner import Runner  # noqa: PLC0415
 
     t0 = time.perf_counter()
@@ -238,13 +223,12 @@ def run_pdjax(script: str | Path, steps: int, sample_every: int, overrides: list
 def run_lammps_script(script: str | Path, steps: int, sample_every: int, threads: int = 1,
                       with_bonds: bool = False, jitter: float = 0.0, seed: int = 48271) -> Trajectory:
     """Run a LAMMPS input script in LAMMPS (its final ``run`` replaced by ``steps`` steps), sampled
-    every ``sample_every`` steps (:func:`pdjax.validation.lammps.run_lammps`).
+    every ``sample_every`` steps (:func:`pdjax.lammps.run_lammps`).
 
     ``jitter`` > 0 displaces every atom by a uniform random amount in [-jitter, jitter] per coordinate
     (``displace_atoms all random``, before the bonds are made) for the round-off spread.
     """
-    from pdjax.lammps_input import parse_lammps_script  # noqa: PLC0415
-    from pdjax.validation.lammps import run_lammps, strip_final_run  # noqa: PLC0415
+    from pdjax.lammps import parse_lammps_script, run_lammps, strip_final_run  # noqa: PLC0415
 
     t0 = time.perf_counter()
     text = Path(script).read_text()
@@ -395,12 +379,6 @@ def impact_metrics(t: Trajectory, thickness: float, axis: int = 1, sample: int =
     return metrics.compute(t.x0, t.x0 + t.u[sample], t.damage[sample], t.spacing, thickness, axis)
 
 
-def column_resolution(radius: float, spacing: float) -> float:
-    """Change of the perforation radius when one more lattice column opens, at ``radius``."""
-    n = round(math.pi * radius**2 / spacing**2)
-    return math.sqrt((n + 1) * spacing**2 / math.pi) - math.sqrt(n * spacing**2 / math.pi)
-
-
 @dataclass
 class Differences:
     """Differences of trajectory ``a`` from the reference ``b`` (relative unless said otherwise).
@@ -440,19 +418,6 @@ def compare_runs(a: Trajectory, b: Trajectory, *, thickness: float, axis: int = 
         metrics_a=ma, metrics_b=mb, perforation_radius=abs(ma["perforation_radius"] - mb["perforation_radius"]),
         ejected_fraction=abs(ma["ejected_fraction"] - mb["ejected_fraction"]),
         final_u=relative_difference(a.u[-1], b.u[-1]), final_v=relative_difference(a.v[-1], b.v[-1]))
-
-
-def tolerance(quantity: str, spread: float, *, n_nodes: int, spacing: float = math.nan,
-              radius: float = math.nan, k: float = K_SPREAD) -> float:
-    """``max(k * spread, floor)`` with the floor of :data:`FLOORS` for ``quantity``."""
-    floor = FLOORS[quantity]
-    if floor == "2/N":
-        floor = 2.0 / n_nodes
-    elif floor == "1/N":
-        floor = 1.0 / n_nodes
-    elif floor == "column":
-        floor = column_resolution(radius, spacing)
-    return max(k * float(spread), float(floor))
 
 
 # ==================================================================================================
@@ -509,7 +474,7 @@ class Study:
 def study(spec: SceneSpec, *, log=None) -> Study:
     """Run ``spec`` in pdjax and in LAMMPS (1 thread with bond counts, 2 threads, 1 thread jittered),
     and compare."""
-    from pdjax.lammps_input import load_lammps_script  # noqa: PLC0415
+    from pdjax.lammps import load_lammps_script  # noqa: PLC0415
 
     say = log or (lambda _m: None)
     scene = load_lammps_script(spec.script)
@@ -542,104 +507,3 @@ def study(spec: SceneSpec, *, log=None) -> Study:
         candidates[label] = (t, cmp(t))
     return Study(spec=spec, thickness=thickness, axis=axis, lammps=lmp1, lammps2=lmp2, jitter=jit, spread=spread,
                  candidates=candidates, pdjax_break=breaks, lammps_break=lmp_break)
-
-
-@dataclass(frozen=True)
-class Row:
-    """One line of the validation table.  ``passed`` is None for information-only rows."""
-
-    scene: str
-    quantity: str
-    pdjax: str
-    lammps: str
-    difference: str
-    spread_threads: str
-    spread_jitter: str
-    tolerance: str
-    passed: Optional[bool]
-    note: str = ""
-
-
-def _g(x: float, digits: int = 3) -> str:
-    if isinstance(x, (int, np.integer)):
-        return str(int(x))
-    if x == 0:
-        return "0"
-    return f"{x:.{digits}g}" if 1e-3 <= abs(x) < 1e5 else f"{x:.{digits - 1}e}"
-
-
-def rows(st: Study, label: str = "pdjax") -> list[Row]:
-    """The table rows of one study for the pdjax run ``label``."""
-    t, d = st.candidates[label]
-    lmp, name, n = st.lammps, st.spec.name, st.n_nodes
-    sp = st.spread
-    out: list[Row] = []
-    row = lambda *a, **k: out.append(Row(name, *a, **k))  # noqa: E731
-
-    # counts
-    row("nodes", str(t.n_nodes), str(lmp.n_nodes), str(t.n_nodes - lmp.n_nodes), "", "", "equal",
-        t.n_nodes == lmp.n_nodes)
-    lb = align(t, lmp).bond_count
-    row("bond ends", str(int(t.bond_count.sum())), str(int(lb.sum())), str(int(t.bond_count.sum() - lb.sum())),
-        "", "", "equal", int(t.bond_count.sum()) == int(lb.sum()))
-    bad = int(np.sum(t.bond_count != lb))
-    row("nodes with another bond count", "", "", str(bad), "", "", "0", bad == 0)
-
-    # before the first break
-    early = [s for s in steps_until_break(lmp) if s in d.fields]
-    if early:
-        su = max(early, key=lambda s: d.fields[s][0])
-        sv = max(early, key=lambda s: d.fields[s][1])
-        for what, s, i in (("u", su, 0), ("v", sv, 1)):
-            ok = [x for x in early if d.fields[x][i] <= EARLY_BOUND]
-            row(f"rel. {what} difference, steps {early[0]}..{early[-1]} (worst step {s})", "", "",
-                _g(d.fields[s][i]), _g(sp["threads"].fields[s][i]), _g(sp["jitter"].fields[s][i]),
-                _g(EARLY_BOUND), d.fields[s][i] <= EARLY_BOUND,
-                note=f"<= 1e-8 at {len(ok)} of {len(early)} steps")
-    pb, lb_ = st.pdjax_break[label], st.lammps_break
-    row("first break: step", str(pb.step), str(lb_.step), str(pb.step - lb_.step), "", "", "equal",
-        pb.step == lb_.step)
-    same = same_first_break(pb, lb_)
-    row("first break: damaged nodes (same nodes, damage to 1e-12)", str(len(pb.keys)), str(len(lb_.keys)),
-        "same" if same else "differ", "", "", "same", same)
-
-    # thermo at every thermo step
-    thermo_steps = sorted(d.thermo["ke"])
-    for key, label_q, series_a, series_b in (
-            ("ke", "thermo ke", t.ke, lmp.ke), ("press_v", "thermo press x box volume", t.press * t.volume,
-                                                 lmp.press * lmp.volume)):
-        ratios = {s: d.thermo[key][s] / st.thermo_tolerance(key, s) for s in thermo_steps}
-        s = max(ratios, key=ratios.get)
-        fails = [x for x in thermo_steps if ratios[x] > 1]
-        row(f"{label_q}, worst of steps {thermo_steps[0]}..{thermo_steps[-1]} (step {s})",
-            _g(series_a[t.at(s)], 6), _g(series_b[lmp.at(s)], 6), _g(d.thermo[key][s]),
-            _g(sp["threads"].thermo[key][s]), _g(sp["jitter"].thermo[key][s]), _g(st.thermo_tolerance(key, s)),
-            not fails, note=("fails at steps " + ", ".join(map(str, fails))) if fails else "all steps pass")
-    s = thermo_steps[-1]
-    row(f"thermo press (raw, own box), step {s}", _g(t.press[-1], 6), _g(lmp.press[-1], 6),
-        _g(d.thermo["press"][s]), _g(sp["threads"].thermo["press"][s]), _g(sp["jitter"].thermo["press"][s]), "",
-        None, note="differs by the box: LAMMPS keeps the box of its last re-neighbouring")
-    row(f"box volume, step {s}", _g(t.volume[-1], 6), _g(lmp.volume[-1], 6), _g(d.thermo["volume"][s]),
-        _g(sp["threads"].thermo["volume"][s]), _g(sp["jitter"].thermo["volume"][s]), "", None)
-
-    # final state
-    tol = tolerance("hist", st.spread_of(lambda x: x.hist), n_nodes=n)
-    row(f"damage histogram ({HIST_BINS} bins) L1/N, step {s}", " ".join(map(str, d.hist_a)),
-        " ".join(map(str, d.hist_b)), _g(d.hist), _g(sp["threads"].hist), _g(sp["jitter"].hist), _g(tol),
-        d.hist <= tol)
-    row(f"nodes whose damage differs (> 1e-9), step {s}", "", "", str(d.damage_nodes),
-        str(sp["threads"].damage_nodes), str(sp["jitter"].damage_nodes), "", None)
-    r_l = d.metrics_b["perforation_radius"]
-    tol = tolerance("perforation_radius", st.spread_of(lambda x: x.perforation_radius), n_nodes=n,
-                    spacing=lmp.spacing, radius=r_l)
-    row(f"perforation radius (mm), step {s}", _g(1e3 * d.metrics_a["perforation_radius"], 4), _g(1e3 * r_l, 4),
-        _g(1e3 * d.perforation_radius), _g(1e3 * sp["threads"].perforation_radius),
-        _g(1e3 * sp["jitter"].perforation_radius), _g(1e3 * tol), d.perforation_radius <= tol)
-    tol = tolerance("ejected_fraction", st.spread_of(lambda x: x.ejected_fraction), n_nodes=n)
-    row(f"ejected fraction, step {s}", _g(d.metrics_a["ejected_fraction"], 4), _g(d.metrics_b["ejected_fraction"], 4),
-        _g(d.ejected_fraction), _g(sp["threads"].ejected_fraction), _g(sp["jitter"].ejected_fraction), _g(tol),
-        d.ejected_fraction <= tol)
-    row(f"rel. u / v difference, step {s}", "", "", f"{_g(d.final_u)} / {_g(d.final_v)}",
-        f"{_g(sp['threads'].final_u)} / {_g(sp['threads'].final_v)}",
-        f"{_g(sp['jitter'].final_u)} / {_g(sp['jitter'].final_v)}", "", None)
-    return out

@@ -1,10 +1,11 @@
 """The pdjax-vs-LAMMPS validation table: ``python -m pdjax.validation.report [--write docs/validation.md]``.
 
-Runs every scene of :data:`SCENES` in pdjax and in LAMMPS (1 thread, 2 threads, 1 thread with a
+Runs every scene of :func:`scenes` (LAMMPS input scripts in ``--data DIR``, by default the repository's
+``tests/data``) in pdjax and in LAMMPS (1 thread, 2 threads, 1 thread with a
 1e-18 m jitter: the round-off spread) with :func:`pdjax.validation.compare.study`, prints the table
 and, with ``--write PATH``, writes it as markdown (reproduce command, machine and versions, method,
-tables).  Needs LAMMPS's Python module with the PERI package (exit code 2 without it).
-A run takes about 3 minutes on a 2-core machine.
+tables; the tables come from :mod:`pdjax.validation.tables`).  Needs LAMMPS's Python module with the
+PERI package (exit code 2 without it).  A run takes about 3 minutes on a 2-core machine.
 """
 
 from __future__ import annotations
@@ -19,82 +20,24 @@ from pathlib import Path
 from typing import Sequence
 
 from pdjax.validation import compare as C
+from pdjax.validation import tables as T
 
-DATA = Path(__file__).resolve().parents[2] / "tests" / "data"
 
-#: The validation scenes: LAMMPS input scripts run by both codes for their own ``run N``.
-SCENES: list[C.SceneSpec] = [
-    C.SceneSpec("lammps-example", DATA / "in.lammps-example", steps=1000),
-    C.SceneSpec("plate-alpha0", DATA / "in.plate-alpha0", steps=600),
-    C.SceneSpec("block-plane", DATA / "in.block-plane", steps=400),
-]
+def scenes(data: str | Path) -> list[C.SceneSpec]:
+    """The validation scenes: LAMMPS input scripts in the folder ``data`` (the repository's ``tests/data``)
+    run by both codes for their own ``run N``."""
+    data = Path(data)
+    return [
+        C.SceneSpec("lammps-example", data / "in.lammps-example", steps=1000),
+        C.SceneSpec("plate-alpha0", data / "in.plate-alpha0", steps=600),
+        C.SceneSpec("block-plane", data / "in.block-plane", steps=400),
+    ]
+
 
 #: Scenes not run yet (name, why), listed as pending in the report.
 PENDING_SCENES: list[tuple[str, str]] = []
 
 COMMAND = "python -m pdjax.validation.report --write docs/validation.md"
-
-HEADER = ("scene", "quantity", "pdjax", "LAMMPS", "pdjax - LAMMPS", "spread: 1 vs 2 threads",
-          "spread: 1e-18 m jitter", "tolerance", "pass")
-
-
-def _verdict(p: bool | None) -> str:
-    return "info" if p is None else ("pass" if p else "FAIL")
-
-
-def _md_table(header: Sequence[str], body: Sequence[Sequence[str]]) -> str:
-    esc = lambda s: str(s).replace("|", "\\|")  # noqa: E731
-    lines = ["| " + " | ".join(map(esc, header)) + " |", "|" + "|".join(" --- " for _ in header) + "|"]
-    lines += ["| " + " | ".join(map(esc, r)) + " |" for r in body]
-    return "\n".join(lines)
-
-
-def _text_table(header: Sequence[str], body: Sequence[Sequence[str]]) -> str:
-    cols = list(zip(*([list(header)] + [list(map(str, r)) for r in body])))
-    w = [max(len(c) for c in col) for col in cols]
-    fmt = lambda r: "  ".join(str(x).ljust(n) for x, n in zip(r, w))  # noqa: E731
-    return "\n".join([fmt(header), fmt(["-" * n for n in w])] + [fmt(r) for r in body])
-
-
-def main_rows(studies: Sequence[C.Study], label: str = "pdjax") -> list[list[str]]:
-    out = []
-    for st in studies:
-        for r in C.rows(st, label):
-            q = r.quantity + (f" [{r.note}]" if r.note else "")
-            out.append([r.scene, q, r.pdjax, r.lammps, r.difference, r.spread_threads, r.spread_jitter, r.tolerance,
-                        _verdict(r.passed)])
-    for name, why in PENDING_SCENES:
-        out.append([name, why, "", "", "", "", "", "", "pending"])
-    return out
-
-
-def early_rows(st: C.Study) -> list[list[str]]:
-    """Relative u, v differences at every sample before the first break, for each pdjax variant."""
-    out = []
-    for s in C.steps_until_break(st.lammps):
-        line = [st.spec.name, str(s)]
-        for label, (_, d) in st.candidates.items():
-            du, dv = d.fields[s]
-            line += [f"{du:.2e}", f"{dv:.2e}", "pass" if max(du, dv) <= C.EARLY_BOUND else "FAIL"]
-        line += [f"{st.spread['jitter'].fields[s][0]:.1e} / {st.spread['jitter'].fields[s][1]:.1e}"]
-        out.append(line)
-    return out
-
-
-def thermo_rows(st: C.Study, label: str = "pdjax") -> list[list[str]]:
-    """ke and press*V at every thermo step: difference, both spreads, tolerance, verdict."""
-    _, d = st.candidates[label]
-    out = []
-    for s in sorted(d.thermo["ke"]):
-        line = [st.spec.name, str(s)]
-        for key in ("ke", "press_v"):
-            tol = st.thermo_tolerance(key, s)
-            line += [f"{d.thermo[key][s]:.2e}", f"{st.spread['threads'].thermo[key][s]:.1e}",
-                     f"{st.spread['jitter'].thermo[key][s]:.1e}", f"{tol:.1e}",
-                     "pass" if d.thermo[key][s] <= tol else "FAIL"]
-        out.append(line)
-    return out
-
 
 def machine_info(studies: Sequence[C.Study]) -> list[str]:
     import jax  # noqa: PLC0415
@@ -109,7 +52,7 @@ def machine_info(studies: Sequence[C.Study]) -> list[str]:
     ]
 
 
-def run_all(scenes: Sequence[C.SceneSpec] = SCENES, log=print) -> list[C.Study]:
+def run_all(scenes: Sequence[C.SceneSpec], log=print) -> list[C.Study]:
     return [C.study(spec, log=log) for spec in scenes]
 
 
@@ -118,7 +61,7 @@ def findings(studies: Sequence[C.Study]) -> list[str]:
     out = []
     for st in studies:
         for label in st.candidates:
-            rs = [r for r in C.rows(st, label) if r.passed is not None]
+            rs = [r for r in T.rows(st, label) if r.passed is not None]
             bad = [r.quantity for r in rs if not r.passed]
             out.append(f"- {st.spec.name}, {label}: {len(rs) - len(bad)} of {len(rs)} checks pass"
                        + (f"; fails: {'; '.join(bad)}." if bad else "."))
@@ -180,7 +123,7 @@ def render_markdown(studies: Sequence[C.Study], wall_s: float) -> str:
         "## Method",
         "",
         "Both codes run the same input script in float64, sampled every 10 steps (LAMMPS through its "
-        "Python module, `pdjax.validation.lammps.run_lammps`; pdjax through `load_lammps_script`, `setup`, "
+        "Python module, `pdjax.lammps.run_lammps`; pdjax through `load_lammps_script`, `setup`, "
         "`initial_state` and `make_chunk`).  Nodes are matched by reference position.  Field differences are "
         "`|a - b| / |b|` over all nodes, b = LAMMPS (1 thread).  The first break is located at single-step "
         "resolution in both codes; LAMMPS exposes no bond list, so \"the same bonds break first\" is checked as "
@@ -211,15 +154,15 @@ def render_markdown(studies: Sequence[C.Study], wall_s: float) -> str:
         "",
         "## Results: pdjax",
         "",
-        _md_table(HEADER, main_rows(studies)),
+        T.md_table(T.HEADER, T.main_rows(studies, pending=PENDING_SCENES)),
         "",
         "### Before the first break (every output step)",
         "",
-        _md_table(early_head, [r for st in studies for r in early_rows(st)]),
+        T.md_table(early_head, [r for st in studies for r in T.early_rows(st)]),
         "",
         "### Thermo at every thermo step (pdjax)",
         "",
-        _md_table(thermo_head, [r for st in studies for r in thermo_rows(st)]),
+        T.md_table(thermo_head, [r for st in studies for r in T.thermo_rows(st)]),
         "",
     ]
     return "\n".join(parts)
@@ -228,22 +171,27 @@ def render_markdown(studies: Sequence[C.Study], wall_s: float) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pdjax.validation.report", description=__doc__.splitlines()[0])
     ap.add_argument("--write", metavar="PATH", help="also write the report as markdown to PATH")
+    ap.add_argument("--data", metavar="DIR", type=Path, default=Path(__file__).resolve().parents[2] / "tests" / "data",
+                    help="the folder of the validation scenes' LAMMPS scripts (default: the repository's tests/data)")
     args = ap.parse_args(argv)
-    from pdjax.validation.lammps import lammps_available  # noqa: PLC0415
+    import pdjax  # noqa: PLC0415
+
+    pdjax.enable_x64()  # the validation runs float64
+    from pdjax.lammps import lammps_available  # noqa: PLC0415
 
     if not lammps_available():
         print("LAMMPS (Python module with the PERI package) is not available", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-    studies = run_all(log=lambda m: print(m, file=sys.stderr, flush=True))
+    studies = run_all(scenes(args.data), log=lambda m: print(m, file=sys.stderr, flush=True))
     wall = time.perf_counter() - t0
     for line in machine_info(studies):
         print(line)
     print()
-    print(_text_table(HEADER, main_rows(studies)))
+    print(T.text_table(T.HEADER, T.main_rows(studies, pending=PENDING_SCENES)))
     print()
     for st in studies:
-        for r in early_rows(st):
+        for r in T.early_rows(st):
             print("early", *r)
     if args.write:
         Path(args.write).parent.mkdir(parents=True, exist_ok=True)

@@ -10,7 +10,7 @@ To regenerate it you need the ``lammps`` Python module with the PERI package
 
     python tests/data/make_lammps_reference.py
 
-(``export LD_LIBRARY_PATH=<venv>/lib`` is not required: pdjax.validation.lammps
+(``export LD_LIBRARY_PATH=<venv>/lib`` is not required: pdjax.lammps.runner
 pre-loads ``libmpi`` itself.)  The script runs LAMMPS serially (1 thread):
 
 * 50 steps sampled every 10 steps (steps 0, 10, ..., 50), storing
@@ -23,7 +23,7 @@ pre-loads ``libmpi`` itself.)  The script runs LAMMPS serially (1 thread):
   (``first_break_ids``, ``first_break_damage``).
 
 Per-atom arrays are sorted by atom id; the thermo quantities are documented in
-``pdjax/validation/lammps.py`` (ke is a sum of kinetic energy densities; press
+``pdjax/lammps/runner.py`` (ke is a sum of kinetic energy densities; press
 includes the kinetic term and the pair virial only, over the shrink-wrapped box
 volume).  The result is deterministic: rerunning gives a bit-identical file
 content with the same LAMMPS build.
@@ -39,10 +39,10 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 try:
-    import pdjax.validation.lammps as lmpval
+    import pdjax.lammps as lmpval
 except ImportError:  # pdjax not installed: use the checkout
     sys.path.insert(0, str(ROOT))
-    import pdjax.validation.lammps as lmpval
+    import pdjax.lammps as lmpval
 
 INPUT = HERE / "in.lammps-example"
 OUTPUT = HERE / "lammps_example_ref.npz"

@@ -1,0 +1,169 @@
+"""Reading a LAMMPS script's text as LAMMPS does before it executes a command: logical lines (``&``
+continuations, triple-quoted words across lines), ``#`` comments outside quotes, quoted words, and the
+``$x``, ``${name}`` and ``$(expr)`` substitutions; :func:`is_lammps_script` tells a LAMMPS input script
+from a pdjax scene file.  The commands themselves (``include``, ``label``/``jump``/``next`` loops,
+``if``) are executed by :mod:`pdjax.lammps.reader`."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+from pdjax.lammps.errors import _FormulaError
+from pdjax.lammps.formula import EvalContext, Variables, _c_format
+
+# ==================================================================================================
+# reading the script: lines, comments, substitution, words
+# ==================================================================================================
+
+def _logical_lines(text: str) -> Iterator[tuple[int, str]]:
+    """(first line number, text) of each command line: '&' continuations joined, open \"\"\" quotes too."""
+    lines = text.splitlines()
+    i = 0
+    while i < len(lines):
+        start = i + 1
+        buf = lines[i]
+        i += 1
+        while True:
+            if buf.count('"""') % 2 == 1 and i < len(lines):  # a triple-quoted word spans lines
+                buf += "\n" + lines[i]
+                i += 1
+                continue
+            stripped = buf.rstrip()
+            if stripped.endswith("&"):  # LAMMPS removes the '&' and the line break
+                buf = stripped[:-1]
+                if i < len(lines):
+                    buf += lines[i]
+                    i += 1
+                    continue
+            break
+        yield start, buf
+
+
+def _quoted_spans(text: str) -> Iterator[tuple[int, int, bool]]:
+    """Split ``text`` into (start, end, quoted) pieces; quotes are ''' '...' ''', "..." and \"\"\"...\"\"\".
+    An unterminated quote runs to the end (the word splitter reports it)."""
+    i, n, start = 0, len(text), 0
+    while i < n:
+        q = '"""' if text.startswith('"""', i) else text[i] if text[i] in "\"'" else None
+        if q is None:
+            i += 1
+            continue
+        if i > start:
+            yield start, i, False
+        j = text.find(q, i + len(q))
+        end = n if j < 0 else j + len(q)
+        yield i, end, True
+        i = start = end
+    if start < n:
+        yield start, n, False
+
+
+def _strip_comment(text: str) -> str:
+    for a, b, quoted in _quoted_spans(text):
+        if not quoted and "#" in text[a:b]:
+            return text[: a + text[a:b].index("#")]
+    return text
+
+
+def _split_words(text: str) -> list[str]:
+    words: list[str] = []
+    i, n = 0, len(text)
+    while i < n:
+        if text[i].isspace():
+            i += 1
+            continue
+        q = '"""' if text.startswith('"""', i) else text[i] if text[i] in "\"'" else None
+        if q is not None:
+            j = text.find(q, i + len(q))
+            if j < 0:
+                raise _FormulaError(f"unbalanced quote {q} in '{text.strip()}'")
+            words.append(text[i + len(q): j])
+            i = j + len(q)
+            continue
+        j = i
+        while j < n and not text[j].isspace():
+            j += 1
+        words.append(text[i:j])
+        i = j
+    return words
+
+
+def _matching_paren(text: str, open_at: int) -> int:
+    depth = 0
+    for k in range(open_at, len(text)):
+        if text[k] == "(":
+            depth += 1
+        elif text[k] == ")":
+            depth -= 1
+            if depth == 0:
+                return k
+    raise _FormulaError(f"unbalanced parentheses in immediate variable '{text[open_at - 1:]}'")
+
+
+def _substitute(text: str, variables: Variables, ctx: EvalContext) -> str:
+    """Replace $x, ${name} and $(expr) outside quotes, as LAMMPS does before splitting a line into words."""
+    out: list[str] = []
+    for a, b, quoted in _quoted_spans(text):
+        piece = text[a:b]
+        if quoted or "$" not in piece:
+            out.append(piece)
+            continue
+        i = 0
+        while i < len(piece):
+            ch = piece[i]
+            if ch != "$":
+                out.append(ch)
+                i += 1
+                continue
+            if i + 1 >= len(piece):
+                raise _FormulaError("a '$' ends the line: expected $x, ${name} or $(expression)")
+            nxt = piece[i + 1]
+            if nxt == "{":
+                j = piece.find("}", i + 2)
+                if j < 0:
+                    raise _FormulaError(f"no closing '}}' in '{piece[i:]}'")
+                out.append(variables.substitution(piece[i + 2: j], ctx))
+                i = j + 1
+            elif nxt == "(":
+                j = _matching_paren(piece, i + 1)
+                expr, fmt = piece[i + 2: j], "%.20g"
+                if ":" in expr:
+                    expr, fmt = expr.rsplit(":", 1)
+                out.append(_c_format(fmt, variables.formula(expr, ctx)))
+                i = j + 1
+            elif nxt.isspace():
+                raise _FormulaError("a '$' followed by a space: expected $x, ${name} or $(expression)")
+            else:
+                out.append(variables.substitution(nxt, ctx))
+                i += 2
+    return "".join(out)
+
+
+_LAMMPS_WORDS = frozenset(
+    "units dimension boundary atom_style atom_modify variable lattice region create_box create_atoms read_data "
+    "read_restart newton processors package suffix log echo include print clear pair_style pair_coeff neighbor "
+    "neigh_modify mass timestep thermo thermo_style fix compute velocity group set run label shell comm_modify "
+    "kspace_style bond_style".split()
+)
+
+
+def is_lammps_script(source: str | Path) -> bool:
+    """Whether a scene argument names a LAMMPS input script: ``*.in``, ``in.*``, or a file whose first
+    command is a LAMMPS command (``units si``, ``variable ...``)."""
+    p = Path(source)
+    if p.suffix == ".toml":
+        return False
+    if p.suffix == ".in" or p.name.startswith("in."):
+        return True
+    if not p.is_file():
+        return False
+    try:
+        head = p.read_text(errors="replace")[:8192]
+    except OSError:
+        return False
+    for _, raw in _logical_lines(head):
+        words = _strip_comment(raw).split()
+        if words:
+            return words[0] in _LAMMPS_WORDS and (len(words) < 2 or words[1] != "=")
+    return False
