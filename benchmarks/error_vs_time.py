@@ -190,7 +190,7 @@ def run_case(case: Case, plate: list[str], t_end: float, log=print) -> tuple[dic
         ts = time.perf_counter()
         sim = pdjax.setup(pdjax.load_scene("plate-impact", sets + [f"indenter.center={list(map(float, c))}"]))
         if case.jitter:
-            v0 = np.random.default_rng(case.jitter).normal(0.0, JITTER, sim.x0.shape)
+            v0 = np.random.default_rng(case.jitter).normal(0.0, JITTER, sim.reference_positions.shape)
             v0[sim.clamped] = 0.0
             sim = dataclasses.replace(sim, v0=v0)
         setup_s = time.perf_counter() - ts
@@ -208,7 +208,7 @@ def run_case(case: Case, plate: list[str], t_end: float, log=print) -> tuple[dic
         met = res.metrics
         m.update(status="ok", step_s=res.step_s, wall_s=res.wall_s, compile_s=res.compile_s,
                  contact_builds=res.contact_builds, peak_force=peak(t, force), **met)
-        fields.append(damage_grid(sim.x0, _damage(res), case.a, c, radius, ax))
+        fields.append(damage_grid(sim.reference_positions, _damage(res), case.a, c, radius, ax))
         row["members_run"].append(m)
         log(f"  {case.name} member {i}: r {1e3 * met['perforation_radius']:.4f} mm, peak {m['peak_force']:.1f} N, "
             f"{1e3 * res.step_s / steps:.2f} ms/step, {res.wall_s:.1f} s")
@@ -435,7 +435,7 @@ def deflection_history(plate: list[str], t_end: float) -> None:
         with h5py.File(path, "r") as f:
             t = f["particles/target/position/time"][()]
             x, d = f["particles/target/position/value"], f["particles/target/damage/value"]
-            defl = np.array([metrics.back_face_deflection(sim.x0, x[k], d[k], 5e-4, sim.scene.thickness)
+            defl = np.array([metrics.back_face_deflection(sim.reference_positions, x[k], d[k], 5e-4, sim.scene.thickness)
                              for k in range(len(t))])
     k = int(np.argmax(defl))
     print(f"back-face deflection: largest {1e3 * defl[k]:.4f} mm at {1e6 * t[k]:.1f} us, "

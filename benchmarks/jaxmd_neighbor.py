@@ -89,7 +89,7 @@ def case(label: str, sim, u, repeats: int) -> dict:
     out["pdjax build, every node a row"] = median_s(lambda: integrator.build_contact_list(model, every, shifted),
                                                     repeats)
 
-    x0 = np.asarray(sim.x0, np.float64)
+    x0 = np.asarray(sim.reference_positions, np.float64)
     plain, masked, lo, _ = jaxmd_lists(x0, a, float(model.horizon))
     pos = jnp.asarray(x0 - lo) + jnp.asarray(u)[:, : len(x0)].T  # [N, 3]: jax-md's layout
     kick = pos.at[0, 0].add(a)  # one node moved past half the skin: update rebuilds
@@ -119,7 +119,7 @@ def case(label: str, sim, u, repeats: int) -> dict:
 def family_case(sim, repeats: int) -> None:
     from jax_md import partition, space
 
-    x0 = np.asarray(sim.x0, np.float64)
+    x0 = np.asarray(sim.reference_positions, np.float64)
     a, horizon = float(sim.model.spacing), float(sim.model.horizon)
     vol = np.full(len(x0), sim.scene.node_volume)
     t_np = median_s(lambda: build_family(x0, vol, horizon, a).mask, max(3, repeats // 4))

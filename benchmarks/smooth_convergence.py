@@ -34,7 +34,7 @@ JITTER = 1e-9  # m/s
 def run(over: list[str], seed: int):
     sim = pdjax.setup(pdjax.load_scene("plate-impact", over))
     if seed:
-        v0 = np.random.default_rng(seed).normal(0.0, JITTER, sim.x0.shape)
+        v0 = np.random.default_rng(seed).normal(0.0, JITTER, sim.reference_positions.shape)
         v0[sim.clamped] = 0.0
         sim = dataclasses.replace(sim, v0=v0)
     res = pdjax.run(sim, progress=False, log=None)

@@ -567,7 +567,7 @@ def make_forward(sim, *, steps: int | None = None, chunk: int | None = None, rem
     v0 = sim.initial_velocities
     temperatures = smooth_metrics.Temperatures(**{k: getattr(scene.metrics, f"{k}_temperature") for k in
                                                   smooth_metrics.Temperatures._fields}) if temperatures is None else temperatures
-    geometry = _Host((sim.x0, float(sim.model.spacing), float(scene.thickness), int(scene.impact_axis)))
+    geometry = _Host((sim.reference_positions, float(sim.model.spacing), float(scene.thickness), int(scene.impact_axis)))
     mesh = batch_mesh(devices)
     if sim.config.parallel.nodes is not None:  # the devices hold this plate's nodes already (pdjax.partition.split)
         if mesh is not None and not isinstance(devices, str):

@@ -37,9 +37,7 @@ def pair_coefficients(model: Model, p: Params, i: jnp.ndarray, j: jnp.ndarray) -
     """(c, contact horizon) of node pairs (i, j) of any shape (for the contact list)."""
     if model.types is None:
         return p.micromodulus, model.horizon
-    n = model.contact_horizon.shape[0]
-    t1 = int(round(n**0.5))
-    k = model.types[i] * t1 + model.types[j]
+    k = model.types[i] * model.type_slots + model.types[j]
     return p.micromodulus[k], model.contact_horizon[k]
 
 

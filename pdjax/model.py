@@ -82,13 +82,14 @@ class Config:
 
 @partial(jax.tree_util.register_dataclass,
          data_fields=["x0", "volume", "family", "free", "types", "contact_horizon"],
-         meta_fields=["spacing", "horizon"])
+         meta_fields=["spacing", "horizon", "type_slots"])
 @dataclass(frozen=True)
 class Model:
     """x0 [3, N] reference positions, volume [N], family, free [N] (1 for moving nodes, 0 clamped);
     spacing (lattice spacing a) and horizon (delta, the largest of all pairs) are static.  With several
     node types: types [N] and contact_horizon, the flattened per-pair horizon table (inf where a pair's
-    horizon is 0); both None with one material."""
+    horizon is 0), and type_slots, the side T + 1 of the per-pair tables (`pdjax.material`); all three
+    None with one material."""
 
     x0: jnp.ndarray
     volume: jnp.ndarray
@@ -98,6 +99,7 @@ class Model:
     horizon: float
     types: Optional[jnp.ndarray] = None
     contact_horizon: Optional[jnp.ndarray] = None
+    type_slots: Optional[int] = None
 
     @property
     def n(self) -> int:

@@ -170,7 +170,7 @@ def pad_model(model: Model, total: int) -> Model:
                  family=Family(**{key: None if v is None else jnp.asarray(v) for key, v in fields.items()}),
                  free=jnp.asarray(grow(model.free, 0, 0.0)), spacing=model.spacing, horizon=model.horizon,
                  types=None if model.types is None else jnp.asarray(grow(model.types, 0, 1)),
-                 contact_horizon=model.contact_horizon)
+                 contact_horizon=model.contact_horizon, type_slots=model.type_slots)
 
 
 def split(sim, devices: Sequence[Any] | str | None = "auto"):

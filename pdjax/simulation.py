@@ -41,12 +41,12 @@ class Simulation:
     params: Params
     config: Config
     clamped: np.ndarray
-    x0: np.ndarray  # [N, 3] float64 reference positions
+    reference_positions: np.ndarray  # [N, 3] float64, as in files and LAMMPS runs (model.x0 is [3, N])
     v0: np.ndarray | None = None  # [N, 3] initial velocities (None: at rest)
 
     @property
     def n_nodes(self) -> int:
-        return len(self.x0)
+        return len(self.reference_positions)
 
     @property
     def n_bond_ends(self) -> int:
@@ -130,12 +130,14 @@ def setup(scene: Scene) -> Simulation:
     if tables is not None:  # contact stiffness 15 c / horizon: a horizon-0 pair gets none (see pdjax.material)
         h = tables["horizon"].ravel()
         typed = dict(types=jnp.asarray(types, jnp.int32),
-                     contact_horizon=jnp.asarray(np.where(h > 0, h, np.inf), dtype))
+                     contact_horizon=jnp.asarray(np.where(h > 0, h, np.inf), dtype),
+                     type_slots=int(tables["horizon"].shape[0]))
     model = Model(x0=jnp.asarray(x0.T, dtype), volume=jnp.asarray(vol, dtype),
                   family=Family(*[cast(f) for f in family]), free=jnp.asarray(~clamped, dtype),
                   spacing=float(a), horizon=float(horizon), **typed)
     return Simulation(scene=scene, model=model, params=params_from_scene(scene, dtype, tables),
-                      config=config_from_scene(scene, bool(clamped.any()), len(x0), tables), clamped=clamped, x0=x0,
+                      config=config_from_scene(scene, bool(clamped.any()), len(x0), tables), clamped=clamped,
+                      reference_positions=x0,
                       v0=initial_velocity(scene, x0, clamped))
 
 
@@ -165,7 +167,7 @@ class RunResult:
 def _frame(sim: Simulation, state: State, obs: dict) -> tuple[dict, dict]:
     n = sim.n_nodes  # a split plate's state has padding nodes after these (pdjax.partition)
     u = np.asarray(state.u, np.float64)[:, :n].T
-    parts = {"position": sim.x0 + u, "velocity": np.asarray(state.v, np.float64)[:, :n].T,
+    parts = {"position": sim.reference_positions + u, "velocity": np.asarray(state.v, np.float64)[:, :n].T,
              "damage": np.asarray(obs["damage"], np.float64)}
     scalars = {k: np.asarray(v) for k, v in obs.items() if k not in ("damage", "finite")}
     return parts, scalars
@@ -173,7 +175,7 @@ def _frame(sim: Simulation, state: State, obs: dict) -> tuple[dict, dict]:
 
 def frame_metrics(sim: Simulation, position: np.ndarray, damage: np.ndarray) -> dict[str, float]:
     s = sim.scene
-    return metrics.compute(sim.x0, position, damage, s.lattice.spacing, s.thickness, s.impact_axis)
+    return metrics.compute(sim.reference_positions, position, damage, s.lattice.spacing, s.thickness, s.impact_axis)
 
 
 def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path | None = None,
@@ -210,7 +212,7 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
         for w in lim.warnings(dt, sim.model.spacing):
             say("WARNING: " + w)
     if scene.output.warnings:
-        for w in sanity.warnings(scene, sim.x0, np.unique(node_types(scene, sim.x0))):
+        for w in sanity.warnings(scene, sim.reference_positions, np.unique(node_types(scene, sim.reference_positions))):
             say("WARNING: " + w)
     t_start = time.perf_counter()
     writer = dump_fh = bar = state = None
@@ -219,7 +221,7 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
             if output is not None and resume is not None:
                 writer = H5MDWriter.continued(output, resume.step, resume.frames, {"scene_toml": scene.to_toml()})  # run.steps may grow
             elif output is not None:
-                writer = H5MDWriter(output, reference_position=sim.x0, clamped=sim.clamped, scene_toml=scene.to_toml(),
+                writer = H5MDWriter(output, reference_position=sim.reference_positions, clamped=sim.clamped, scene_toml=scene.to_toml(),
                                     attrs={"spacing": sim.model.spacing, "thickness": scene.thickness,
                                            "axis": scene.impact_axis, "dtype": config.dtype, "dt": dt,
                                            "nodes": sim.n_nodes, "bond_ends": sim.n_bond_ends})

@@ -10,6 +10,7 @@ import pytest
 
 import pdjax
 from pdjax import integrator, neighbor
+from pdjax.scene import VelocitySection
 from pdjax.space import norm2
 from pdjax.terms import contact, pmb
 
@@ -63,7 +64,7 @@ def scrambled(sim, seed):
 @pytest.mark.parametrize("seed", [0, 1])
 def test_family_plus_list_equals_brute_force(sim, seed):
     u = scrambled(sim, seed)
-    x = sim.x0 + u
+    x = sim.reference_positions + u
     model = sim.model
     cfg = sim.config.replace(contact_rows=sim.n_nodes, contact_capacity=64, cell_capacity=96,
                               contact_active=sim.n_nodes, contact_fast=32, contact_fast_active=32)
@@ -74,7 +75,7 @@ def test_family_plus_list_equals_brute_force(sim, seed):
     lst = integrator.build_contact_list(model, cfg, ut, model.x0)  # the fast nodes: those thrown farthest
     assert not bool(lst.overflow) and int(lst.need[4]) > 0  # the fast nodes have contacts of their own
     f = f + contact.list_contact_force(model, sim.params, jnp.asarray(x.T), lst)
-    ref = brute_force_contact(sim.x0, x, np.asarray(model.volume))
+    ref = brute_force_contact(sim.reference_positions, x, np.asarray(model.volume))
     assert np.abs(ref).max() > 0 and int(lst.need[2]) > 0  # contacts exist, mobile nodes own rows
     np.testing.assert_allclose(np.asarray(f).T, ref, rtol=1e-10, atol=1e-12 * np.abs(ref).max())
     # the list lists each pair once and only pairs outside the bond family
@@ -82,7 +83,7 @@ def test_family_plus_list_equals_brute_force(sim, seed):
               for i, row, ok in zip(np.asarray(rows.owner), np.asarray(rows.idx), np.asarray(rows.valid)) for j in row[ok]]
     pairs = set(listed)
     assert len(pairs) == len(listed) and all((j, i) not in pairs for i, j in pairs)
-    assert all(np.linalg.norm(sim.x0[i] - sim.x0[j]) > HORIZON for i, j in pairs)
+    assert all(np.linalg.norm(sim.reference_positions[i] - sim.reference_positions[j]) > HORIZON for i, j in pairs)
 
 
 @pytest.mark.slow
@@ -121,8 +122,8 @@ def test_debris_run_never_misses_a_pair():
     sc = scene(**over)
     # a shear of +-1000 m/s across the block tears it: its layers slide over each other, so nodes meet
     # nodes they were never bonded to, and torn-off fragments fly
-    sc = dataclasses.replace(sc, velocities=({"kind": "ramp", "component": "x", "vlo": 1000.0, "vhi": -1000.0,
-                                              "axis": "y", "lo": 0.0, "hi": 0.002, "sum": False},))
+    sc = dataclasses.replace(sc, velocities=(VelocitySection(kind="ramp", component="x", vlo=1000.0, vhi=-1000.0,
+                                                             axis="y", lo=0.0, hi=0.002, sum=False),))
     sim = pdjax.setup(sc)
     model, p = sim.model, sim.params
     cfg = sim.config.replace(contact_rows=sim.n_nodes, contact_active=sim.n_nodes, contact_fast_active=24)

@@ -62,7 +62,7 @@ def bar_on():
 
 
 def _mode(sim, amplitude):
-    x = sim.x0
+    x = sim.reference_positions
     v = np.zeros_like(x)
     v[:, 0] = amplitude * np.cos(np.pi * x[:, 0] / x[:, 0].max())
     return v.T

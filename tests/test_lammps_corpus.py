@@ -302,7 +302,7 @@ def test_velocity_on_a_slab_group_and_null_components():
     text = BLOCK.replace("fix 1 all nve", "region top block INF INF -1.5 INF INF INF\ngroup top region top\n"
                          "velocity top set 0 7 NULL units box\nvelocity all set 2 NULL NULL sum yes units box\nfix 1 all nve")
     sim = pdjax.setup(scene_from_dict(_scene_dict(text)))
-    top = sim.x0[:, 1] > -1.5 * 5e-4
+    top = sim.reference_positions[:, 1] > -1.5 * 5e-4
     np.testing.assert_array_equal(sim.v0[:, 0], 2.0)
     np.testing.assert_array_equal(sim.v0[:, 1], np.where(top, 7.0, 0.0))
     assert not sim.v0[:, 2].any()
@@ -324,7 +324,7 @@ def test_set_group_type_and_set_type():
     text = BLOCK.replace("fix 1 all nve", "region top block INF INF -0.5 INF INF INF\ngroup top region top\n"
                          "set group top type 2\nfix 1 all nve")
     s = scene_from_dict(_scene_dict(text))
-    x0 = pdjax.setup(s).x0
+    x0 = pdjax.setup(s).reference_positions
     np.testing.assert_array_equal(node_types(s, x0), np.where(x0[:, 1] > -0.25e-3, 2, 1))
     # set type 2 type 1, then type 2 again on a sphere: not regions of the script any more, still exact
     text2 = text.replace("set group top type 2", "set group top type 2\nregion b sphere 0 0 0 2.5\nset region b type 1\n"

@@ -31,7 +31,7 @@ def _perm(x_pd, x_ref, a):
 def test_counts(sim, ref):
     assert sim.n_nodes == 3487
     assert sim.n_bond_ends == 335966
-    perm = _perm(sim.x0, ref["x0"], 0.0005)
+    perm = _perm(sim.reference_positions, ref["x0"], 0.0005)
     np.testing.assert_array_equal(np.asarray(sim.model.family.mask).sum(axis=1), ref["bond_count"][perm])
 
 
@@ -43,7 +43,7 @@ def test_first_50_steps_match_lammps(sim, ref):
     instead, LAMMPS's own round-off on absolute positions (1e-18 m against displacements of 1e-11 m)
     limits step 10 to 1e-7.
     """
-    perm = _perm(sim.x0, ref["x0"], 0.0005)
+    perm = _perm(sim.reference_positions, ref["x0"], 0.0005)
     chunk = integrator.make_chunk(sim.config, 10)
     state = integrator.initial_state(sim.model, sim.config, sim.params)
     for k in range(1, 6):

@@ -64,7 +64,7 @@ def _run_both(text: str, steps: int):
     ref = run_lammps(text, run_steps=steps, sample_every=steps)
     sim = pdjax.setup(_scene(text))
     key = {tuple(k): i for i, k in enumerate(np.rint(ref.x0 / 5e-4).astype(int))}
-    perm = np.array([key[tuple(k)] for k in np.rint(sim.x0 / 5e-4).astype(int)])
+    perm = np.array([key[tuple(k)] for k in np.rint(sim.reference_positions / 5e-4).astype(int)])
     v0 = None if sim.v0 is None else jnp.asarray(sim.v0.T)
     st = integrator.initial_state(sim.model, sim.config, sim.params, v0)
     st = integrator.make_chunk(sim.config, steps)(st, sim.model, sim.params)
@@ -179,7 +179,7 @@ def test_notched_block_against_lammps():
     ref = run_lammps(open(NOTCHED).read(), run_steps=100, sample_every=100, with_bonds=True)
     sim = pdjax.setup(load_lammps_script(NOTCHED))
     key = {tuple(k): i for i, k in enumerate(np.rint(ref.x0 / 5e-4).astype(int))}
-    perm = np.array([key[tuple(k)] for k in np.rint(sim.x0 / 5e-4).astype(int)])
+    perm = np.array([key[tuple(k)] for k in np.rint(sim.reference_positions / 5e-4).astype(int)])
     np.testing.assert_array_equal(np.asarray(sim.model.family.mask).sum(axis=1), ref.bond_count[perm])
     st = integrator.initial_state(sim.model, sim.config, sim.params, jnp.asarray(sim.v0.T))
     st = integrator.make_chunk(sim.config, 100)(st, sim.model, sim.params)

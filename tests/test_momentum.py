@@ -43,7 +43,7 @@ def test_momentum_stays_zero_with_breakage():
     sim = pdjax.setup(pdjax.scene.scene_from_dict(raw))
     cfg = sim.config
     assert cfg.breakage and cfg.s0_history and cfg.contact and not cfg.indenter and not cfg.clamp
-    x0 = sim.x0
+    x0 = sim.reference_positions
     m = float(sim.params.density) * np.asarray(sim.model.volume)
     st = integrator.initial_state(sim.model, cfg, sim.params, v0=_velocity(x0, 40.0).T)
     chunk = integrator.make_chunk(cfg, 100)

@@ -53,12 +53,12 @@ def test_h5md_layout(result):
             np.testing.assert_array_equal(t[f"{name}/step"][()], [0, 10, 20])
             np.testing.assert_allclose(t[f"{name}/time"][()], [0.0, 10 * 5e-8, 20 * 5e-8], rtol=1e-15)
             assert t[f"{name}/value"].shape == shape
-        np.testing.assert_array_equal(t["reference_position"][()], sim.x0)
-        np.testing.assert_array_equal(t["position/value"][0], sim.x0)
+        np.testing.assert_array_equal(t["reference_position"][()], sim.reference_positions)
+        np.testing.assert_array_equal(t["position/value"][0], sim.reference_positions)
         np.testing.assert_array_equal(t["clamped"][()], sim.clamped)
         assert 0 < sim.clamped.sum() < n
         # the last frame is the final state
-        np.testing.assert_allclose(t["position/value"][-1], sim.x0 + np.asarray(res.state.u).T, rtol=0, atol=1e-18)
+        np.testing.assert_allclose(t["position/value"][-1], sim.reference_positions + np.asarray(res.state.u).T, rtol=0, atol=1e-18)
         np.testing.assert_array_equal(t["velocity/value"][-1], np.asarray(res.state.v).T)
         # clamped nodes do not move
         assert np.all(t["velocity/value"][-1][sim.clamped] == 0.0)
@@ -124,7 +124,7 @@ def test_scene_is_stored_and_reloadable(result):
     again = scene_from_dict(tomllib.loads(text))
     assert again == sim.scene
     assert again.clamps[0].side == "out" and again.indenter.velocity == (0.0, -100.0, 0.0)
-    np.testing.assert_array_equal(pdjax.setup(again).x0, sim.x0)
+    np.testing.assert_array_equal(pdjax.setup(again).reference_positions, sim.reference_positions)
 
 
 def test_read_frame(result):
@@ -170,8 +170,8 @@ def test_metrics_of_the_run(result):
     fr = read_frame(h5)
     m = pdjax.metrics.compute(fr["reference_position"], fr["position"], fr["damage"], A, 1e-3, 1)
     assert m == pytest.approx(res.metrics)
-    bottom = sim.x0[:, 1] < -1e-3 + 0.5 * A
-    assert res.metrics["back_face_deflection"] == pytest.approx(np.max(-(fr["position"][bottom, 1] - sim.x0[bottom, 1])))
+    bottom = sim.reference_positions[:, 1] < -1e-3 + 0.5 * A
+    assert res.metrics["back_face_deflection"] == pytest.approx(np.max(-(fr["position"][bottom, 1] - sim.reference_positions[bottom, 1])))
 
 
 def test_scene_with_multiline_description_round_trips():

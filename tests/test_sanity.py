@@ -15,7 +15,7 @@ SMALL = ["target.radius=0.004", "clamp.0.radius=0.003"]
 def _warnings(over, scene="plate-impact"):
     sc = pdjax.load_scene(scene, SMALL + over if scene == "plate-impact" else over) if isinstance(scene, str) else scene
     sim = pdjax.setup(sc)
-    return sanity.warnings(sc, sim.x0, np.unique(node_types(sc, sim.x0)))
+    return sanity.warnings(sc, sim.reference_positions, np.unique(node_types(sc, sim.reference_positions)))
 
 
 @pytest.mark.parametrize("scene", ["plate-impact", "paper-table1", "lammps-example"])
@@ -32,7 +32,7 @@ def test_a_fast_indenter_is_told_the_fraction_and_a_time_step_that_fixes_it():
 
 def test_an_indenter_that_starts_inside_the_target():
     (w,) = _warnings(["indenter.center=[0,0.0005,0]"])  # R = 1.5 mm, so it reaches 1 mm into the plate
-    x0 = pdjax.setup(pdjax.load_scene("plate-impact", SMALL)).x0
+    x0 = pdjax.setup(pdjax.load_scene("plate-impact", SMALL)).reference_positions
     inside = int(np.sum(np.linalg.norm(x0 - [0, 0.0005, 0], axis=1) < 0.0015))
     assert f"{inside} nodes lie within it" in w and "the deepest 1 mm in" in w
     raw = apply_overrides(load_raw("plate-impact"), SMALL)

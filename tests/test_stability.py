@@ -159,7 +159,7 @@ def test_stable_just_below_the_sharp_limit(tmp_path):
     res = pdjax.run(sim, output=None, progress=False, log=None)
     o = res.observables
     ind = sim.scene.indenter
-    r = np.linalg.norm(sim.x0 - np.asarray(ind.center), axis=1)
+    r = np.linalg.norm(sim.reference_positions - np.asarray(ind.center), axis=1)
     e0 = np.sum(ind.stiffness * np.maximum(ind.radius - r, 0) ** 3 / 3 * A**3)  # initial penalty energy
     assert e0 > 0
     w = float(o["indenter_work"])

@@ -102,6 +102,6 @@ def write_state(fh: TextIO, sim, state, parts: dict) -> None:
     if "type" in cols and sim.scene.types:
         from pdjax.scene_setup import node_types
 
-        types = node_types(sim.scene, sim.x0)
+        types = node_types(sim.scene, sim.reference_positions)
     write_frame(fh, step, parts["position"], parts["damage"], columns=names, fmt=out.dump_format,
                 v=parts["velocity"], f=f, types=types, mass=sim.scene.material.density)

@@ -211,9 +211,9 @@ def run_pdjax(script: str | Path, steps: int, sample_every: int, overrides: list
         rec["damage"].append(np.asarray(obs["damage"], np.float64))
         rec["ke"].append(float(obs["ke_density"]))
         rec["press"].append(float(obs["pressure"]))
-        rec["volume"].append(box_volume(sim.x0 + u))
+        rec["volume"].append(box_volume(sim.reference_positions + u))
     return Trajectory(
-        code=code, steps=np.asarray(targets, np.int64), x0=np.asarray(sim.x0, np.float64),
+        code=code, steps=np.asarray(targets, np.int64), x0=np.asarray(sim.reference_positions, np.float64),
         u=np.stack(rec["u"]), v=np.stack(rec["v"]), damage=np.stack(rec["damage"]), ke=np.asarray(rec["ke"]),
         press=np.asarray(rec["press"]), volume=np.asarray(rec["volume"]), spacing=float(model.spacing),
         bond_count=np.asarray(model.family.mask).sum(axis=1).astype(np.int64),
