@@ -142,7 +142,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from importlib.metadata import version
 
-    import jax_md  # noqa: F401  (not a pdjax dependency: pip install jax-md)
+    try:
+        import jax_md  # noqa: F401
+    except ImportError:
+        raise SystemExit("jax-md is not a pdjax dependency; install it for this comparison: pip install jax-md")
 
     print(f"jax {jax.__version__}, jax-md {version('jax-md')}, {jax.devices()[0].device_kind}")
     sim = pdjax.setup(pdjax.load_scene("plate-impact"))

@@ -3,7 +3,7 @@
 A scene names the material, the lattice and target region, clamped regions, the indenter, the time
 stepping, the output and which force terms are on.  `load_scene` reads a built-in scene by name or a
 TOML file; `--set key=value` overrides any field (``apply_overrides``).  Every error names the field,
-the value and what is allowed.  The README documents the schema.
+the value and what is allowed.  docs/scenes.md, generated from the schema, documents every field.
 
 A validated `Scene` holds each table as a frozen dataclass made from the schema itself (`RunSection`,
 `MaterialSection`, ...; one attribute per field: ``scene.run.dt``); ``Scene.raw`` keeps the table as read.

@@ -96,7 +96,7 @@ def test_example_sets_up_the_same_nodes_and_bonds():
     got, want = pdjax.setup(load_lammps_script(EXAMPLE)), pdjax.setup(pdjax.load_scene("lammps-example"))
     assert got.n_nodes == want.n_nodes == 3487
     assert got.n_bond_ends == want.n_bond_ends == 335966
-    np.testing.assert_array_equal(got.x0, want.x0)
+    np.testing.assert_array_equal(got.reference_positions, want.reference_positions)
 
 
 def test_cli_runs_the_example_script(tmp_path, capsys):
