@@ -83,7 +83,6 @@ class BreakageModel(NamedTuple):
     init: Callable[[Family, Any], Any]
     live: Callable[..., jnp.ndarray]
     update: Callable[..., Any]
-    s0: Callable[[Any], Optional[jnp.ndarray]]
 
 
 def sharp(s0_history: bool, first_break: int = 2) -> BreakageModel:
@@ -105,10 +104,10 @@ def sharp(s0_history: bool, first_break: int = 2) -> BreakageModel:
         s0 = update_s0(state.intact, s, k.s00, k.alpha) if s0_history else None
         return SharpBonds(intact=intact, s0=s0)
 
-    return BreakageModel(init=init, live=live, update=update, s0=lambda state: state.s0)
+    return BreakageModel(init=init, live=live, update=update)
 
 
 def unbreakable() -> BreakageModel:
     """No breakage: no state, every bond of the family at full strength."""
     return BreakageModel(init=lambda family, dtype: None, live=lambda state, family, p: family.mask,
-                         update=lambda state, *args: state, s0=lambda state: None)
+                         update=lambda state, *args: state)

@@ -115,4 +115,4 @@ def smooth(s0_history: bool, first_break: int = 2, frozen_gradient: bool = False
         s0 = update_s0(live, sb, k.s00, k.alpha, p.damage_width) if s0_history else None
         return SmoothBonds(history=history, s0=s0)
 
-    return BreakageModel(init=init, live=live, update=update, s0=lambda state: state.s0)
+    return BreakageModel(init=init, live=live, update=update)
