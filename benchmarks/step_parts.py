@@ -32,6 +32,7 @@ pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves
 CALIBRATION = ["material.alpha=0.25", "indenter.velocity=[0,-200,0]"]
 VARIANTS = [
     ("all terms", {}),
+    ("JAX bond kernel (run.bond_kernel = jax)", dict(bond_kernel="jax")),
     ("no contact", dict(contact=False)),
     ("no s0 history (alpha's Eq. 8)", dict(s0_history=False)),
     ("no breakage", dict(breakage=False, s0_history=False)),
@@ -39,6 +40,13 @@ VARIANTS = [
     ("displacement arithmetic", dict(absolute_positions=False)),
     ("bonds only", dict(contact=False, breakage=False, s0_history=False, indenter=False)),
 ]
+
+
+def bonds_for(c, bonds):
+    """The breakage state a variant carries: none without breakage, no s0 without its history."""
+    if not (c.bonds and c.breakage):
+        return None
+    return bonds if c.s0_history else bonds._replace(s0=None)
 
 
 def case(scene: str, sets: list[str], dtype: str, at: int, steps: int) -> None:
@@ -56,12 +64,13 @@ def case(scene: str, sets: list[str], dtype: str, at: int, steps: int) -> None:
         c = cfg.replace(**off)
         if c.absolute_positions == cfg.absolute_positions and name == "displacement arithmetic":
             continue  # float32 runs in the displacement form already
-        chunk = integrator.make_chunk(c, steps).lower(state, model, p).compile()
-        out = jax.block_until_ready(chunk(state, model, p))
+        start = state._replace(bonds=bonds_for(c, state.bonds))
+        chunk = integrator.make_chunk(c, steps).lower(start, model, p).compile()
+        out = jax.block_until_ready(chunk(start, model, p))
         best = float("inf")
         for _ in range(3):
             t0 = time.perf_counter()
-            jax.block_until_ready(chunk(state, model, p))
+            jax.block_until_ready(chunk(start, model, p))
             best = min(best, time.perf_counter() - t0)
         ms = 1e3 * best / steps
         full = ms if full is None else full

@@ -10,7 +10,8 @@ nodes, sphere k = 1e19) at V m/s and alpha = ALPHA, 600 steps, with the LAMMPS i
 same numbers (its ``neighbor 0.0010 bin`` is a 2a skin, as in the paper's scripts).
 
 Each code runs as its own process, as a user starts it: LAMMPS (through its Python module) serial and
-with 2 OpenMP threads (``-sf omp``), ``pdjax run`` in float64 and float32.  Printed per case: ms per
+with 2 OpenMP threads (``-sf omp``), ``pdjax run`` in float64 and float32 with the scene's default bond
+kernel (the compiled one where it is built), and in float64 with the JAX kernel (``run.bond_kernel = jax``).  Printed per case: ms per
 step of the stepping alone, the whole process's wall time, pdjax's launch-to-first-step time and
 contact-list builds, the perforation radius of both codes, and the ratios LAMMPS / pdjax.  The machine
 is small and shared: compare ratios from one run, not numbers across runs.
@@ -96,13 +97,14 @@ def lammps_case(case: str, steps: int, threads: int) -> dict:
     return {**res, "wall_s": wall}
 
 
-def pdjax_case(case: str, steps: int, dtype: str) -> dict:
+def pdjax_case(case: str, steps: int, dtype: str, kernel: str = "auto") -> dict:
     if case == "example":
         args = ["lammps-example"]
     else:
         speed, alpha = case.split("/")
         args = ["plate-impact", "--set", f"material.alpha={alpha}", "--set", f"indenter.velocity=[0,-{speed},0]"]
-    args += ["--set", f"run.steps={steps}", "--set", f"run.dtype={dtype}", "--no-progress"]
+    args += ["--set", f"run.steps={steps}", "--set", f"run.dtype={dtype}", "--set", f"run.bond_kernel={kernel}",
+             "--no-progress"]
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         out = subprocess.run(["pdjax", "run", *args, "-o", str(Path(tmp) / "out.h5")], capture_output=True, text=True,
@@ -132,6 +134,9 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=None, help="steps per case (default 1000 for example, 600 else)")
     ap.add_argument("--skip-lammps", action="store_true")
     ap.add_argument("--json", type=Path, help="also write every number to this file")
+    ap.add_argument("--no-jax-kernel", action="store_true",
+                    help="skip the float64 run with the JAX bond kernel (run.bond_kernel = jax), the baseline of "
+                         "the compiled one")
     args = ap.parse_args()
     bad = [c for c in args.cases if c != "example" and not re.fullmatch(r"\d+(\.\d+)?/\d+(\.\d+)?", c)]
     if bad:
@@ -151,11 +156,13 @@ def main() -> int:
             row["lammps2"] = lammps_case(case, steps, 2)
         row["float64"] = pdjax_case(case, steps, "float64")
         row["float32"] = pdjax_case(case, steps, "float32")
+        if not args.no_jax_kernel:
+            row["float64 jax"] = pdjax_case(case, steps, "float64", "jax")
         results[case] = row
         report(case, row)
     print(f"\n{os.cpu_count()} cores; ms/step is the stepping alone, wall the whole process")
     print(f"{'case':10s} {'L1 ms':>7s} {'L2 ms':>7s} {'f64 ms':>7s} {'f32 ms':>7s} {'L2/f64':>7s} {'f64/f32':>7s} "
-          f"{'L2 wall':>8s} {'f64 wall':>8s} {'wall x':>7s} {'1st step':>8s} {'builds':>6s}")
+          f"{'L2 wall':>8s} {'f64 wall':>8s} {'wall x':>7s} {'1st step':>8s} {'builds':>6s} {'jax ms':>7s} {'jax/f64':>7s}")
     for case, r in results.items():
         l1, l2 = r.get("lammps1", {}), r.get("lammps2", {})
         f64, f32 = r["float64"], r["float32"]
@@ -164,7 +171,8 @@ def main() -> int:
               f"{fmt(f32['ms_per_step'])} {fmt(_ratio(l2.get('ms_per_step'), f64['ms_per_step']))} "
               f"{fmt(_ratio(f64['ms_per_step'], f32['ms_per_step']))} {fmt(l2.get('wall_s'), 8, 1)} "
               f"{fmt(f64['wall_s'], 8, 1)} {fmt(_ratio(l2.get('wall_s'), f64['wall_s']))} "
-              f"{fmt(f64['first_step_s'], 8, 1)} {f64['builds']:6d}")
+              f"{fmt(f64['first_step_s'], 8, 1)} {f64['builds']:6d} {fmt(r.get('float64 jax', {}).get('ms_per_step'))} "
+              f"{fmt(_ratio(r.get('float64 jax', {}).get('ms_per_step'), f64['ms_per_step']))}")
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))
     return 0

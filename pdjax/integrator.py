@@ -21,7 +21,7 @@ import jax.numpy as jnp
 from pdjax import material, neighbor
 from pdjax.partition import constrain_state
 from pdjax.model import Config, Model, Params, State
-from pdjax.terms import breakage, contact, indenter, pmb, smooth_breakage
+from pdjax.terms import bond_kernel, breakage, contact, indenter, pmb, smooth_breakage
 from pdjax.terms.term import Frame, Term
 
 
@@ -109,13 +109,13 @@ def enabled_terms(config: Config) -> tuple[Term, ...]:
     return tuple(terms)
 
 
-def frame(config: Config, model: Model, p: Params, u, bonds, step, real=lambda a: a) -> Frame:
+def frame(config: Config, model: Model, p: Params, u, bonds, step, real=lambda a: a, geometry: bool = True) -> Frame:
     """The `Frame` the terms of one force call share: positions, bond geometry and stretch (when a
-    term acts on the bond family), live bonds, bond coefficients."""
+    term acts on the bond family, unless ``geometry`` is False), live bonds, bond coefficients."""
     x = model.x0 + u
     fam = model.family
     geom = s = None
-    if config.bonds or config.contact:
+    if geometry and (config.bonds or config.contact):
         geom, s = bond_state(config, x, u, fam)
     live = breakage_model(config).live(bonds, fam, p)
     return Frame(model=model, p=p, u=u, x=x, geom=geom, s=s, live=live, k=material.bond_coefficients(model, p),
@@ -138,22 +138,48 @@ class Forces(NamedTuple):
     indenter_force: jnp.ndarray
 
 
+def reference_family(config: Config) -> Callable:
+    """``family(model, p, u, bonds, step) -> (f [3, N], bonds)`` in JAX: the force density of the
+    terms acting on the bond family (their weights added, then reduced along the rows once) and the
+    bonds' breakage state after this force call."""
+    terms = [t for t in enabled_terms(config) if t.weight is not None]
+    bond = [t for t in terms if t.field == "bonds"]
+
+    def family(model: Model, p: Params, u, bonds, step):
+        fr = frame(config, model, p, u, bonds, step)
+        if fr.geom is None:
+            return jnp.zeros_like(u), bonds
+        w = 0.0
+        for t in terms:
+            w = w + t.weight(fr, bonds if t.field == "bonds" else None)
+        f = jnp.zeros_like(u) + pmb.pair_force(w, fr.geom)
+        for t in bond:  # bonds broken after the force, which used those live at the start
+            _, bonds = t.apply(fr, bonds)
+        return f, bonds
+
+    return family
+
+
+def family_forces(config: Config) -> Callable:
+    """The bond family's kernel the scene chose (``Config.bond_kernel``): the compiled one
+    (`pdjax.terms.bond_kernel`, with the JAX kernel's derivatives) or the JAX one."""
+    reference = reference_family(config)
+    if config.bond_kernel == "compiled" and config.bonds:
+        return bond_kernel.compiled(config, reference)
+    return reference
+
+
 def make_forces(config: Config) -> Callable:
     """``forces(model, u, bonds, clist, step, params) -> Forces`` at displacements u, from the bonds'
     breakage state and the contact list of the state the step starts from."""
-    terms = enabled_terms(config)
+    family = family_forces(config)
+    others = [t for t in enabled_terms(config) if t.field != "bonds"]
 
     def forces(model: Model, u, bonds, clist, step, p: Params) -> Forces:
-        fr = frame(config, model, p, u, bonds, step)
-        states = {"bonds": bonds, "contact": clist, "indenter_force": jnp.zeros(3, u.dtype)}
-        f = jnp.zeros_like(u)
-        w = 0.0  # central-force weights of the terms acting on the bond family, reduced once
-        for t in terms:
-            if t.weight is not None:
-                w = w + t.weight(fr, states[t.field])
-        if fr.geom is not None:
-            f = f + pmb.pair_force(w, fr.geom)
-        for t in terms:
+        f, new_bonds = family(model, p, u, bonds, step)
+        fr = frame(config, model, p, u, bonds, step, geometry=False)
+        states = {"bonds": new_bonds, "contact": clist, "indenter_force": jnp.zeros(3, u.dtype)}
+        for t in others:
             f_t, states[t.field] = t.apply(fr, states[t.field])
             if f_t is not None:
                 f = f + f_t

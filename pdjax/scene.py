@@ -98,6 +98,10 @@ SCHEMA: dict[str, dict[str, tuple]] = {
                        "default lammps in float64, displacement in float32"),
         "gather": ("choice:coordinates,rows", "coordinates", "how bond partners are read: one gather per "
                    "coordinate or one per partner of its three values; the same numbers, only the speed differs"),
+        "bond_kernel": ("choice:auto,compiled,jax", "auto", "how the bond family's forces and breaking are computed: "
+                        "compiled (one C++ pass over each bond, built on first use; CPU, one material, one device), "
+                        "jax (the JAX kernel, everywhere), or auto (compiled where it applies and builds, else jax); "
+                        "the two agree to round-off"),
     },
     "terms": {
         "bonds": ("bool", True, "PMB bond forces"),

@@ -31,7 +31,7 @@ def sim():
            "lattice": {"spacing": A},
            "target": {"shape": "block", "bounds": [0, 4 * A, 0, 3 * A, 0, 5 * A]},
            "indenter": {"radius": 1e-3, "stiffness": 1e19, "center": [0.0, 0.01, 0.0], "velocity": [0.0, -100.0, 0.0]},
-           "run": {"dt": 5e-8, "steps": 4}}
+           "run": {"dt": 5e-8, "steps": 4, "bond_kernel": "jax"}}  # the compiled kernel: test_compiled_kernel_*
     s = pdjax.setup(scene_from_dict(raw))
     c = s.config
     assert c.bonds and c.breakage and c.s0_history and c.contact and c.indenter
@@ -59,8 +59,9 @@ def _used(jaxpr, var) -> bool:
         if not hits:
             continue
         subs = None
-        if "jaxpr" in e.params and hasattr(_inner(e.params["jaxpr"]), "invars"):
-            inner = _inner(e.params["jaxpr"])
+        key = "jaxpr" if "jaxpr" in e.params else "call_jaxpr"  # call_jaxpr: a custom_jvp's body
+        if key in e.params and hasattr(_inner(e.params[key]), "invars"):
+            inner = _inner(e.params[key])
             if len(inner.invars) == len(e.invars):
                 subs = [(inner, inner.invars[k]) for k in hits]
         elif "branches" in e.params and 0 not in hits:
@@ -70,8 +71,8 @@ def _used(jaxpr, var) -> bool:
     return False
 
 
-def _trace(sim, **off):
-    cfg = sim.config.replace(**off)
+def _trace(sim, kernel="jax", **off):
+    cfg = sim.config.replace(bond_kernel=kernel, **off)
     state = integrator.initial_state(sim.model, cfg, sim.params)
     closed = jax.make_jaxpr(integrator.make_step(cfg))(state, sim.model, sim.params)
     jaxpr = closed.jaxpr
@@ -155,3 +156,28 @@ def test_alpha_zero_scene_has_no_s0_history():
     assert sim.config.breakage and not sim.config.s0_history
     state = integrator.initial_state(sim.model, sim.config, sim.params)
     assert state.bonds.s0 is None and state.contact is None
+
+
+def _kernel_attributes(eqns) -> dict:
+    (call,) = [e for e in eqns if e.primitive.name == "ffi_call"]
+    return dict(call.params["attributes"])
+
+
+@pytest.mark.skipif(not pdjax.native.available(), reason="compiled kernel not built")
+def test_compiled_kernel_reads_what_the_variant_needs(sim):
+    """The compiled kernel's variant is a static choice (a template instantiation picked by the call's
+    attributes): a term that is off is not computed, and its parameters are not inputs."""
+    state, used, _, eqns = _trace(sim, "compiled")
+    assert _kernel_attributes(eqns) == {"absolute": 1, "mode": 1, "contact": 1, "history": 1, "first_break": 2}
+    assert not used["damage_width"] and all(v for k, v in used.items() if k != "damage_width"), used
+    state, used, _, eqns = _trace(sim, "compiled", damage="smooth")
+    assert _kernel_attributes(eqns)["mode"] == 2 and all(used.values()), used
+    state, used, _, eqns = _trace(sim, "compiled", s0_history=False)
+    assert _kernel_attributes(eqns)["history"] == 0 and not used["alpha"] and used["s00"]
+    assert state.bonds.s0 is None
+    state, used, _, eqns = _trace(sim, "compiled", breakage=False, s0_history=False)
+    assert _kernel_attributes(eqns)["mode"] == 0 and not used["s00"] and not used["alpha"]
+    assert state.bonds is None
+    state, used, count, eqns = _trace(sim, "compiled", contact=False)
+    assert _kernel_attributes(eqns)["contact"] == 0 and state.contact is None
+    assert count["sort"] == 0 and count["cond"] == 0

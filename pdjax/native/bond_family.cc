@@ -1,0 +1,338 @@
+// The bond family's forces and breakage in one pass over each bond slot: an XLA FFI kernel for CPUs.
+//
+// For each node i (a row of the padded [N, M] family, pdjax/bonds.py) and each slot k with partner
+// j = nbr[i, k], one visit computes what pdjax/terms/pmb.py, contact.py (its family part),
+// breakage.py and smooth_breakage.py compute as separate [N, M] passes:
+//   - the bond vector and length, in LAMMPS's absolute-position arithmetic or the displacement form;
+//   - the stretch s, the PMB weight c V_j lam s live / r and the short-range contact weight;
+//   - the force density on i, sum over slots of w dx;
+//   - breaking: sharp (s > min(s0_i, s0_j)) or the smooth history h = max(h, (s - s_crit) / s00);
+//   - Eq. 8: the new s0_i from the bonds live at the start of the step (a hard or a soft maximum).
+// Rows are independent, so threads take blocks of rows with no atomics, and a row's sums run in slot
+// order whatever the thread count: results do not depend on it.  The arithmetic is written in the
+// reference's order and compiled without contraction into fused multiply-adds, so each bond's
+// values are the JAX kernel's to the last bit; only the order of the per-row sums differs.
+
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <cstdint>
+#include <limits>
+#include <thread>
+#include <vector>
+
+#include "xla/ffi/api/ffi.h"
+
+namespace ffi = xla::ffi;
+
+namespace {
+
+constexpr double kNearZero = 2.2204e-16;  // LAMMPS peri/pmb: |r - r0| below this counts as zero
+constexpr double kNoBonds = 1.0;          // smooth s0 of a node without live bonds (smooth_breakage.NO_BONDS)
+enum Mode : int64_t { kUnbreakable = 0, kSharp = 1, kSmooth = 2 };
+
+template <typename T>
+struct Rows {  // a per-slot array stored [N, M], or [1, M] shared by every row (a lattice)
+  const T* p = nullptr;
+  int64_t stride = 0;
+  const T* row(int64_t i) const { return p + i * stride; }
+};
+
+template <typename T>
+struct Problem {
+  int64_t n, m;
+  const T* pos;  // [3, N]: absolute positions x, or displacements u
+  const int32_t* nbr;
+  Rows<T> xi[3];   // displacement form: reference bond vector
+  Rows<T> len;     // absolute: |x0_j - x0_i| (LAMMPS's r0); displacement: 1 / r0
+  Rows<T> vlam;    // V_j lam
+  Rows<T> vol;     // V_j (contact)
+  Rows<T> r0;      // r0 (contact distance)
+  const bool* mask;
+  const bool* intact;  // sharp state
+  const T* hist;       // smooth state
+  const T* s0;         // [N]
+  T c, s00, alpha, kc, width, dmax;
+  int32_t step;
+  int64_t first_break;
+  T* f;  // [3, N]
+  bool* intact_out;
+  T* hist_out;
+  T* s0_out;
+};
+
+// Minimum and maximum by value, as jnp.minimum and jnp.maximum pick for ordered operands: the slot
+// loop then holds selects, not the conditional loads std::min's references can make.
+template <typename T>
+inline T lo(T a, T b) { return b < a ? b : a; }
+template <typename T>
+inline T hi(T a, T b) { return a < b ? b : a; }
+
+template <typename T>
+inline T intactness(T h, T width) {  // smooth_breakage.intactness, mu = g(h / w)
+  T t = lo(hi(T(0.5) * (h / width + T(1.0)), T(0.0)), T(1.0));
+  return T(1.0) - t * t * t * (T(10.0) + t * (T(-15.0) + T(6.0) * t));
+}
+
+template <typename T>
+inline T soft_s0(const T* cand, const T* mu, int64_t m, T temp) {  // smooth_breakage._node_s0
+  bool any = false;
+  T top = -std::numeric_limits<T>::infinity();
+  T total = 0;
+  for (int64_t k = 0; k < m; ++k) {
+    total += mu[k];
+    if (mu[k] > 0) {
+      any = true;
+      top = std::max(top, cand[k]);
+    }
+  }
+  if (!any) return T(kNoBonds);
+  T sum = 0;
+  for (int64_t k = 0; k < m; ++k)
+    if (mu[k] > 0) sum += mu[k] * std::exp((cand[k] - top) / temp);
+  return top + temp * std::log(sum / total);
+}
+
+// sum_k w_k d_k in four interleaved partial sums, added in a fixed order: the same bits for any
+// thread count, without the latency of one sequential chain.
+template <typename T>
+inline T row_sum(const T* __restrict w, const T* __restrict d, int64_t m) {
+  T part[4] = {0, 0, 0, 0};
+  int64_t k = 0;
+  for (; k + 4 <= m; k += 4)
+    for (int l = 0; l < 4; ++l) part[l] += w[k + l] * d[k + l];
+  for (; k < m; ++k) part[0] += w[k] * d[k];
+  return (part[0] + part[1]) + (part[2] + part[3]);
+}
+
+// Per-row scratch: what the slot loop leaves for the row's sums (L1-resident, M entries each).
+template <typename T>
+struct Scratch {
+  std::vector<T> dx, dy, dz, w, s, crit, cand, mu;
+  explicit Scratch(int64_t m) : dx(m), dy(m), dz(m), w(m), s(m), crit(m), cand(m), mu(m) {}
+};
+
+// One row: Abs picks the arithmetic, M the breakage rule, Contact the family contact, Hist Eq. 8.
+// The slot loop has no branches and no carried sums, so it vectorises (gathers, sqrt and division
+// in SIMD); the sums over the row then run in slot order.
+template <typename T, bool Abs, int64_t M, bool Contact, bool Hist>
+void row(const Problem<T>& a, int64_t i, Scratch<T>& sc) {
+  const int64_t n = a.n, m = a.m;
+  const T big = std::numeric_limits<T>::max();
+  const T never = M == kSharp ? std::numeric_limits<T>::infinity() : T(kNoBonds);
+  const T crit0 = a.step >= a.first_break ? a.s00 : never;
+  const T p0 = a.pos[i], p1 = a.pos[n + i], p2 = a.pos[2 * n + i];
+  const T *px = a.pos, *py = a.pos + n, *pz = a.pos + 2 * n;
+  const int32_t* __restrict nbr = a.nbr + i * m;
+  const T *__restrict x0 = a.xi[0].row(i), *__restrict x1 = a.xi[1].row(i), *__restrict x2 = a.xi[2].row(i);
+  const T *__restrict len = a.len.row(i), *__restrict vlam = a.vlam.row(i);
+  const T *__restrict vol = a.vol.row(i), *__restrict r0 = a.r0.row(i);
+  const int64_t base = i * m;
+  const uint8_t* __restrict mask = reinterpret_cast<const uint8_t*>(a.mask + base);
+  const uint8_t* __restrict intact = reinterpret_cast<const uint8_t*>(a.intact + base);
+  const T* __restrict hist = a.hist + base;
+  uint8_t* __restrict intact_out = reinterpret_cast<uint8_t*>(a.intact_out + base);
+  T* __restrict hist_out = a.hist_out + base;
+  T *__restrict ox = sc.dx.data(), *__restrict oy = sc.dy.data(), *__restrict oz = sc.dz.data();
+  T *__restrict ow = sc.w.data(), *__restrict os = sc.s.data(), *__restrict oc = sc.crit.data();
+  T *__restrict cand = sc.cand.data(), *__restrict mus = sc.mu.data();
+  const T s0i = Hist ? a.s0[i] : T(0);
+  const T c = a.c, kc = a.kc, s00 = a.s00, alpha = a.alpha, width = a.width, dmax = a.dmax;
+#pragma omp simd
+  for (int64_t k = 0; k < m; ++k) {
+    const int64_t j = nbr[k];
+    T dx, dy, dz;
+    if constexpr (Abs) {
+      dx = px[j] - p0;
+      dy = py[j] - p1;
+      dz = pz[j] - p2;
+    } else {
+      dx = (x0[k] + px[j]) - p0;
+      dy = (x1[k] + py[j]) - p1;
+      dz = (x2[k] + pz[j]) - p2;
+    }
+    const T r2 = dx * dx + dy * dy + dz * dz;
+    T r, s;
+    if constexpr (Abs) {  // pmb.geometry_absolute and pmb.stretch_absolute
+      const T ra = len[k];
+      r = std::sqrt(r2 > 0 ? r2 : ra * ra);
+      const T dr = r - ra;
+      s = (std::abs(dr) < T(kNearZero) ? T(0) : dr) / ra;
+    } else {
+      r = std::sqrt(r2);
+      s = r * len[k] - T(1.0);
+    }
+    const T inv_r = T(1.0) / r;
+    T live;
+    if constexpr (M == kSharp) live = T(intact[k]);
+    else if constexpr (M == kSmooth) live = T(mask[k]) * intactness(hist[k], width);
+    else live = T(mask[k]);
+    T w = c * vlam[k] * s * live * inv_r;
+    if constexpr (Contact) {  // contact.family_weight
+      const T d = lo(T(0.9) * r0[k], dmax);
+      const T gap = r < d ? r - d : T(0);
+      w = w + kc * vol[k] * gap * inv_r;
+    }
+    ox[k] = dx, oy[k] = dy, oz[k] = dz, ow[k] = w, os[k] = s;
+    if constexpr (M == kSmooth) mus[k] = live;
+    if constexpr (M != kUnbreakable && Hist) oc[k] = a.s0[j];
+  }
+  if constexpr (M != kUnbreakable) {  // breaking in a loop of its own, which vectorises too
+#pragma omp simd
+    for (int64_t k = 0; k < m; ++k) {
+      const T s = os[k];
+      const T crit = Hist ? lo(s0i, oc[k]) : crit0;
+      if constexpr (M == kSharp) {
+        intact_out[k] = intact[k] & uint8_t(!(s > crit));
+        if constexpr (Hist) cand[k] = intact[k] ? s00 - alpha * s : -big;
+      } else {
+        hist_out[k] = hi(hist[k], (s - crit) / s00);
+        if constexpr (Hist) cand[k] = s00 - alpha * s;
+      }
+    }
+  }
+  const T* o[3] = {ox, oy, oz};
+  for (int d = 0; d < 3; ++d) a.f[d * n + i] = row_sum(ow, o[d], m);
+  if (!Hist) return;
+  if (M == kSharp) {  // a node without a bond intact at the start keeps DBL_MAX (breakage._node_s0)
+    T best[8] = {-big, -big, -big, -big, -big, -big, -big, -big};  // lanes: a maximum in any order is exact
+    int64_t k = 0;
+    for (; k + 8 <= m; k += 8)
+      for (int l = 0; l < 8; ++l) best[l] = hi(best[l], cand[k + l]);
+    for (; k < m; ++k) best[0] = hi(best[0], cand[k]);
+    for (int l = 1; l < 8; ++l) best[0] = hi(best[0], best[l]);
+    a.s0_out[i] = best[0] > -big ? best[0] : big;
+  }
+  if (M == kSmooth) {
+    T temp = width * (alpha * s00);
+    a.s0_out[i] = soft_s0(cand, mus, m, temp > 0 ? temp : T(1.0));
+  }
+}
+
+template <typename T, bool Abs, int64_t M, bool Contact, bool Hist>
+void rows(const Problem<T>& a, int64_t lo, int64_t hi) {
+  Scratch<T> sc(a.m);
+  for (int64_t i = lo; i < hi; ++i) row<T, Abs, M, Contact, Hist>(a, i, sc);
+}
+
+template <typename T>
+using RowsFn = void (*)(const Problem<T>&, int64_t, int64_t);
+
+template <typename T, bool Abs, int64_t M>
+RowsFn<T> pick(bool contact, bool hist) {
+  if (contact) return hist ? rows<T, Abs, M, true, true> : rows<T, Abs, M, true, false>;
+  return hist ? rows<T, Abs, M, false, true> : rows<T, Abs, M, false, false>;
+}
+
+template <typename T, bool Abs>
+RowsFn<T> pick(int64_t mode, bool contact, bool hist) {
+  if (mode == kSharp) return pick<T, Abs, kSharp>(contact, hist);
+  if (mode == kSmooth) return pick<T, Abs, kSmooth>(contact, hist);
+  return pick<T, Abs, kUnbreakable>(contact, false);
+}
+
+// Blocks of rows shared by the calling thread and the XLA CPU client's intra-op pool; the caller
+// waits for every helper it scheduled, since they read this stack frame.
+template <typename T>
+void run_blocks(ffi::ThreadPool& pool, RowsFn<T> fn, const Problem<T>& a) {
+  constexpr int64_t kBlock = 128;
+  const int64_t blocks = (a.n + kBlock - 1) / kBlock;
+  std::atomic<int64_t> next{0};
+  auto work = [&] {
+    for (int64_t b = next.fetch_add(1); b < blocks; b = next.fetch_add(1))
+      fn(a, b * kBlock, std::min(a.n, (b + 1) * kBlock));
+  };
+  const int64_t helpers = std::min<int64_t>(std::max<int64_t>(pool.num_threads() - 1, 0), blocks - 1);
+  std::atomic<int64_t> done{0};
+  for (int64_t h = 0; h < helpers; ++h)
+    pool.Schedule([&] {
+      work();
+      done.fetch_add(1, std::memory_order_release);
+    });
+  work();
+  while (done.load(std::memory_order_acquire) < helpers) std::this_thread::yield();
+}
+
+template <typename T, ffi::DataType D>
+Rows<T> rows_of(const ffi::Buffer<D>& b, int64_t m) {
+  auto dims = b.dimensions();
+  return Rows<T>{b.typed_data(), dims[dims.size() - 2] == 1 ? 0 : m};
+}
+
+template <ffi::DataType D>
+ffi::Error bond_family(ffi::ThreadPool pool, ffi::Buffer<D> pos, ffi::Buffer<ffi::S32> nbr,
+                       ffi::Buffer<D> xi, ffi::Buffer<D> len, ffi::Buffer<D> vlam, ffi::Buffer<D> vol,
+                       ffi::Buffer<D> r0, ffi::Buffer<ffi::PRED> mask, ffi::Buffer<ffi::PRED> intact,
+                       ffi::Buffer<D> hist, ffi::Buffer<D> s0, ffi::Buffer<D> coef, ffi::Buffer<ffi::S32> step,
+                       int64_t absolute, int64_t mode, int64_t contact, int64_t history, int64_t first_break,
+                       ffi::ResultBuffer<D> f, ffi::ResultBuffer<ffi::PRED> intact_out,
+                       ffi::ResultBuffer<D> hist_out, ffi::ResultBuffer<D> s0_out) {
+  using T = ffi::NativeType<D>;
+  auto nd = nbr.dimensions();
+  if (nd.size() != 2 || pos.dimensions().size() != 2 || pos.dimensions()[0] != 3 || pos.dimensions()[1] != nd[0])
+    return ffi::Error::InvalidArgument("bond_family: positions must be [3, N] and partners [N, M]");
+  if (coef.element_count() != 6) return ffi::Error::InvalidArgument("bond_family: 6 coefficients expected");
+  Problem<T> a{};
+  a.n = nd[0];
+  a.m = nd[1];
+  a.pos = pos.typed_data();
+  a.nbr = nbr.typed_data();
+  if (!absolute) {
+    auto xd = xi.dimensions();
+    const int64_t plane = xd[1] * xd[2];
+    for (int d = 0; d < 3; ++d) a.xi[d] = Rows<T>{xi.typed_data() + d * plane, xd[1] == 1 ? 0 : a.m};
+  }
+  a.len = rows_of<T>(len, a.m);
+  a.vlam = rows_of<T>(vlam, a.m);
+  a.vol = rows_of<T>(vol, a.m);
+  a.r0 = rows_of<T>(r0, a.m);
+  a.mask = mask.typed_data();
+  a.intact = intact.typed_data();
+  a.hist = hist.typed_data();
+  a.s0 = s0.typed_data();
+  const T* k = coef.typed_data();
+  a.c = k[0], a.s00 = k[1], a.alpha = k[2], a.kc = k[3], a.width = k[4], a.dmax = k[5];
+  a.step = *step.typed_data();
+  a.first_break = first_break;
+  a.f = f->typed_data();
+  a.intact_out = intact_out->typed_data();
+  a.hist_out = hist_out->typed_data();
+  a.s0_out = s0_out->typed_data();
+  RowsFn<T> fn = absolute ? pick<T, true>(mode, contact != 0, history != 0)
+                          : pick<T, false>(mode, contact != 0, history != 0);
+  run_blocks(pool, fn, a);
+  return ffi::Error::Success();
+}
+
+template <ffi::DataType D>
+auto binding() {
+  return ffi::Ffi::Bind()
+      .Ctx<ffi::ThreadPool>()
+      .template Arg<ffi::Buffer<D>>()         // pos
+      .template Arg<ffi::Buffer<ffi::S32>>()  // nbr
+      .template Arg<ffi::Buffer<D>>()         // xi
+      .template Arg<ffi::Buffer<D>>()         // len
+      .template Arg<ffi::Buffer<D>>()         // vlam
+      .template Arg<ffi::Buffer<D>>()         // vol
+      .template Arg<ffi::Buffer<D>>()         // r0
+      .template Arg<ffi::Buffer<ffi::PRED>>() // mask
+      .template Arg<ffi::Buffer<ffi::PRED>>() // intact
+      .template Arg<ffi::Buffer<D>>()         // hist
+      .template Arg<ffi::Buffer<D>>()         // s0
+      .template Arg<ffi::Buffer<D>>()         // coef
+      .template Arg<ffi::Buffer<ffi::S32>>()  // step
+      .template Attr<int64_t>("absolute")
+      .template Attr<int64_t>("mode")
+      .template Attr<int64_t>("contact")
+      .template Attr<int64_t>("history")
+      .template Attr<int64_t>("first_break")
+      .template Ret<ffi::Buffer<D>>()
+      .template Ret<ffi::Buffer<ffi::PRED>>()
+      .template Ret<ffi::Buffer<D>>()
+      .template Ret<ffi::Buffer<D>>();
+}
+
+}  // namespace
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(PdjaxBondFamilyF64, bond_family<ffi::F64>, binding<ffi::F64>());
+XLA_FFI_DEFINE_HANDLER_SYMBOL(PdjaxBondFamilyF32, bond_family<ffi::F32>, binding<ffi::F32>());
