@@ -138,19 +138,28 @@ void row(const Problem<T>& a, int64_t i, Scratch<T>& sc) {
   T *__restrict cand = sc.cand.data(), *__restrict mus = sc.mu.data();
   const T s0i = Hist ? a.s0[i] : T(0);
   const T c = a.c, kc = a.kc, s00 = a.s00, alpha = a.alpha, width = a.width, dmax = a.dmax;
+  // Loops of one element type each (a byte array in a loop of doubles would widen its vectors
+  // 8-fold and spill): partners' values, then the bond arithmetic, then breaking, then the sums.
 #pragma omp simd
   for (int64_t k = 0; k < m; ++k) {
     const int64_t j = nbr[k];
-    T dx, dy, dz;
     if constexpr (Abs) {
-      dx = px[j] - p0;
-      dy = py[j] - p1;
-      dz = pz[j] - p2;
+      ox[k] = px[j] - p0;
+      oy[k] = py[j] - p1;
+      oz[k] = pz[j] - p2;
     } else {
-      dx = (x0[k] + px[j]) - p0;
-      dy = (x1[k] + py[j]) - p1;
-      dz = (x2[k] + pz[j]) - p2;
+      ox[k] = (x0[k] + px[j]) - p0;
+      oy[k] = (x1[k] + py[j]) - p1;
+      oz[k] = (x2[k] + pz[j]) - p2;
     }
+    if constexpr (M != kUnbreakable && Hist) oc[k] = a.s0[j];
+  }
+  const uint8_t* __restrict on = M == kSharp ? intact : mask;
+#pragma omp simd
+  for (int64_t k = 0; k < m; ++k) mus[k] = T(on[k]);
+#pragma omp simd
+  for (int64_t k = 0; k < m; ++k) {
+    const T dx = ox[k], dy = oy[k], dz = oz[k];
     const T r2 = dx * dx + dy * dy + dz * dz;
     T r, s;
     if constexpr (Abs) {  // pmb.geometry_absolute and pmb.stretch_absolute
@@ -163,19 +172,16 @@ void row(const Problem<T>& a, int64_t i, Scratch<T>& sc) {
       s = r * len[k] - T(1.0);
     }
     const T inv_r = T(1.0) / r;
-    T live;
-    if constexpr (M == kSharp) live = T(intact[k]);
-    else if constexpr (M == kSmooth) live = T(mask[k]) * intactness(hist[k], width);
-    else live = T(mask[k]);
+    T live = mus[k];
+    if constexpr (M == kSmooth) live = live * intactness(hist[k], width);
     T w = c * vlam[k] * s * live * inv_r;
     if constexpr (Contact) {  // contact.family_weight
       const T d = lo(T(0.9) * r0[k], dmax);
       const T gap = r < d ? r - d : T(0);
       w = w + kc * vol[k] * gap * inv_r;
     }
-    ox[k] = dx, oy[k] = dy, oz[k] = dz, ow[k] = w, os[k] = s;
+    ow[k] = w, os[k] = s;
     if constexpr (M == kSmooth) mus[k] = live;
-    if constexpr (M != kUnbreakable && Hist) oc[k] = a.s0[j];
   }
   if constexpr (M != kUnbreakable) {  // breaking in a loop of its own, which vectorises too
 #pragma omp simd
@@ -184,7 +190,7 @@ void row(const Problem<T>& a, int64_t i, Scratch<T>& sc) {
       const T crit = Hist ? lo(s0i, oc[k]) : crit0;
       if constexpr (M == kSharp) {
         intact_out[k] = intact[k] & uint8_t(!(s > crit));
-        if constexpr (Hist) cand[k] = intact[k] ? s00 - alpha * s : -big;
+        if constexpr (Hist) cand[k] = intact[k] ? s : big;
       } else {
         hist_out[k] = hi(hist[k], (s - crit) / s00);
         if constexpr (Hist) cand[k] = s00 - alpha * s;
@@ -194,14 +200,16 @@ void row(const Problem<T>& a, int64_t i, Scratch<T>& sc) {
   const T* o[3] = {ox, oy, oz};
   for (int d = 0; d < 3; ++d) a.f[d * n + i] = row_sum(ow, o[d], m);
   if (!Hist) return;
-  if (M == kSharp) {  // a node without a bond intact at the start keeps DBL_MAX (breakage._node_s0)
-    T best[8] = {-big, -big, -big, -big, -big, -big, -big, -big};  // lanes: a maximum in any order is exact
+  if (M == kSharp) {
+    // Eq. 8 as LAMMPS evaluates it, the largest s00 - alpha s over the bonds intact at the start, is
+    // s00 - alpha min s to the bit (rounding is monotone); a node without such a bond keeps DBL_MAX
+    T least[8] = {big, big, big, big, big, big, big, big};  // lanes: a minimum in any order is exact
     int64_t k = 0;
     for (; k + 8 <= m; k += 8)
-      for (int l = 0; l < 8; ++l) best[l] = hi(best[l], cand[k + l]);
-    for (; k < m; ++k) best[0] = hi(best[0], cand[k]);
-    for (int l = 1; l < 8; ++l) best[0] = hi(best[0], best[l]);
-    a.s0_out[i] = best[0] > -big ? best[0] : big;
+      for (int l = 0; l < 8; ++l) least[l] = lo(least[l], cand[k + l]);
+    for (; k < m; ++k) least[0] = lo(least[0], cand[k]);
+    for (int l = 1; l < 8; ++l) least[0] = lo(least[0], least[l]);
+    a.s0_out[i] = least[0] < big ? s00 - alpha * least[0] : big;
   }
   if (M == kSmooth) {
     T temp = width * (alpha * s00);
