@@ -38,6 +38,40 @@ struct Rows {  // a per-slot array stored [N, M], or [1, M] shared by every row 
   const T* row(int64_t i) const { return p + i * stride; }
 };
 
+// Four lanes of T (a 256-bit vector of doubles, 128-bit of floats): one partner's x, y, z and s0.
+template <typename T>
+struct Lanes {
+  typedef T V __attribute__((vector_size(4 * sizeof(T))));
+};
+
+template <typename V, typename T>
+inline V load(const T* p) {
+  V v;
+  __builtin_memcpy(&v, p, sizeof v);
+  return v;
+}
+
+template <typename V, typename T>
+inline void store(T* p, V v) {
+  __builtin_memcpy(p, &v, sizeof v);
+}
+
+#if defined(__clang__)
+#define PDJAX_SHUFFLE(a, b, i, j, k, l) __builtin_shufflevector(a, b, i, j, k, l)
+#else
+#define PDJAX_SHUFFLE(a, b, i, j, k, l) __builtin_shuffle(a, b, I{i, j, k, l})
+#endif
+
+// Rows q[0..3] (x, y, z, s) of four partners to the columns x, y, z, s of the four.
+template <typename V>
+inline void transpose4(const V* q, V& x, V& y, V& z, V& s) {
+  using I = decltype(V{} < V{});  // the integer vector of V's width, for __builtin_shuffle
+  const V t0 = PDJAX_SHUFFLE(q[0], q[1], 0, 4, 2, 6), t1 = PDJAX_SHUFFLE(q[0], q[1], 1, 5, 3, 7);
+  const V t2 = PDJAX_SHUFFLE(q[2], q[3], 0, 4, 2, 6), t3 = PDJAX_SHUFFLE(q[2], q[3], 1, 5, 3, 7);
+  x = PDJAX_SHUFFLE(t0, t2, 0, 1, 4, 5), z = PDJAX_SHUFFLE(t0, t2, 2, 3, 6, 7);
+  y = PDJAX_SHUFFLE(t1, t3, 0, 1, 4, 5), s = PDJAX_SHUFFLE(t1, t3, 2, 3, 6, 7);
+}
+
 template <typename T>
 struct Problem {
   int64_t n, m;
@@ -55,6 +89,7 @@ struct Problem {
   T c, s00, alpha, kc, width, dmax;
   int32_t step;
   int64_t first_break;
+  const typename Lanes<T>::V* node;  // [N] (x, y, z, s0) of every node, packed for one read per partner
   T* f;  // [3, N]
   bool* intact_out;
   T* hist_out;
@@ -140,8 +175,25 @@ void row(const Problem<T>& a, int64_t i, Scratch<T>& sc) {
   const T c = a.c, kc = a.kc, s00 = a.s00, alpha = a.alpha, width = a.width, dmax = a.dmax;
   // Loops of one element type each (a byte array in a loop of doubles would widen its vectors
   // 8-fold and spill): partners' values, then the bond arithmetic, then breaking, then the sums.
-#pragma omp simd
-  for (int64_t k = 0; k < m; ++k) {
+  // Each partner's x, y, z (and s0) are one 4-wide load from the packed copy `a.node`, four partners
+  // transposed at a time: one read per partner instead of a gather per coordinate.
+  using V = typename Lanes<T>::V;
+  const V P0 = {p0, p0, p0, p0}, P1 = {p1, p1, p1, p1}, P2 = {p2, p2, p2, p2};
+  int64_t k = 0;
+  for (; k + 4 <= m; k += 4) {
+    const V q[4] = {a.node[nbr[k]], a.node[nbr[k + 1]], a.node[nbr[k + 2]], a.node[nbr[k + 3]]};
+    V cx, cy, cz, cs;
+    transpose4(q, cx, cy, cz, cs);
+    if constexpr (Abs) {
+      store(ox + k, cx - P0), store(oy + k, cy - P1), store(oz + k, cz - P2);
+    } else {  // (xi + u_j) - u_i, as the JAX kernel rounds it
+      store(ox + k, (load<V>(x0 + k) + cx) - P0);
+      store(oy + k, (load<V>(x1 + k) + cy) - P1);
+      store(oz + k, (load<V>(x2 + k) + cz) - P2);
+    }
+    if constexpr (M != kUnbreakable && Hist) store(oc + k, cs);
+  }
+  for (; k < m; ++k) {
     const int64_t j = nbr[k];
     if constexpr (Abs) {
       ox[k] = px[j] - p0;
@@ -306,6 +358,11 @@ ffi::Error bond_family(ffi::ThreadPool pool, ffi::Buffer<D> pos, ffi::Buffer<ffi
   a.intact_out = intact_out->typed_data();
   a.hist_out = hist_out->typed_data();
   a.s0_out = s0_out->typed_data();
+  using V = typename Lanes<T>::V;
+  std::vector<V> node(a.n);
+  for (int64_t j = 0; j < a.n; ++j)
+    node[j] = V{a.pos[j], a.pos[a.n + j], a.pos[2 * a.n + j], history ? a.s0[j] : T(0)};
+  a.node = node.data();
   RowsFn<T> fn = absolute ? pick<T, true>(mode, contact != 0, history != 0)
                           : pick<T, false>(mode, contact != 0, history != 0);
   run_blocks(pool, fn, a);
