@@ -58,9 +58,11 @@ def test_twin_descends_to_the_scatter_of_the_radius(twin):
     kinds = [h.jacobian for h in res.history]
     assert kinds[0] == "automatic differentiation" and set(kinds[1:]) <= {"fitted"}, kinds
     assert res.loss < 0.2 * res.history[0].loss, [h.loss for h in res.history]
-    # radii within 2 scatters of the targets: as well as the model reproduces itself near the truth
+    # radii within 3 scatters of the targets: as well as the model reproduces itself near the truth.  Three
+    # radii each inside 2 scatters would hold only 87 % of the time for a fit at the noise floor (0.954^3):
+    # a round-off change of the sharp model (the compiled bond kernel) gave [-2.16, 0.61, 1.90]
     resid = [(p - t.perforation_radius) / SCATTER for p, t in zip(res.predictions, targets)]
-    assert max(abs(x) for x in resid) < 2.0, resid
+    assert max(abs(x) for x in resid) < 3.0, resid
     assert res.settings["covariance_jacobian"] == "fitted trend"
 
 

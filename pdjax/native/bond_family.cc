@@ -18,6 +18,7 @@
 #include <cmath>
 #include <cstdint>
 #include <limits>
+#include <memory>
 #include <thread>
 #include <vector>
 
@@ -291,26 +292,42 @@ RowsFn<T> pick(int64_t mode, bool contact, bool hist) {
   return pick<T, Abs, kUnbreakable>(contact, false);
 }
 
-// Blocks of rows shared by the calling thread and the XLA CPU client's intra-op pool; the caller
-// waits for every helper it scheduled, since they read this stack frame.
+// Blocks of rows shared by the calling thread and the XLA CPU client's intra-op pool.  The caller
+// never waits for a helper that has not started: with several host devices every pool thread may be
+// running a kernel of its own, and waiting there would deadlock.  So the shared counters live on the
+// heap, a helper that starts after the caller closed the call does nothing, and the caller waits only
+// for helpers already inside a block (they read the buffers of this call).
+template <typename T>
+struct Blocks {
+  Problem<T> a;
+  RowsFn<T> fn;
+  int64_t count;
+  std::atomic<int64_t> next{0}, busy{0};
+  std::atomic<bool> closed{false};
+
+  void work() {
+    for (int64_t b = next.fetch_add(1); b < count; b = next.fetch_add(1))
+      fn(a, b * kBlock, std::min(a.n, (b + 1) * kBlock));
+  }
+  static constexpr int64_t kBlock = 128;
+};
+
 template <typename T>
 void run_blocks(ffi::ThreadPool& pool, RowsFn<T> fn, const Problem<T>& a) {
-  constexpr int64_t kBlock = 128;
-  const int64_t blocks = (a.n + kBlock - 1) / kBlock;
-  std::atomic<int64_t> next{0};
-  auto work = [&] {
-    for (int64_t b = next.fetch_add(1); b < blocks; b = next.fetch_add(1))
-      fn(a, b * kBlock, std::min(a.n, (b + 1) * kBlock));
-  };
-  const int64_t helpers = std::min<int64_t>(std::max<int64_t>(pool.num_threads() - 1, 0), blocks - 1);
-  std::atomic<int64_t> done{0};
+  auto job = std::make_shared<Blocks<T>>();
+  job->a = a;
+  job->fn = fn;
+  job->count = (a.n + Blocks<T>::kBlock - 1) / Blocks<T>::kBlock;
+  const int64_t helpers = std::min<int64_t>(std::max<int64_t>(pool.num_threads() - 1, 0), job->count - 1);
   for (int64_t h = 0; h < helpers; ++h)
-    pool.Schedule([&] {
-      work();
-      done.fetch_add(1, std::memory_order_release);
+    pool.Schedule([job] {
+      job->busy.fetch_add(1);
+      if (!job->closed.load()) job->work();
+      job->busy.fetch_sub(1);
     });
-  work();
-  while (done.load(std::memory_order_acquire) < helpers) std::this_thread::yield();
+  job->work();
+  job->closed.store(true);
+  while (job->busy.load() > 0) std::this_thread::yield();
 }
 
 template <typename T, ffi::DataType D>
