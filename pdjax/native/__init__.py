@@ -51,15 +51,15 @@ def _cpu() -> str:
 
 
 def _library_path(cxx: str) -> Path:
-    import jax
+    """Where the build for this source, compiler, jaxlib and processor is kept."""
     import jaxlib
+
+    from pdjax import cache
 
     key = hashlib.sha256()
     for part in (SOURCE.read_bytes(), " ".join(FLAGS).encode(), jaxlib.__version__.encode(), cxx.encode(),
                  platform.machine().encode(), sys.platform.encode(), _cpu().encode()):
         key.update(part)
-    from pdjax import cache
-
     root = cache.directory()
     root = Path(tempfile.gettempdir()) / f"pdjax-native-{os.getuid()}" if root is None else root / "native"
     return root / f"bond_family-{key.hexdigest()[:16]}.so"
