@@ -1,6 +1,6 @@
 """Compiled kernels: C++ built against the installed jaxlib's XLA FFI headers on first use.
 
-The kernel is compiled once per machine, jaxlib version and source (a few seconds), and kept in
+The kernel is compiled once per machine, jaxlib version and source (13-15 s here), and kept in
 ``$PDJAX_CACHE_DIR/native`` (`pdjax.cache`; a temporary directory when caching is off).  Building
 against the jaxlib that runs it, instead of at ``pip install``, keeps the headers and the runtime of
 one version together, and needs no compiler in pip's build environment.  Where no C++ compiler is

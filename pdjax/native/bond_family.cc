@@ -8,10 +8,10 @@
 //   - the force density on i, sum over slots of w dx;
 //   - breaking: sharp (s > min(s0_i, s0_j)) or the smooth history h = max(h, (s - s_crit) / s00);
 //   - Eq. 8: the new s0_i from the bonds live at the start of the step (a hard or a soft maximum).
-// Rows are independent, so threads take blocks of rows with no atomics, and a row's sums run in slot
-// order whatever the thread count: results do not depend on it.  The arithmetic is written in the
-// reference's order and compiled without contraction into fused multiply-adds, so each bond's
-// values are the JAX kernel's to the last bit; only the order of the per-row sums differs.
+// Rows are independent, so threads take blocks of rows with no atomics, and a row's sums run in a
+// fixed order whatever the thread count: results do not depend on it.  The arithmetic is written in
+// the JAX kernel's order and compiled without contraction into fused multiply-adds (as LAMMPS's
+// generic x86-64 build has none); XLA may contract, so the two kernels agree to round-off.
 
 #include <algorithm>
 #include <atomic>
@@ -149,8 +149,8 @@ struct Scratch {
 };
 
 // One row: Abs picks the arithmetic, M the breakage rule, Contact the family contact, Hist Eq. 8.
-// The slot loop has no branches and no carried sums, so it vectorises (gathers, sqrt and division
-// in SIMD); the sums over the row then run in slot order.
+// Its loops have no branches and no carried sums, so they vectorise (sqrt and division in SIMD);
+// the sums over the row come last, in four fixed lanes.
 template <typename T, bool Abs, int64_t M, bool Contact, bool Hist>
 void row(const Problem<T>& a, int64_t i, Scratch<T>& sc) {
   const int64_t n = a.n, m = a.m;

@@ -20,8 +20,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
-from pdjax import material
-from pdjax import native
+from pdjax import material, native
 from pdjax.native import TARGETS
 from pdjax.terms import contact
 from pdjax.terms.breakage import SharpBonds
@@ -65,12 +64,17 @@ def mode_of(config) -> str:
     return "smooth" if config.damage == "smooth" else "sharp"
 
 
+def has_history(config) -> bool:
+    """Whether the kernel carries Eq. 8's s0 (a breakage rule, and alpha != 0)."""
+    return mode_of(config) != "unbreakable" and config.s0_history
+
+
 def _inputs(config, model, p, u, bonds, step):
     """The kernel's arguments, in bond_family.cc's order (a 1-element stand-in where one is unused)."""
     fam, dt = model.family, u.dtype
     mode = mode_of(config)
     k = material.bond_coefficients(model, p)
-    history = mode != "unbreakable" and config.s0_history
+    history = has_history(config)
     # a coefficient the scene's variant does not read is not an input (a 0 in its place): nothing of a
     # term that is off reaches the kernel, as nothing of it is in the JAX kernel's trace
     kc = contact.SCALE * k.c / k.contact_horizon if config.contact else 0.0  # contact.family_weight's order
@@ -89,8 +93,7 @@ def _inputs(config, model, p, u, bonds, step):
 
 def _call(config) -> Callable:
     """``call(model, p, u, bonds, step) -> (f, bonds)`` through the compiled kernel."""
-    mode = mode_of(config)
-    history = mode != "unbreakable" and config.s0_history
+    mode, history = mode_of(config), has_history(config)
 
     def call(model, p, u, bonds, step):
         n, m = model.family.nbr.shape
