@@ -33,6 +33,8 @@ CALIBRATION = ["material.alpha=0.25", "indenter.velocity=[0,-200,0]"]
 VARIANTS = [
     ("all terms", {}),
     ("JAX bond kernel (run.bond_kernel = jax)", dict(bond_kernel="jax")),
+    ("JAX contact list (run.contact_kernel = jax)", dict(contact_kernel="jax")),
+    ("both JAX kernels", dict(bond_kernel="jax", contact_kernel="jax")),
     ("no contact", dict(contact=False)),
     ("no s0 history (alpha's Eq. 8)", dict(s0_history=False)),
     ("no breakage", dict(breakage=False, s0_history=False)),

@@ -10,10 +10,11 @@ nodes, sphere k = 1e19) at V m/s and alpha = ALPHA, 600 steps, with the LAMMPS i
 same numbers (its ``neighbor 0.0010 bin`` is a 2a skin, as in the paper's scripts).
 
 Each code runs as its own process, as a user starts it: LAMMPS (through its Python module) serial and
-with 2 OpenMP threads (``-sf omp``), ``pdjax run`` in float64 and float32 with the scene's default bond
-kernel (the compiled one where it is built), and in float64 with the JAX kernel (``run.bond_kernel = jax``).  Printed per case: ms per
-step of the stepping alone, the whole process's wall time, pdjax's launch-to-first-step time and
-contact-list builds, the perforation radius of both codes, and the ratios LAMMPS / pdjax.  The machine
+with 2 OpenMP threads (``-sf omp``), ``pdjax run`` in float64 and float32 with the scene's default
+kernels (the compiled bond and contact kernels where they are built), and in float64 with the JAX
+kernels (``run.bond_kernel = jax``, ``run.contact_kernel = jax``: the bond family in XLA's passes, the
+contact pairs from a Verlet list).  Printed per case: ms per step of the stepping alone, the whole
+process's wall time, pdjax's launch-to-first-step time and the JAX run's contact-list builds, the perforation radius of both codes, and the ratios LAMMPS / pdjax.  The machine
 is small and shared: compare ratios from one run, not numbers across runs.
 """
 
@@ -104,7 +105,7 @@ def pdjax_case(case: str, steps: int, dtype: str, kernel: str = "auto") -> dict:
         speed, alpha = case.split("/")
         args = ["plate-impact", "--set", f"material.alpha={alpha}", "--set", f"indenter.velocity=[0,-{speed},0]"]
     args += ["--set", f"run.steps={steps}", "--set", f"run.dtype={dtype}", "--set", f"run.bond_kernel={kernel}",
-             "--no-progress"]
+             "--set", f"run.contact_kernel={kernel}", "--no-progress"]
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         out = subprocess.run(["pdjax", "run", *args, "-o", str(Path(tmp) / "out.h5")], capture_output=True, text=True,
@@ -115,10 +116,19 @@ def pdjax_case(case: str, steps: int, dtype: str, kernel: str = "auto") -> dict:
     text = out.stdout
     ms = float(re.search(r"\(([\d.]+) ms/step", text).group(1))
     first = float(re.search(r"first step ([\d.]+) s after launch", text).group(1))
-    builds = int(re.search(r"(\d+) contact-list builds", text).group(1))
+    listed = re.search(r"(\d+) contact-list builds", text)
+    builds = int(listed.group(1)) if listed else None
     radius = re.search(r"perforation radius ([\d.]+) mm", text)
     return {"ms_per_step": ms, "wall_s": wall, "first_step_s": first, "builds": builds,
             "radius": float(radius.group(1)) * 1e-3 if radius else None}
+
+
+def _builds(row: dict) -> str:
+    """The contact-list builds of the float64 run that keeps a list (the JAX kernels'), or -."""
+    for key in ("float64", "float64 jax"):
+        if row.get(key, {}).get("builds") is not None:
+            return str(row[key]["builds"])
+    return "-"
 
 
 def _env(threads: int | None) -> dict:
@@ -135,8 +145,8 @@ def main() -> int:
     ap.add_argument("--skip-lammps", action="store_true")
     ap.add_argument("--json", type=Path, help="also write every number to this file")
     ap.add_argument("--no-jax-kernel", action="store_true",
-                    help="skip the float64 run with the JAX bond kernel (run.bond_kernel = jax), the baseline of "
-                         "the compiled one")
+                    help="skip the float64 run with the JAX kernels (run.bond_kernel = jax, run.contact_kernel = "
+                         "jax), the baseline of the compiled ones")
     args = ap.parse_args()
     bad = [c for c in args.cases if c != "example" and not re.fullmatch(r"\d+(\.\d+)?/\d+(\.\d+)?", c)]
     if bad:
@@ -171,7 +181,7 @@ def main() -> int:
               f"{fmt(f32['ms_per_step'])} {fmt(_ratio(l2.get('ms_per_step'), f64['ms_per_step']))} "
               f"{fmt(_ratio(f64['ms_per_step'], f32['ms_per_step']))} {fmt(l2.get('wall_s'), 8, 1)} "
               f"{fmt(f64['wall_s'], 8, 1)} {fmt(_ratio(l2.get('wall_s'), f64['wall_s']))} "
-              f"{fmt(f64['first_step_s'], 8, 1)} {f64['builds']:6d} {fmt(r.get('float64 jax', {}).get('ms_per_step'))} "
+              f"{fmt(f64['first_step_s'], 8, 1)} {_builds(r):>6s} {fmt(r.get('float64 jax', {}).get('ms_per_step'))} "
               f"{fmt(_ratio(r.get('float64 jax', {}).get('ms_per_step'), f64['ms_per_step']))}")
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))

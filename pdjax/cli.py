@@ -139,8 +139,10 @@ def _run_scene(args, scene, out, dump, ck=None) -> int:
         print(f"pdjax: error: {e}", file=sys.stderr)
         return 2
     o, m = res.observables, res.metrics
+    listed = (f"{res.contact_builds} contact-list builds, {res.reallocations} reallocations" if c.contact_kernel == "jax"
+              else "contact pairs searched at every step")
     print(f"done: {res.steps} steps in {res.wall_s:.1f} s ({res.ms_per_step:.2f} ms/step, compile {res.compile_s:.1f} s, "
-          f"{res.contact_builds} contact-list builds, {res.reallocations} reallocations)")
+          f"{listed})")
     if res.first_step_at is not None:
         print(f"  first step {res.first_step_at - _LAUNCH:.1f} s after launch")
     print(f"  kinetic energy {float(o['kinetic_energy']):.4g} J, bond energy {float(o['bond_energy']):.4g} J, "

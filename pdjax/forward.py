@@ -338,8 +338,9 @@ class Forward:
         before the switch every mobile node had a list row, so the rows, cells and partners measured
         then bound those of the fast search, and the fast nodes, not yet debris, had few partners.
         A forward sized for the same thetas and margin already (here or by `settle`) comes back as it
-        is, unless ``again`` (its own run overflowed all the same: sized again from its capacities)."""
-        if not self.config.contact or (self._sized == _sizing_key(thetas, margin) and not again):
+        is, unless ``again`` (its own run overflowed all the same: sized again from its capacities).
+        The compiled contact kernel (``run.contact_kernel``) keeps no list: nothing to size, no runs."""
+        if not self.config.contact or self.config.contact_kernel == "compiled" or (self._sized == _sizing_key(thetas, margin) and not again):
             return self  # sized for these runs already (by sized_for or settle)
         cfg = self.config
         needs = []

@@ -103,7 +103,8 @@ def enabled_terms(config: Config) -> tuple[Term, ...]:
     if config.bonds:
         terms.append(pmb.term(breakage_model(config), breaks=config.breakage))
     if config.contact:
-        terms.append(contact.term(config.contact_skin, config.capacities.contact_rows, config.capacities.cell_capacity, config.parallel.rebuild_axis))
+        terms.append(contact.term(config.contact_skin, config.capacities.contact_rows, config.capacities.cell_capacity,
+                                  config.parallel.rebuild_axis, config.contact_kernel))
     if config.indenter:
         terms.append(indenter.term(config.indenter_shape, config.indenter_axis, config.indenter_side))
     return tuple(terms)

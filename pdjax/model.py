@@ -67,6 +67,7 @@ class Config:
     damage_gradient: str = "full"  # or "frozen": smooth breaking differentiated at a frozen stretch
     bond_gather: str = "coordinates"  # or "rows": how bond partners are read (pdjax.terms.pmb.partners)
     bond_kernel: str = "jax"  # or "compiled": the bond family in one compiled pass (pdjax.terms.bond_kernel)
+    contact_kernel: str = "jax"  # or "compiled": pairs outside the family searched per call (pdjax.terms.contact_kernel)
     first_break: int = 2  # no s0 history: the first step that can break bonds (1 after a set-up at step 0, integrator.initial_state)
     capacities: Capacities = Capacities()
     parallel: Parallel = Parallel()

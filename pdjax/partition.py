@@ -192,8 +192,9 @@ def split(sim, devices: Sequence[Any] | str | None = "auto"):
     padded = pad_model(sim.model, total)
     model = nodes.place(padded, model_specs(padded, total))
     # the padding nodes are clamped: a term that reached them (debris, a plane indenter) moves nothing
-    # the compiled bond kernel runs on one device: a split plate takes the JAX kernel, which XLA partitions
-    config = sim.config.replace(nodes=nodes, clamp=sim.config.clamp or total > n, bond_kernel="jax")
+    # the compiled kernels run on one device: a split plate takes the JAX kernels, which XLA partitions
+    config = sim.config.replace(nodes=nodes, clamp=sim.config.clamp or total > n, bond_kernel="jax",
+                                contact_kernel="jax")
     return dataclasses.replace(sim, model=model, config=config)
 
 

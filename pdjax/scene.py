@@ -102,6 +102,10 @@ SCHEMA: dict[str, dict[str, tuple]] = {
                         "compiled (one C++ pass over each bond, built on first use; CPU, one material, one device), "
                         "jax (the JAX kernel, everywhere), or auto (compiled where it applies and builds, else jax); "
                         "the two agree to round-off"),
+        "contact_kernel": ("choice:auto,compiled,jax", "auto", "how the contact pairs outside the bond family are "
+                           "found: compiled (a C++ search at every force call, no list; CPU, one material, one device), "
+                           "jax (a Verlet list, everywhere), or auto (compiled where it applies and builds, else jax); "
+                           "the two agree to round-off"),
     },
     "terms": {
         "bonds": ("bool", True, "PMB bond forces"),

@@ -13,7 +13,7 @@ import numpy as np
 from pdjax.lattice import AXES
 from pdjax.model import Capacities, Config, Params
 from pdjax.scene import Scene, VelocitySection
-from pdjax.terms import bond_kernel
+from pdjax.terms import bond_kernel, contact_kernel
 
 
 def node_types(scene: Scene, x0: np.ndarray) -> np.ndarray:
@@ -107,4 +107,6 @@ def config_from_scene(scene: Scene, has_clamps: bool, n_nodes: int, tables: dict
                                         contact_fast_auto=min(256, n_nodes // 16) if auto else 0),
                   damage=scene.damage.model, bond_gather=scene.run.gather,
                   bond_kernel=bond_kernel.choose(scene.run.bond_kernel, bonds=t.bonds, one_material=tables is None),
+                  contact_kernel=contact_kernel.choose(scene.run.contact_kernel, used=t.contact,
+                                                       one_material=tables is None),
                   first_break=1 if 0 in scene.run.setup_at else 2, **shape)

@@ -33,7 +33,7 @@ pytestmark = pytest.mark.skipif(not native.available(), reason=f"compiled kernel
 
 def _mid_impact(sets, steps):
     """(config, model, params, state) after ``steps`` steps of plate-impact with ``sets``, JAX kernel."""
-    sim = pdjax.setup(pdjax.load_scene("plate-impact", sets + ["run.bond_kernel=jax"]))
+    sim = pdjax.setup(pdjax.load_scene("plate-impact", sets + ["run.bond_kernel=jax", "run.contact_kernel=jax"]))
     runner = Runner(sim.model, sim.config, sim.params, sim.initial_velocities, n_nodes=sim.n_nodes)
     state = runner.advance(runner.start(), steps)
     return runner.config, sim.model, sim.params, state
@@ -181,7 +181,7 @@ def _two_types(kernel):
 
 def test_per_pair_coefficients_take_the_jax_kernel():
     assert pdjax.setup(_two_types("auto")).config.bond_kernel == "jax"
-    with pytest.raises(SceneError, match=r'run.bond_kernel = "compiled": it takes one material'):
+    with pytest.raises(SceneError, match=r'run.bond_kernel = "compiled": they take one material'):
         pdjax.setup(_two_types("compiled"))
 
 
@@ -189,7 +189,7 @@ def test_without_the_compiled_kernel_auto_says_so_once_and_runs_jax():
     code = ("import jax; jax.config.update('jax_enable_x64', True); import pdjax\n"
             "for _ in range(2):\n"
             "    sim = pdjax.setup(pdjax.load_scene('plate-impact', ['target.radius=0.004', 'clamp.0.radius=0.003']))\n"
-            "print(sim.config.bond_kernel)\n"
+            "print(sim.config.bond_kernel, sim.config.contact_kernel)\n"
             "try:\n"
             "    pdjax.setup(pdjax.load_scene('plate-impact', ['run.bond_kernel=compiled']))\n"
             "except pdjax.scene.SceneError as e:\n"
@@ -197,10 +197,10 @@ def test_without_the_compiled_kernel_auto_says_so_once_and_runs_jax():
     env = dict(__import__("os").environ, PDJAX_NATIVE="off")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
     assert done.returncode == 0, done.stderr
-    lines = [ln for ln in done.stderr.splitlines() if "bond kernel" in ln]
-    assert lines == ["pdjax: the compiled bond kernel is not available (PDJAX_NATIVE=off); running the JAX kernel"]
+    lines = [ln for ln in done.stderr.splitlines() if "compiled" in ln]
+    assert lines == ["pdjax: the compiled kernels are not available (PDJAX_NATIVE=off); running the JAX kernels"]
     out = done.stdout.splitlines()
-    assert out[0] == "jax"
+    assert out[0] == "jax jax"
     assert out[1] == ('scene field run.bond_kernel = "compiled": PDJAX_NATIVE=off; set run.bond_kernel = "jax" '
                       'or "auto"')
 
@@ -208,7 +208,7 @@ def test_without_the_compiled_kernel_auto_says_so_once_and_runs_jax():
 def test_a_failed_build_names_the_compiler_error(tmp_path, monkeypatch):
     bad = tmp_path / "broken.cc"
     bad.write_text("this is not C++\n")
-    monkeypatch.setattr(native, "SOURCE", bad)
+    monkeypatch.setattr(native, "SOURCES", [bad])
     why = native._build(native.compiler(), tmp_path / "out.so")
     assert why is not None and why.startswith("g++ failed:" if "g++" in native.compiler() else "") and "error" in why
     assert "\n" not in why and not (tmp_path / "out.so").exists()

@@ -26,12 +26,12 @@ from pdjax.scene import scene_from_dict
 A = 5e-4
 
 
-def _block(n, indenter=None, **terms):
+def _block(n, indenter=None, contact_kernel="auto", **terms):
     raw = {"name": "block",
            "material": {"density": 2700.0, "micromodulus": 7.8092e22, "horizon": 3.0001 * A, "s00": 0.00627},
            "lattice": {"spacing": A},
            "target": {"shape": "block", "bounds": [0, (n[0] - 1) * A, 0, (n[1] - 1) * A, 0, (n[2] - 1) * A]},
-           "run": {"dt": 1e-8, "steps": 10}, "terms": terms}
+           "run": {"dt": 1e-8, "steps": 10, "contact_kernel": contact_kernel}, "terms": terms}
     if indenter:
         raw["indenter"] = indenter
     return pdjax.setup(scene_from_dict(raw))
@@ -59,6 +59,11 @@ def bar_off():
 @pytest.fixture(scope="module")
 def bar_on():
     return _block((40, 4, 4), breakage=False, contact=True)
+
+
+@pytest.fixture(scope="module")
+def bar_on_list():
+    return _block((40, 4, 4), contact_kernel="jax", breakage=False, contact=True)
 
 
 def _mode(sim, amplitude):
@@ -113,12 +118,16 @@ def test_energy_error_is_second_order_contact_off(bar_off):
     assert 3.0 < e1 / e2 < 5.0, (e1, e2)  # measured 4.09
 
 
-def test_energy_conserved_contact_on(bar_on):
-    err, drift, get, st = _errors(bar_on, 800.0, 0.5, 400, 5)
+@pytest.mark.parametrize("bar", ["bar_on", "bar_on_list"])
+def test_energy_conserved_contact_on(bar, request):
+    """With either contact kernel: the compiled search (the default here) or the JAX Verlet list."""
+    sim = request.getfixturevalue(bar)
+    assert sim.config.contact_kernel == ("jax" if bar == "bar_on_list" or not pdjax.native.available() else "compiled")
+    err, drift, get, st = _errors(sim, 800.0, 0.5, 400, 5)
     ce = get("contact_energy")
     e0 = get("total_energy")[0]
     assert ce.max() > 0.01 * e0  # contact is engaged (measured 4.7 %)
-    assert int(st.contact.builds) > 0
+    assert (int(st.contact.builds) > 0) == (sim.config.contact_kernel == "jax")
     assert err < 6e-3, err      # measured 1.21e-3
     assert drift < 3e-4, drift  # measured 5e-5
 

@@ -31,7 +31,7 @@ def sim():
            "lattice": {"spacing": A},
            "target": {"shape": "block", "bounds": [0, 4 * A, 0, 3 * A, 0, 5 * A]},
            "indenter": {"radius": 1e-3, "stiffness": 1e19, "center": [0.0, 0.01, 0.0], "velocity": [0.0, -100.0, 0.0]},
-           "run": {"dt": 5e-8, "steps": 4, "bond_kernel": "jax"}}  # the compiled kernel: test_compiled_kernel_*
+           "run": {"dt": 5e-8, "steps": 4, "bond_kernel": "jax", "contact_kernel": "jax"}}  # compiled: test_compiled_*
     s = pdjax.setup(scene_from_dict(raw))
     c = s.config
     assert c.bonds and c.breakage and c.s0_history and c.contact and c.indenter
@@ -72,7 +72,7 @@ def _used(jaxpr, var) -> bool:
 
 
 def _trace(sim, kernel="jax", **off):
-    cfg = sim.config.replace(bond_kernel=kernel, **off)
+    cfg = sim.config.replace(bond_kernel=kernel, contact_kernel=kernel, **off)
     state = integrator.initial_state(sim.model, cfg, sim.params)
     closed = jax.make_jaxpr(integrator.make_step(cfg))(state, sim.model, sim.params)
     jaxpr = closed.jaxpr
@@ -158,8 +158,12 @@ def test_alpha_zero_scene_has_no_s0_history():
     assert state.bonds.s0 is None and state.contact is None
 
 
+def _ffi_targets(eqns) -> list:
+    return sorted(e.params["target_name"] for e in eqns if e.primitive.name == "ffi_call")
+
+
 def _kernel_attributes(eqns) -> dict:
-    (call,) = [e for e in eqns if e.primitive.name == "ffi_call"]
+    (call,) = [e for e in eqns if e.primitive.name == "ffi_call" and "bond_family" in e.params["target_name"]]
     return dict(call.params["attributes"])
 
 
@@ -181,3 +185,14 @@ def test_compiled_kernel_reads_what_the_variant_needs(sim):
     state, used, count, eqns = _trace(sim, "compiled", contact=False)
     assert _kernel_attributes(eqns)["contact"] == 0 and state.contact is None
     assert count["sort"] == 0 and count["cond"] == 0
+
+
+@pytest.mark.skipif(not pdjax.native.available(), reason="compiled kernel not built")
+def test_compiled_contact_is_one_call_and_no_list(sim):
+    """With the compiled contact kernel the step has no Verlet list (no sort, no rebuild branch), one
+    search call per force call, and none at all without contact."""
+    _, _, count, eqns = _trace(sim, "compiled")
+    assert _ffi_targets(eqns) == ["pdjax_bond_family_f64", "pdjax_contact_f64"]
+    assert count["sort"] == 0 and count["cond"] == 0
+    _, _, count, eqns = _trace(sim, "compiled", contact=False)
+    assert _ffi_targets(eqns) == ["pdjax_bond_family_f64"]

@@ -1,6 +1,7 @@
 """Compiled kernels: C++ built against the installed jaxlib's XLA FFI headers on first use.
 
-The kernel is compiled once per machine, jaxlib version and source (13-15 s here), and kept in
+The kernels (the bond family's, bond_family.cc, and the contact search's, contact.cc) are compiled
+into one library once per machine, jaxlib version and source (about 20 s here), and kept in
 ``$PDJAX_CACHE_DIR/native`` (`pdjax.cache`; a temporary directory when caching is off).  Building
 against the jaxlib that runs it, instead of at ``pip install``, keeps the headers and the runtime of
 one version together, and needs no compiler in pip's build environment.  Where no C++ compiler is
@@ -20,9 +21,20 @@ import sys
 import tempfile
 from pathlib import Path
 
-SOURCE = Path(__file__).with_name("bond_family.cc")
-TARGETS = {"float64": "pdjax_bond_family_f64", "float32": "pdjax_bond_family_f32"}
-SYMBOLS = {"float64": "PdjaxBondFamilyF64", "float32": "PdjaxBondFamilyF32"}
+SOURCES = [Path(__file__).with_name("bond_family.cc"), Path(__file__).with_name("contact.cc")]
+# kernel -> dtype -> (XLA target name, the library's symbol)
+KERNELS = {
+    "bond_family": {"float64": ("pdjax_bond_family_f64", "PdjaxBondFamilyF64"),
+                    "float32": ("pdjax_bond_family_f32", "PdjaxBondFamilyF32")},
+    "contact": {"float64": ("pdjax_contact_f64", "PdjaxContactF64"),
+                "float32": ("pdjax_contact_f32", "PdjaxContactF32")},
+}
+
+
+def target(kernel: str, dtype: str) -> str:
+    """The XLA FFI target name of ``kernel`` ("bond_family" or "contact") for ``dtype``."""
+    return KERNELS[kernel][dtype][0]
+
 # No contraction into fused multiply-adds, so each bond's arithmetic is the JAX kernel's; the other
 # flags change no value (no errno, no trapping) but let the slot loop vectorise for this CPU.
 FLAGS = ["-O3", "-std=c++17", "-shared", "-fPIC", "-ffp-contract=off", "-fno-math-errno", "-fno-trapping-math",
@@ -57,27 +69,40 @@ def _library_path(cxx: str) -> Path:
     from pdjax import cache
 
     key = hashlib.sha256()
-    for part in (SOURCE.read_bytes(), " ".join(FLAGS).encode(), jaxlib.__version__.encode(), cxx.encode(),
+    for part in (*[src.read_bytes() for src in SOURCES], " ".join(FLAGS).encode(), jaxlib.__version__.encode(), cxx.encode(),
                  platform.machine().encode(), sys.platform.encode(), _cpu().encode()):
         key.update(part)
     root = cache.directory()
     root = Path(tempfile.gettempdir()) / f"pdjax-native-{os.getuid()}" if root is None else root / "native"
-    return root / f"bond_family-{key.hexdigest()[:16]}.so"
+    return root / f"kernels-{key.hexdigest()[:16]}.so"
 
 
 def _build(cxx: str, out: Path) -> str | None:
-    """Compile the kernel to ``out`` (written apart, then renamed: parallel builds cannot clash)."""
+    """Compile the kernels to ``out``, one source per process (they build side by side), then link;
+    written apart and renamed, so parallel builds cannot clash."""
     import jax
 
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f"{out.name}.{os.getpid()}.tmp")
-    cmd = [cxx, *FLAGS, f"-I{jax.ffi.include_dir()}", str(SOURCE), "-o", str(tmp)]
+    objects = [out.with_name(f"{out.stem}-{src.stem}.{os.getpid()}.o") for src in SOURCES]
+    compile_ = [[cxx, *FLAGS, f"-I{jax.ffi.include_dir()}", "-c", str(src), "-o", str(obj)]
+                for src, obj in zip(SOURCES, objects)]
     try:
-        done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        jobs = [subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for cmd in compile_]
+        said = [job.communicate(timeout=300)[1] for job in jobs]
+        errors = [text if job.returncode else None for job, text in zip(jobs, said)]
+        if not any(errors):
+            link = subprocess.run([cxx, *FLAGS, *map(str, objects), "-o", str(tmp)], capture_output=True, text=True,
+                                  timeout=300)
+            errors = [link.stderr if link.returncode else None]
     except (OSError, subprocess.SubprocessError) as e:
         return f"{Path(cxx).name} could not run ({e})"
-    if done.returncode != 0:
-        first = next((ln for ln in done.stderr.splitlines() if "error" in ln), done.stderr.strip()[:200])
+    finally:
+        for obj in objects:
+            obj.unlink(missing_ok=True)
+    failed = next((e for e in errors if e), None)
+    if failed is not None:
+        first = next((ln for ln in failed.splitlines() if "error" in ln), failed.strip()[:200])
         return f"{Path(cxx).name} failed: {first}"
     os.replace(tmp, out)
     return None
@@ -100,16 +125,17 @@ def _load() -> str | None:
     try:
         path = _library_path(cxx)
         if not path.exists():
-            print(f"pdjax: building the compiled bond kernel with {Path(cxx).name} (once for this machine and "
-                  "jaxlib, about 15 s)", file=sys.stderr, flush=True)
+            print(f"pdjax: building the compiled kernels with {Path(cxx).name} (once for this machine and "
+                  "jaxlib, about 20 s)", file=sys.stderr, flush=True)
             why = _build(cxx, path)
             if why is not None:
                 return why
         lib = ctypes.CDLL(str(path))
         import jax
 
-        for dtype, target in TARGETS.items():
-            jax.ffi.register_ffi_target(target, jax.ffi.pycapsule(getattr(lib, SYMBOLS[dtype])), platform="cpu")
+        for dtypes in KERNELS.values():
+            for name, symbol in dtypes.values():
+                jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(lib, symbol)), platform="cpu")
     except Exception as e:  # noqa: BLE001 - any failure here means: run the JAX kernel instead
         return f"{type(e).__name__}: {e}".splitlines()[0]
     _state["library"] = lib
@@ -118,3 +144,35 @@ def _load() -> str | None:
 
 def available() -> bool:
     return load() is None
+
+
+_said: set = set()
+
+
+def choose(field: str, requested: str, *, used: bool, one_material: bool) -> str:
+    """The kernel a scene's ``run.<field>`` (auto, compiled or jax) gets: "compiled" or "jax".
+
+    The compiled kernels run on CPUs, for one material (per-pair tables use the JAX kernels); auto
+    falls back to the JAX kernel where they do not apply, and says so in one line where they could not
+    be built.  An explicit "compiled" that cannot run is a SceneError naming the field.  ``used``: the
+    scene has the term at all (else "jax", which then costs nothing)."""
+    import jax
+
+    if requested == "jax" or not used:
+        return "jax"
+    if jax.default_backend() != "cpu":
+        why = f"they run on CPUs, and JAX's default device is {jax.default_backend()}"
+    elif not one_material:
+        why = "they take one material, and this scene has per-pair coefficients ([[pair]] or [[types]])"
+    else:
+        why = load()
+        if why is None:
+            return "compiled"
+        if requested == "auto" and why not in _said:
+            _said.add(why)
+            print(f"pdjax: the compiled kernels are not available ({why}); running the JAX kernels", file=sys.stderr)
+    if requested == "compiled":
+        from pdjax.scene import SceneError
+
+        raise SceneError(f'scene field run.{field} = "compiled": {why}; set run.{field} = "jax" or "auto"')
+    return "jax"

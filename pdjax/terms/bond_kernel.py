@@ -14,47 +14,23 @@ one takes the compiled pass.  Under `jax.vmap` the members are computed one afte
 
 from __future__ import annotations
 
-import sys
 from typing import Callable
 
 import jax
 import jax.numpy as jnp
 
 from pdjax import material, native
-from pdjax.native import TARGETS
 from pdjax.terms import contact
 from pdjax.terms.breakage import SharpBonds
 from pdjax.terms.smooth_breakage import SmoothBonds
 
 MODES = {"unbreakable": 0, "sharp": 1, "smooth": 2}
-_said: set = set()
 
 
 def choose(requested: str, *, bonds: bool, one_material: bool) -> str:
-    """The kernel a scene's ``run.bond_kernel`` (auto, compiled or jax) gets: "compiled" or "jax".
-
-    The compiled kernel runs on CPUs, for one material (per-pair tables use the JAX kernel); auto falls
-    back to the JAX kernel where it does not apply, and says so in one line where it could not be
-    built.  An explicit "compiled" that cannot run is a SceneError naming the field."""
-    if requested == "jax" or not bonds:
-        return "jax"
-    if jax.default_backend() != "cpu":
-        why = f"it runs on CPUs, and JAX's default device is {jax.default_backend()}"
-    elif not one_material:
-        why = "it takes one material, and this scene has per-pair coefficients ([[pair]] or [[types]])"
-    else:
-        why = native.load()
-        if why is None:
-            return "compiled"
-        if requested == "auto" and why not in _said:
-            _said.add(why)
-            print(f"pdjax: the compiled bond kernel is not available ({why}); running the JAX kernel",
-                  file=sys.stderr)
-    if requested == "compiled":
-        from pdjax.scene import SceneError
-
-        raise SceneError(f'scene field run.bond_kernel = "compiled": {why}; set run.bond_kernel = "jax" or "auto"')
-    return "jax"
+    """The kernel a scene's ``run.bond_kernel`` (auto, compiled or jax) gets: "compiled" or "jax"
+    (`pdjax.native.choose`)."""
+    return native.choose("bond_kernel", requested, used=bonds, one_material=one_material)
 
 
 def mode_of(config) -> str:
@@ -102,7 +78,7 @@ def _call(config) -> Callable:
                   jax.ShapeDtypeStruct((n, m) if mode == "sharp" else (1,), jnp.bool_),
                   jax.ShapeDtypeStruct((n, m) if mode == "smooth" else (1,), dt),
                   jax.ShapeDtypeStruct((n,) if history else (1,), dt)]
-        kernel = jax.ffi.ffi_call(TARGETS[jnp.dtype(dt).name], shapes, vmap_method="sequential")
+        kernel = jax.ffi.ffi_call(native.target("bond_family", jnp.dtype(dt).name), shapes, vmap_method="sequential")
         f, intact, hist, s0 = kernel(*_inputs(config, model, p, u, bonds, step),
                                      absolute=int(config.absolute_positions), mode=MODES[mode],
                                      contact=int(config.contact), history=int(history),

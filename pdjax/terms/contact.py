@@ -89,10 +89,15 @@ def reach(spacing: float, horizon: float, skin: float) -> tuple[float, float, fl
     return rc + skin, skin, neighbor.mobile_threshold(horizon, rc, skin)
 
 
-def term(skin: float, rows: int, cell_capacity: int, rebuild_axis=None) -> Term:
-    """The contact term, which owns the Verlet list (`pdjax.neighbor`) of the pairs outside the bond
-    family: its ``skin`` in lattice spacings, ``rows`` and ``cell_capacity`` its capacities,
-    ``rebuild_axis`` the vmap or device axes sharing rebuilds."""
+def term(skin: float, rows: int, cell_capacity: int, rebuild_axis=None, kernel: str = "jax") -> Term:
+    """The contact term.  With ``kernel="jax"`` it owns the Verlet list (`pdjax.neighbor`) of the
+    pairs outside the bond family: its ``skin`` in lattice spacings, ``rows`` and ``cell_capacity`` its
+    capacities, ``rebuild_axis`` the vmap or device axes sharing rebuilds.  With "compiled" those
+    pairs are searched at every force call (`pdjax.terms.contact_kernel`) and the list is left alone."""
+    if kernel == "compiled":
+        from pdjax.terms import contact_kernel as outside
+    else:
+        outside = None
 
     def weight(fr: Frame, clist):
         d = family_distance(fr.family, fr.model.spacing)
@@ -100,6 +105,8 @@ def term(skin: float, rows: int, cell_capacity: int, rebuild_axis=None) -> Term:
 
     def apply(fr: Frame, clist):
         m = fr.model
+        if outside is not None:
+            return outside.force(m, fr.p, fr.x), clist
         cut, sk, mobile = reach(m.spacing, m.horizon, skin)
         clist = neighbor.update(fr.x, m.x0, clist, cut, sk, m.horizon, mobile, rows, cell_capacity, rebuild_axis)
         return list_contact_force(m, fr.p, fr.x, clist), clist
@@ -109,6 +116,9 @@ def term(skin: float, rows: int, cell_capacity: int, rebuild_axis=None) -> Term:
         e1, w1 = family_energy_virial(fr.geom, fr.family, family_distance(fr.family, m.spacing), fr.k.c,
                                       fr.k.contact_horizon, m.volume)
         e, parts = jnp.zeros((), fr.x.dtype) + e1, [w1]
+        if outside is not None:
+            e2, w2 = outside.energy_virial(m, fr.p, fr.x)
+            return e + e2, (w1, w2), {}
         for lst in clist.parts:
             c_l, h_l = material.pair_coefficients(m, fr.p, lst.owner[:, None], lst.idx)
             e2, w2 = list_energy_virial(fr.x, lst, m.volume, c_l, h_l, m.spacing)
