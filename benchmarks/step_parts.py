@@ -3,8 +3,8 @@
     python benchmarks/step_parts.py                   # float64 and float32
     python benchmarks/step_parts.py --dtype float32 --at 300 --steps 50
 
-Runs the scene through `pdjax.runner.Runner` to step ``--at`` (debris flying, the fast nodes' search
-on), then times one compiled chunk of ``--steps`` steps from that state with the full configuration
+Runs the scene through `pdjax.runner.Runner` to step ``--at`` with the JAX contact list (debris flying,
+the fast nodes' search on), then times one compiled chunk of ``--steps`` steps from that state with the full configuration
 and with one term switched off at a time, each compiled apart (best of 3).  Prints ms/step, the
 contact-list builds in the chunk, and each term's cost as the difference to the full step.  The
 variants follow different trajectories after the first step, so their builds differ.
@@ -54,11 +54,13 @@ def bonds_for(c, bonds):
 def case(scene: str, sets: list[str], dtype: str, at: int, steps: int) -> None:
     sim = pdjax.setup(pdjax.load_scene(scene, sets + [f"run.dtype={dtype}"]))
     v0 = None if sim.v0 is None else jnp.asarray(sim.v0.T, sim.model.x0.dtype)
-    runner = Runner(sim.model, sim.config, sim.params, v0, n_nodes=sim.n_nodes)
+    # reach the state with the JAX contact list, so that its variant starts from a live list (fast nodes
+    # switched on as in a run that keeps it); the compiled search keeps none
+    runner = Runner(sim.model, sim.config.replace(contact_kernel="jax"), sim.params, v0, n_nodes=sim.n_nodes)
     state = runner.start()
     while int(state.step) < at:
         state = runner.advance(state, min(100, at - int(state.step)))
-    cfg, model, p = runner.config, sim.model, sim.params
+    cfg, model, p = runner.config.replace(contact_kernel=sim.config.contact_kernel), sim.model, sim.params
     print(f"{scene} {' '.join(sets)} {dtype}: from step {int(state.step)}, {steps} steps per chunk; contact list "
           f"{cfg.capacities.contact_rows} rows, {cfg.capacities.contact_fast} fast nodes")
     full = None

@@ -68,11 +68,11 @@ CHECK = textwrap.dedent("""
         }
 
     tmp = sys.argv[1]
-    # a split plate runs the JAX bond kernel (the compiled one runs on one device): both runs take it
+    # a split plate runs the JAX kernels (the compiled ones run on one device): both runs take them
     plate = ["target.radius=0.006", "clamp.0.radius=0.005", "material.alpha=0.25", "run.steps=200",
-             "run.output_every=50", "run.bond_kernel=jax"]
+             "run.output_every=50", "run.contact_kernel=jax", "run.bond_kernel=jax"]
     compare_runs("plate", pdjax.setup(pdjax.load_scene("plate-impact", plate)), tmp)
-    compare_runs("plate32", pdjax.setup(pdjax.load_scene("plate-impact", plate[:3] + plate[-1:] + [
+    compare_runs("plate32", pdjax.setup(pdjax.load_scene("plate-impact", plate[:3] + plate[-2:] + [
         "run.steps=100", "run.dtype=float32", "run.arithmetic=displacement"])), tmp)
     # LAMMPS's notched block (three types, no bonds across the notch, a velocity ramp), cut to 2240 nodes
     deck = open(os.path.join(os.path.dirname(pdjax.__file__), "..", "tests", "data", "in.notched-block")).read()
