@@ -37,7 +37,7 @@ def scene(**over):
         "material": {"density": 2700.0, "micromodulus": C, "horizon": HORIZON, "s00": 0.005},
         "lattice": {"spacing": A},
         "target": {"shape": "block", "bounds": [0, 0.004, 0, 0.002, 0, 0.004]},
-        "run": {"dt": 1e-8, "steps": 40, "output_every": 20},
+        "run": {"dt": 1e-8, "steps": 40, "output_every": 20, "contact_kernel": "jax"},  # the list's tests
     }
     for k, v in over.items():
         sec, key = k.split(".")
@@ -157,6 +157,47 @@ def test_debris_run_never_misses_a_pair():
     assert not bool(final.contact.overflow)
     assert (pairs > 0).sum() > 30 and fast_pairs.max() > 0  # contacts at many steps, some of fast nodes
     assert int(final.contact.builds) < 120  # the fast nodes' search spared rebuilds
+    assert err[pairs > 0].max() < 1e-10 and np.all(err[pairs == 0] == 0)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not pdjax.native.available(), reason="compiled kernels not built")
+def test_debris_run_compiled_search_never_misses_a_pair():
+    """The same shattering run stepped with the compiled search (`pdjax.terms.contact_kernel`): at every
+    step its force is the brute-force sum over all never-bonded pairs in range."""
+    from pdjax.terms import contact_kernel
+
+    over = {"indenter.radius": 0.0015, "indenter.stiffness": 1e20, "indenter.center": [0.002, 0.00351, 0.002],
+            "indenter.velocity": [0.0, -800.0, 0.0], "run.dt": 5e-8, "run.steps": 120,
+            "run.contact_kernel": "compiled"}
+    sc = dataclasses.replace(scene(**over), velocities=(VelocitySection(
+        kind="ramp", component="x", vlo=1000.0, vhi=-1000.0, axis="y", lo=0.0, hi=0.002, sum=False),))
+    sim = pdjax.setup(sc)
+    model, p = sim.model, sim.params
+    assert sim.config.contact_kernel == "compiled"
+    step = integrator.make_step(sim.config)
+    x0 = model.x0
+    never = jnp.sqrt(norm2(x0[:, :, None] - x0[:, None, :])) > model.horizon
+    rc = contact.RANGE * A
+
+    @jax.jit
+    def run(state):
+        def body(s, _):
+            s = step(s, model, p)
+            x = x0 + s.u
+            dx = x[:, None, :] - x[:, :, None]
+            r = jnp.sqrt(jnp.where(never, norm2(dx), 1.0))
+            hit = never & (r < rc)
+            w = jnp.where(hit, 15.0 * C * (r - rc) / (HORIZON * r), 0.0) * model.volume[None, :]
+            f_ref = jnp.sum(w[None] * dx, axis=-1)
+            f = contact_kernel.force(model, p, x)
+            err = jnp.max(jnp.abs(f - f_ref)) / jnp.maximum(jnp.max(jnp.abs(f_ref)), 1e-300)
+            return s, (err, jnp.sum(hit) // 2)
+        return jax.lax.scan(body, state, None, length=120)
+
+    _, (err, pairs) = run(integrator.initial_state(model, sim.config, p, jnp.asarray(sim.v0.T)))
+    err, pairs = np.asarray(err), np.asarray(pairs)
+    assert (pairs > 0).sum() > 30  # contacts at many steps
     assert err[pairs > 0].max() < 1e-10 and np.all(err[pairs == 0] == 0)
 
 

@@ -62,9 +62,10 @@ def test_reallocation_redoes_only_the_chunk_and_keeps_the_trajectory():
     from pdjax.runner import Runner
 
     sim = pdjax.setup(load_lammps_script(SCRIPT, [f"run.steps={STEPS}"]))
-    roomy = Runner(sim.model, sim.config, sim.params)
-    tiny = Runner(sim.model, sim.config.replace(contact_rows=1, contact_active=1, contact_capacity=1,
-                                                 cell_capacity=1), sim.params)
+    listed = sim.config.replace(contact_kernel="jax")  # the JAX list's capacities
+    roomy = Runner(sim.model, listed, sim.params)
+    tiny = Runner(sim.model, listed.replace(contact_rows=1, contact_active=1, contact_capacity=1, cell_capacity=1),
+                  sim.params)
     states = []
     for r in (roomy, tiny):
         st = r.start()

@@ -143,7 +143,8 @@ def test_sharp_forward_is_the_integrator_run(sim):
 
 def test_overflow_is_reported(sim):
     small = make_forward(sim, steps=80, chunk=10)
-    small = small.replace(config=small.config.replace(contact_rows=8, contact_capacity=1, cell_capacity=1))
+    small = small.replace(config=small.config.replace(contact_kernel="jax", contact_rows=8, contact_capacity=1,
+                                                      cell_capacity=1))  # the list's capacities
     out = small({})
     assert bool(out.overflow)
     with pytest.raises(ForwardError, match="sized_for"):

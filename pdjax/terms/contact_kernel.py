@@ -105,7 +105,8 @@ def force(model, p, x) -> jnp.ndarray:
 
 
 def energy_virial(model, p, x):
-    """(energy in joules, virial trace) of the contacts outside the bond family at positions x."""
+    """(energy in joules, virial trace) of the contacts outside the bond family at positions x,
+    differentiable: the kernel only picks the pairs (no derivative reaches it), JAX sums over them."""
     coef = coefficients(model, p, x.dtype)
-    _, pairs, count = search(x, model.x0, model.volume, coef)
+    _, pairs, count = search(*jax.lax.stop_gradient((x, model.x0, model.volume, coef)))
     return pair_energy_virial(x, model.volume, coef, pairs, count)
