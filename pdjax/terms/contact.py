@@ -95,7 +95,7 @@ def term(skin: float, rows: int, cell_capacity: int, rebuild_axis=None, kernel: 
     capacities, ``rebuild_axis`` the vmap or device axes sharing rebuilds.  With "compiled" those
     pairs are searched at every force call (`pdjax.terms.contact_kernel`) and the list is left alone."""
     if kernel == "compiled":
-        from pdjax.terms import contact_kernel as outside
+        from pdjax.terms import contact_kernel as outside  # here: it imports this module's constants
     else:
         outside = None
 
