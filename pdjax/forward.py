@@ -81,7 +81,8 @@ class Outcome(NamedTuple):
     finite (bool): no NaN/inf in the final state; overflow
     (bool): the contact list ran out of room (the run is then invalid, see `Forward.sized_for`); contact_need: the
     capacities it needed (`pdjax.neighbor.ContactNeed`, named by the Config fields they size);
-    contact_builds: how often it was built."""
+    contact_builds: how often it was built (with the compiled contact search, which keeps no list and
+    cannot overflow, 0 and False)."""
 
     perforation_radius: jnp.ndarray
     back_face_deflection: jnp.ndarray
