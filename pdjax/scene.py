@@ -377,6 +377,33 @@ def scene_from_dict(raw: dict) -> Scene:
     for sec in ("material", "lattice", "target", "run"):
         if sec not in raw:
             raise SceneError(f"scene has no [{sec}] table (required)")
+    material, lattice = _material_lattice(raw)
+    target = region_from_table("target", raw["target"])
+    if target.side == "out":
+        raise SceneError("scene field 'target.side' = 'out': a target must be the inside of a region")
+    clamps = _clamps(raw)
+    terms = _section("terms", raw.get("terms", {}), SCHEMA["terms"])
+    indenter = _indenter(raw, terms)
+    velocities = _velocities(raw)
+    types, pairs = _types_and_pairs(raw)
+    run = _run(raw)
+    contact = _section("contact", raw.get("contact", {}), SCHEMA["contact"])
+    if terms["contact"] and material["horizon"] < 1.5 * lattice["spacing"]:
+        raise SceneError(f"scene field 'material.horizon' = {material['horizon']!r}: the contact term needs a horizon of "
+                         f"at least 1.5 lattice spacings ({1.5 * lattice['spacing']!r}); raise it or set terms.contact = false")
+    metrics = _section("metrics", raw.get("metrics", {}), SCHEMA["metrics"])
+    damage = _section("damage", raw.get("damage", {}), SCHEMA["damage"])
+    output = _output(raw, run)
+    return Scene(name=top["name"], description=top["description"], material=MaterialSection(**material),
+                 lattice=LatticeSection(**lattice), target=target, clamps=clamps,
+                 indenter=None if indenter is None else IndenterSection(**indenter),
+                 velocities=tuple(VelocitySection(**v) for v in velocities), types=tuple(types),
+                 pairs=tuple(PairSection(**p) for p in pairs), run=RunSection(**run), terms=TermsSection(**terms),
+                 contact=ContactSection(**contact), metrics=MetricsSection(**metrics), output=OutputSection(**output),
+                 damage=DamageSection(**damage), raw=raw)
+
+
+def _material_lattice(raw: dict) -> tuple[dict, dict]:
     material = _section("material", raw["material"], SCHEMA["material"])
     if (material["micromodulus"] is None) == (material["bulk_modulus"] is None):
         raise SceneError("scene fields 'material.micromodulus' and 'material.bulk_modulus': give exactly one of them")
@@ -384,16 +411,20 @@ def scene_from_dict(raw: dict) -> Scene:
     if material["horizon"] < lattice["spacing"]:
         raise SceneError(f"scene field 'material.horizon' = {material['horizon']!r}: must be >= lattice.spacing = "
                          f"{lattice['spacing']!r} (a horizon below the spacing has no bonds); 3 spacings is usual")
-    target = region_from_table("target", raw["target"])
-    if target.side == "out":
-        raise SceneError("scene field 'target.side' = 'out': a target must be the inside of a region")
+    return material, lattice
+
+
+def _clamps(raw: dict) -> tuple:
     clamps_raw = raw.get("clamp", [])
     if isinstance(clamps_raw, dict):
         clamps_raw = [clamps_raw]
     if not isinstance(clamps_raw, list):
         raise SceneError(f"scene field 'clamp' must be a list of region tables ([[clamp]]), got {clamps_raw!r}")
-    clamps = tuple(region_from_table(f"clamp[{i}]", c) for i, c in enumerate(clamps_raw))
-    terms = _section("terms", raw.get("terms", {}), SCHEMA["terms"])
+    return tuple(region_from_table(f"clamp[{i}]", c) for i, c in enumerate(clamps_raw))
+
+
+def _indenter(raw: dict, terms: dict) -> dict | None:
+    """The [indenter] table checked for its shape, or None (then terms.indenter is switched off)."""
     indenter = None
     if "indenter" in raw:
         indenter = _section("indenter", raw["indenter"], SCHEMA["indenter"])
@@ -414,6 +445,10 @@ def scene_from_dict(raw: dict) -> Scene:
         raise SceneError("scene field 'terms.indenter' = true but the scene has no [indenter] table")
     if indenter is None:
         terms["indenter"] = False
+    return indenter
+
+
+def _velocities(raw: dict) -> list[dict]:
     vel_raw = raw.get("velocity", [])
     if isinstance(vel_raw, dict):
         vel_raw = [vel_raw]
@@ -429,6 +464,10 @@ def scene_from_dict(raw: dict) -> Scene:
         if v["kind"] == "ramp" and not v["hi"] > v["lo"]:
             raise SceneError(f"scene field 'velocity[{i}].hi' = {v['hi']!r}: must be > lo = {v['lo']!r}")
         velocities.append(v)
+    return velocities
+
+
+def _types_and_pairs(raw: dict) -> tuple[list, list]:
     types, pairs = [], []
     for i, t in enumerate(_table_list(raw, "types")):
         t = dict(t)
@@ -438,6 +477,10 @@ def scene_from_dict(raw: dict) -> Scene:
         types.append((ty, region_from_table(f"types[{i}]", t)))
     for i, t in enumerate(_table_list(raw, "pair")):
         pairs.append(_section(f"pair[{i}]", t, SCHEMA["pair"]))
+    return types, pairs
+
+
+def _run(raw: dict) -> dict:
     run = _section("run", raw["run"], SCHEMA["run"])
     if run["arithmetic"] is None:
         run["arithmetic"] = "lammps" if run["dtype"] == "float64" else "displacement"
@@ -450,12 +493,10 @@ def scene_from_dict(raw: dict) -> Scene:
                          f"({run['steps'] * run['dt']:.3g} s of simulated time); set run.max_steps to run this long")
     if run["output_every"] > run["steps"]:
         run["output_every"] = run["steps"]
-    contact = _section("contact", raw.get("contact", {}), SCHEMA["contact"])
-    if terms["contact"] and material["horizon"] < 1.5 * lattice["spacing"]:
-        raise SceneError(f"scene field 'material.horizon' = {material['horizon']!r}: the contact term needs a horizon of "
-                         f"at least 1.5 lattice spacings ({1.5 * lattice['spacing']!r}); raise it or set terms.contact = false")
-    metrics = _section("metrics", raw.get("metrics", {}), SCHEMA["metrics"])
-    damage = _section("damage", raw.get("damage", {}), SCHEMA["damage"])
+    return run
+
+
+def _output(raw: dict, run: dict) -> dict:
     output = _section("output", raw.get("output", {}), SCHEMA["output"])
     from pdjax.output.dump import settings_error
 
@@ -464,13 +505,7 @@ def scene_from_dict(raw: dict) -> Scene:
     if output["dump_every"] is not None and output["dump_every"] % run["output_every"]:
         raise SceneError(f"scene field 'output.dump_every' = {output['dump_every']!r}: must be a multiple of "
                          f"run.output_every = {run['output_every']} (dump frames are written at output frames)")
-    return Scene(name=top["name"], description=top["description"], material=MaterialSection(**material),
-                 lattice=LatticeSection(**lattice), target=target, clamps=clamps,
-                 indenter=None if indenter is None else IndenterSection(**indenter),
-                 velocities=tuple(VelocitySection(**v) for v in velocities), types=tuple(types),
-                 pairs=tuple(PairSection(**p) for p in pairs), run=RunSection(**run), terms=TermsSection(**terms),
-                 contact=ContactSection(**contact), metrics=MetricsSection(**metrics), output=OutputSection(**output),
-                 damage=DamageSection(**damage), raw=raw)
+    return output
 
 
 def _table_list(raw: dict, key: str) -> list:

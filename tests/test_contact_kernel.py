@@ -171,7 +171,7 @@ def test_vmap_equals_separate_calls(pushed):
         np.testing.assert_array_equal(np.asarray(jax.jit(call)(shifts[k])), batched[k])
 
 
-def test_auto_takes_the_compiled_kernel_and_needs_no_list():
+def test_auto_takes_the_compiled_kernel_and_none_without_contact():
     sim = pdjax.setup(pdjax.load_scene("plate-impact", REDUCED))
     assert sim.scene.run.contact_kernel == "auto" and sim.config.contact_kernel == "compiled"
     off = pdjax.setup(pdjax.load_scene("plate-impact", REDUCED + ["terms.contact=false"]))

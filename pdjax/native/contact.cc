@@ -52,9 +52,9 @@ struct Entry {
 // Scratch kept between calls of one thread, so a step allocates nothing once the sizes settled.
 template <typename T>
 struct Scratch {
-  std::vector<int32_t> start, mobile, bucket;
+  std::vector<int32_t> start, fill, mobile, bucket;
   std::vector<uint8_t> is_mobile;
-  std::vector<Entry<T>> grid;
+  std::vector<Entry<T>> parked, grid;  // in node order, then in bucket order
 };
 
 template <typename T>
@@ -94,7 +94,7 @@ uint64_t fill_grid(const Problem<T>& a, Scratch<T>& s) {
   while (size < 2 * static_cast<uint64_t>(n)) size <<= 1;
   s.start.assign(size + 1, 0);
   s.bucket.resize(n);
-  s.grid.resize(n);
+  s.parked.resize(n);
   const T inv = T(1) / a.rc;
   for (int64_t i = 0; i < n; ++i) {
     const T p[3] = {a.x[i], a.x[n + i], a.x[2 * n + i]};
@@ -106,15 +106,14 @@ uint64_t fill_grid(const Problem<T>& a, Scratch<T>& s) {
     for (int c = 0; c < 3; ++c) e.x[c] = p[c], e.x0[c] = a.x0[c * n + i], e.cell[c] = cell_of(p[c], inv);
     e.id = static_cast<int32_t>(i);
     s.bucket[i] = static_cast<int32_t>(cell_hash(e.cell[0], e.cell[1], e.cell[2]) & (size - 1));
-    s.grid[i] = e;  // parked at its own index until sorted below
+    s.parked[i] = e;
     ++s.start[s.bucket[i] + 1];
   }
   for (uint64_t b = 0; b < size; ++b) s.start[b + 1] += s.start[b];
-  std::vector<Entry<T>> sorted(s.start[size]);
-  std::vector<int32_t> fill(s.start.begin(), s.start.end() - 1);
+  s.grid.resize(s.start[size]);
+  s.fill.assign(s.start.begin(), s.start.end() - 1);
   for (int64_t i = 0; i < n; ++i)
-    if (s.bucket[i] >= 0) sorted[fill[s.bucket[i]]++] = s.grid[i];
-  s.grid.swap(sorted);
+    if (s.bucket[i] >= 0) s.grid[s.fill[s.bucket[i]]++] = s.parked[i];
   return size - 1;
 }
 
