@@ -8,6 +8,7 @@ Times are of the second call (compiled), in the same process as the forward they
 
     python benchmarks/gradient_cost.py                 # 800 steps, nested and chunk-only checkpoints
     python benchmarks/gradient_cost.py --steps 200 400 800
+    python benchmarks/gradient_cost.py --steps 400 --remat nested --kernels auto jax   # against the JAX kernels
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import sys
 import time
 
 
-def case(steps: int, remat: str, chunk: int | None) -> dict:
+def case(steps: int, remat: str, chunk: int | None, kernels: str = "auto") -> dict:
     import jax
     import jax.numpy as jnp
 
@@ -29,13 +30,14 @@ def case(steps: int, remat: str, chunk: int | None) -> dict:
 
     pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
     scene = pdjax.load_scene("plate-impact", ["damage.model=smooth", "damage.width=0.1", "material.alpha=0.25",
-                                              f"run.steps={steps}"])
+                                              f"run.steps={steps}", f"run.bond_kernel={kernels}",
+                                              f"run.contact_kernel={kernels}"])
     sim = pdjax.setup(scene)
     fwd = make_forward(sim, remat=remat, chunk=chunk).sized_for([{}])
     th = {"s00": jnp.asarray(0.00627), "alpha": jnp.asarray(0.25)}
     f = jax.jit(lambda t: fwd(t).perforation_radius)
     vg = jax.jit(jax.value_and_grad(lambda t: fwd(t).perforation_radius))
-    out = {"steps": steps, "remat": remat, "chunk": fwd.chunk, "nodes": sim.n_nodes}
+    out = {"steps": steps, "remat": remat, "chunk": fwd.chunk, "nodes": sim.n_nodes, "kernels": sim.config.bond_kernel}
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     jax.block_until_ready(f(th))
     t0 = time.perf_counter()
@@ -64,26 +66,27 @@ def main() -> None:
     ap.add_argument("--steps", type=int, nargs="+", default=[800])
     ap.add_argument("--remat", nargs="+", default=["nested", "chunk"])
     ap.add_argument("--chunk", type=int, default=None, help="steps per checkpointed chunk (default ~sqrt(steps))")
+    ap.add_argument("--kernels", nargs="+", default=["auto"], choices=["auto", "compiled", "jax"],
+                    help="run.bond_kernel and run.contact_kernel of each row (auto: compiled where built; "
+                         "jax: the JAX kernels and their JAX derivatives, the baseline)")
     ap.add_argument("--case", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.case:
-        steps, remat, chunk = json.loads(args.case)
-        print(json.dumps(case(steps, remat, chunk)))
+        print(json.dumps(case(*json.loads(args.case))))
         return
     print("plate-impact, smooth damage w = 0.1, alpha = 0.25, float64, gradient of r_hole w.r.t. (s00, alpha)")
-    print(f"{'steps':>5s} {'remat':>6s} {'chunk':>5s} {'fwd s':>7s} {'grad s':>7s} {'ratio':>6s} "
+    print(f"{'kernels':>8s} {'steps':>5s} {'remat':>6s} {'chunk':>5s} {'fwd s':>7s} {'grad s':>7s} {'ratio':>6s} "
           f"{'RSS fwd GB':>10s} {'RSS grad GB':>11s} {'XLA temp GB':>11s} {'r mm':>7s} {'r rel diff':>10s}")
-    for steps in args.steps:
-        for remat in args.remat:
-            p = subprocess.run([sys.executable, __file__, "--case", json.dumps([steps, remat, args.chunk])],
-                               capture_output=True, text=True)
-            if p.returncode != 0:
-                print(f"{steps:5d} {remat:>6s} failed: {p.stderr.strip().splitlines()[-1] if p.stderr else p.returncode}")
-                continue
-            o = json.loads(p.stdout.strip().splitlines()[-1])
-            print(f"{steps:5d} {remat:>6s} {o['chunk']:5d} {o['forward_s']:7.2f} {o['grad_s']:7.2f} "
-                  f"{o['grad_s'] / o['forward_s']:6.2f} {o['rss_forward_gb']:10.2f} {o['rss_grad_gb']:11.2f} "
-                  f"{o['xla_temp_gb']:11.2f} {o['radius_mm']:7.4f} {o['value_rel_diff']:10.2g}", flush=True)
+    for kernels, steps, remat in [(k, s, r) for k in args.kernels for s in args.steps for r in args.remat]:
+        p = subprocess.run([sys.executable, __file__, "--case", json.dumps([steps, remat, args.chunk, kernels])],
+                           capture_output=True, text=True)
+        if p.returncode != 0:
+            print(f"{kernels:>8s} {steps:5d} {remat:>6s} failed: {p.stderr.strip().splitlines()[-1] if p.stderr else p.returncode}")
+            continue
+        o = json.loads(p.stdout.strip().splitlines()[-1])
+        print(f"{o['kernels']:>8s} {steps:5d} {remat:>6s} {o['chunk']:5d} {o['forward_s']:7.2f} {o['grad_s']:7.2f} "
+              f"{o['grad_s'] / o['forward_s']:6.2f} {o['rss_forward_gb']:10.2f} {o['rss_grad_gb']:11.2f} "
+              f"{o['xla_temp_gb']:11.2f} {o['radius_mm']:7.4f} {o['value_rel_diff']:10.2g}", flush=True)
 
 
 if __name__ == "__main__":

@@ -163,7 +163,7 @@ def reference_family(config: Config) -> Callable:
 
 def family_forces(config: Config) -> Callable:
     """The bond family's kernel the scene chose (``Config.bond_kernel``): the compiled one
-    (`pdjax.terms.bond_kernel`, with the JAX kernel's derivatives) or the JAX one."""
+    (`pdjax.terms.bond_kernel`, with compiled derivatives) or the JAX one."""
     reference = reference_family(config)
     if config.bond_kernel == "compiled" and config.bonds:
         return bond_kernel.compiled(config, reference)

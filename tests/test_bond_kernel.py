@@ -6,7 +6,7 @@ JAX kernel it replaces (`integrator.reference_family`), on the real scenes.
   sharp, smooth and no breaking, with and without Eq. 8's s0 history and contact, float64 and float32:
   forces to round-off, the bonds broken the same, s0 and the smooth history to round-off;
 - whole trajectories to round-off until the first bond breaks;
-- derivatives (grad, jacfwd) are the JAX kernel's; vmap equals separate calls;
+- vmap equals separate calls (the derivatives are tests/test_bond_tangent.py's);
 - a scene chooses the kernel (run.bond_kernel); where the compiled one cannot run, auto says so in one
   line and runs the JAX kernel, and an explicit "compiled" is refused naming the field.
 """
@@ -119,38 +119,6 @@ def test_trajectory_is_the_jax_kernels_until_the_first_break():
     for (ua, _), (ub, _) in zip(ref[:-1], fast[:-1]):
         assert np.max(np.abs(ua)) > 0
         assert np.max(np.abs(ua - ub)) <= 1e-12 * np.max(np.abs(ua))
-
-
-def _family_step(kernel, steps=8):
-    """A small differentiable function of (s00, alpha, u0): the mean square of the bond-family force
-    along a few force calls of the smooth model from a stretched state, with the chosen kernel."""
-    cfg, model, p, state = _mid_impact(REDUCED + CALIBRATION + ["damage.model=smooth", "damage.width=0.3"], 40)
-    family = integrator.family_forces(cfg.replace(bond_kernel=kernel))
-
-    def f(s00, alpha, du):
-        q = p._replace(s00=s00, alpha=alpha)
-        u, bonds, total = state.u + du, state.bonds, 0.0
-        for k in range(steps):
-            force, bonds = family(model, q, u, bonds, state.step + 1 + k)
-            u = u + 1e-25 * force  # the force moves the nodes, so the calls depend on each other
-            # the force, and the breakage state that s00 and alpha act on directly
-            total = total + 1e-30 * jnp.mean(force * force) + jnp.mean(bonds.history) + jnp.mean(bonds.s0)
-        return total
-
-    return f, p, jnp.zeros_like(state.u)
-
-
-def test_gradients_are_the_jax_kernels():
-    grads = {}
-    for kernel in ("jax", "compiled"):
-        f, p, du = _family_step(kernel)
-        grads[kernel] = jax.jit(jax.grad(f, argnums=(0, 1, 2)))(p.s00, p.alpha, du)
-        jac = jax.jit(jax.jacfwd(f, argnums=(0, 1)))(p.s00, p.alpha, du)
-        np.testing.assert_allclose(np.asarray(jac), np.asarray(grads[kernel][:2]), rtol=1e-9)
-    for a, b in zip(grads["jax"], grads["compiled"]):
-        a, b = np.asarray(a), np.asarray(b)
-        assert np.max(np.abs(a)) > 0
-        np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-10 * np.max(np.abs(a)))
 
 
 def test_vmap_equals_separate_calls():

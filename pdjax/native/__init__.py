@@ -21,11 +21,16 @@ import sys
 import tempfile
 from pathlib import Path
 
-SOURCES = [Path(__file__).with_name("bond_family.cc"), Path(__file__).with_name("contact.cc")]
+SOURCES = [Path(__file__).with_name(name) for name in ("bond_family.cc", "bond_tangent.cc", "contact.cc")]
+HEADERS = [Path(__file__).with_name("bond_common.h")]
 # kernel -> dtype -> (XLA target name, the library's symbol)
 KERNELS = {
     "bond_family": {"float64": ("pdjax_bond_family_f64", "PdjaxBondFamilyF64"),
                     "float32": ("pdjax_bond_family_f32", "PdjaxBondFamilyF32")},
+    "bond_tangent": {"float64": ("pdjax_bond_tangent_f64", "PdjaxBondTangentF64"),
+                     "float32": ("pdjax_bond_tangent_f32", "PdjaxBondTangentF32")},
+    "bond_adjoint": {"float64": ("pdjax_bond_adjoint_f64", "PdjaxBondAdjointF64"),
+                     "float32": ("pdjax_bond_adjoint_f32", "PdjaxBondAdjointF32")},
     "contact": {"float64": ("pdjax_contact_f64", "PdjaxContactF64"),
                 "float32": ("pdjax_contact_f32", "PdjaxContactF32")},
 }
@@ -69,7 +74,8 @@ def _library_path(cxx: str) -> Path:
     from pdjax import cache
 
     key = hashlib.sha256()
-    for part in (*[src.read_bytes() for src in SOURCES], " ".join(FLAGS).encode(), jaxlib.__version__.encode(), cxx.encode(),
+    sources = [src.read_bytes() for src in SOURCES + HEADERS]
+    for part in (*sources, " ".join(FLAGS).encode(), jaxlib.__version__.encode(), cxx.encode(),
                  platform.machine().encode(), sys.platform.encode(), _cpu().encode()):
         key.update(part)
     root = cache.directory()

@@ -13,31 +13,16 @@
 // the JAX kernel's order and compiled without contraction into fused multiply-adds (as LAMMPS's
 // generic x86-64 build has none); XLA may contract, so the two kernels agree to round-off.
 
-#include <algorithm>
-#include <atomic>
-#include <cmath>
-#include <cstdint>
 #include <limits>
-#include <memory>
-#include <thread>
 #include <vector>
 
-#include "xla/ffi/api/ffi.h"
-
-namespace ffi = xla::ffi;
+#include "bond_common.h"
 
 namespace {
 
-constexpr double kNearZero = 2.2204e-16;  // LAMMPS peri/pmb: |r - r0| below this counts as zero
-constexpr double kNoBonds = 1.0;          // smooth s0 of a node without live bonds (smooth_breakage.NO_BONDS)
-enum Mode : int64_t { kUnbreakable = 0, kSharp = 1, kSmooth = 2 };
+using namespace pdjax;  // NOLINT: the shared pieces of the bond kernels
 
-template <typename T>
-struct Rows {  // a per-slot array stored [N, M], or [1, M] shared by every row (a lattice)
-  const T* p = nullptr;
-  int64_t stride = 0;
-  const T* row(int64_t i) const { return p + i * stride; }
-};
+
 
 // Four lanes of T (a 256-bit vector of doubles, 128-bit of floats): one partner's x, y, z and s0.
 template <typename T>
@@ -74,22 +59,7 @@ inline void transpose4(const V* q, V& x, V& y, V& z, V& s) {
 }
 
 template <typename T>
-struct Problem {
-  int64_t n, m;
-  const T* pos;  // [3, N]: absolute positions x, or displacements u
-  const int32_t* nbr;
-  Rows<T> xi[3];   // displacement form: reference bond vector
-  Rows<T> len;     // absolute: |x0_j - x0_i| (LAMMPS's r0); displacement: 1 / r0
-  Rows<T> vlam;    // V_j lam
-  Rows<T> vol;     // V_j (contact)
-  Rows<T> r0;      // r0 (contact distance)
-  const bool* mask;
-  const bool* intact;  // sharp state
-  const T* hist;       // smooth state
-  const T* s0;         // [N]
-  T c, s00, alpha, kc, width, dmax;
-  int32_t step;
-  int64_t first_break;
+struct Problem : Inputs<T> {
   const typename Lanes<T>::V* node;  // [N] (x, y, z, s0) of every node, packed for one read per partner
   T* f;  // [3, N]
   bool* intact_out;
@@ -97,18 +67,7 @@ struct Problem {
   T* s0_out;
 };
 
-// Minimum and maximum by value, as jnp.minimum and jnp.maximum pick for ordered operands: the slot
-// loop then holds selects, not the conditional loads std::min's references can make.
-template <typename T>
-inline T lo(T a, T b) { return b < a ? b : a; }
-template <typename T>
-inline T hi(T a, T b) { return a < b ? b : a; }
 
-template <typename T>
-inline T intactness(T h, T width) {  // smooth_breakage.intactness, mu = g(h / w)
-  T t = lo(hi(T(0.5) * (h / width + T(1.0)), T(0.0)), T(1.0));
-  return T(1.0) - t * t * t * (T(10.0) + t * (T(-15.0) + T(6.0) * t));
-}
 
 template <typename T>
 inline T soft_s0(const T* cand, const T* mu, int64_t m, T temp) {  // smooth_breakage._node_s0
@@ -292,49 +251,7 @@ RowsFn<T> pick(int64_t mode, bool contact, bool hist) {
   return pick<T, Abs, kUnbreakable>(contact, false);
 }
 
-// Blocks of rows shared by the calling thread and the XLA CPU client's intra-op pool.  The caller
-// never waits for a helper that has not started: with several host devices every pool thread may be
-// running a kernel of its own, and waiting there would deadlock.  So the shared counters live on the
-// heap, a helper that starts after the caller closed the call does nothing, and the caller waits only
-// for helpers already inside a block (they read the buffers of this call).
-template <typename T>
-struct Blocks {
-  Problem<T> a;
-  RowsFn<T> fn;
-  int64_t count;
-  std::atomic<int64_t> next{0}, busy{0};
-  std::atomic<bool> closed{false};
 
-  void work() {
-    for (int64_t b = next.fetch_add(1); b < count; b = next.fetch_add(1))
-      fn(a, b * kBlock, std::min(a.n, (b + 1) * kBlock));
-  }
-  static constexpr int64_t kBlock = 128;
-};
-
-template <typename T>
-void run_blocks(ffi::ThreadPool& pool, RowsFn<T> fn, const Problem<T>& a) {
-  auto job = std::make_shared<Blocks<T>>();
-  job->a = a;
-  job->fn = fn;
-  job->count = (a.n + Blocks<T>::kBlock - 1) / Blocks<T>::kBlock;
-  const int64_t helpers = std::min<int64_t>(std::max<int64_t>(pool.num_threads() - 1, 0), job->count - 1);
-  for (int64_t h = 0; h < helpers; ++h)
-    pool.Schedule([job] {
-      job->busy.fetch_add(1);
-      if (!job->closed.load()) job->work();
-      job->busy.fetch_sub(1);
-    });
-  job->work();
-  job->closed.store(true);
-  while (job->busy.load() > 0) std::this_thread::yield();
-}
-
-template <typename T, ffi::DataType D>
-Rows<T> rows_of(const ffi::Buffer<D>& b, int64_t m) {
-  auto dims = b.dimensions();
-  return Rows<T>{b.typed_data(), dims[dims.size() - 2] == 1 ? 0 : m};
-}
 
 template <ffi::DataType D>
 ffi::Error bond_family(ffi::ThreadPool pool, ffi::Buffer<D> pos, ffi::Buffer<ffi::S32> nbr,
@@ -345,32 +262,10 @@ ffi::Error bond_family(ffi::ThreadPool pool, ffi::Buffer<D> pos, ffi::Buffer<ffi
                        ffi::ResultBuffer<D> f, ffi::ResultBuffer<ffi::PRED> intact_out,
                        ffi::ResultBuffer<D> hist_out, ffi::ResultBuffer<D> s0_out) {
   using T = ffi::NativeType<D>;
-  auto nd = nbr.dimensions();
-  if (nd.size() != 2 || pos.dimensions().size() != 2 || pos.dimensions()[0] != 3 || pos.dimensions()[1] != nd[0])
-    return ffi::Error::InvalidArgument("bond_family: positions must be [3, N] and partners [N, M]");
-  if (coef.element_count() != 6) return ffi::Error::InvalidArgument("bond_family: 6 coefficients expected");
   Problem<T> a{};
-  a.n = nd[0];
-  a.m = nd[1];
-  a.pos = pos.typed_data();
-  a.nbr = nbr.typed_data();
-  if (!absolute) {
-    auto xd = xi.dimensions();
-    const int64_t plane = xd[1] * xd[2];
-    for (int d = 0; d < 3; ++d) a.xi[d] = Rows<T>{xi.typed_data() + d * plane, xd[1] == 1 ? 0 : a.m};
-  }
-  a.len = rows_of<T>(len, a.m);
-  a.vlam = rows_of<T>(vlam, a.m);
-  a.vol = rows_of<T>(vol, a.m);
-  a.r0 = rows_of<T>(r0, a.m);
-  a.mask = mask.typed_data();
-  a.intact = intact.typed_data();
-  a.hist = hist.typed_data();
-  a.s0 = s0.typed_data();
-  const T* k = coef.typed_data();
-  a.c = k[0], a.s00 = k[1], a.alpha = k[2], a.kc = k[3], a.width = k[4], a.dmax = k[5];
-  a.step = *step.typed_data();
-  a.first_break = first_break;
+  ffi::Error error = read<D>(Args<D>{pos, nbr, xi, len, vlam, vol, r0, mask, intact, hist, s0, coef, step},
+                             absolute != 0, first_break, a);
+  if (error.failure()) return error;
   a.f = f->typed_data();
   a.intact_out = intact_out->typed_data();
   a.hist_out = hist_out->typed_data();
@@ -382,27 +277,13 @@ ffi::Error bond_family(ffi::ThreadPool pool, ffi::Buffer<D> pos, ffi::Buffer<ffi
   a.node = node.data();
   RowsFn<T> fn = absolute ? pick<T, true>(mode, contact != 0, history != 0)
                           : pick<T, false>(mode, contact != 0, history != 0);
-  run_blocks(pool, fn, a);
+  run_rows(pool, a.n, [&a, fn](int64_t lo, int64_t hi) { fn(a, lo, hi); });
   return ffi::Error::Success();
 }
 
 template <ffi::DataType D>
 auto binding() {
-  return ffi::Ffi::Bind()
-      .Ctx<ffi::ThreadPool>()
-      .template Arg<ffi::Buffer<D>>()         // pos
-      .template Arg<ffi::Buffer<ffi::S32>>()  // nbr
-      .template Arg<ffi::Buffer<D>>()         // xi
-      .template Arg<ffi::Buffer<D>>()         // len
-      .template Arg<ffi::Buffer<D>>()         // vlam
-      .template Arg<ffi::Buffer<D>>()         // vol
-      .template Arg<ffi::Buffer<D>>()         // r0
-      .template Arg<ffi::Buffer<ffi::PRED>>() // mask
-      .template Arg<ffi::Buffer<ffi::PRED>>() // intact
-      .template Arg<ffi::Buffer<D>>()         // hist
-      .template Arg<ffi::Buffer<D>>()         // s0
-      .template Arg<ffi::Buffer<D>>()         // coef
-      .template Arg<ffi::Buffer<ffi::S32>>()  // step
+  return bind_args<D>()
       .template Attr<int64_t>("absolute")
       .template Attr<int64_t>("mode")
       .template Attr<int64_t>("contact")

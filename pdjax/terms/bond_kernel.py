@@ -5,10 +5,11 @@ bond slot once and computes what `pdjax.terms.pmb`, the family part of `pdjax.te
 `pdjax.terms.breakage` and `pdjax.terms.smooth_breakage` compute in separate [N, M] passes:
 the force density [3, N] on the bond family and the breakage state after the step.
 
-Derivatives: the kernel is a `jax.custom_jvp` whose rule is the JAX kernel's own JVP (``reference``),
-so `jax.jvp`, `jax.jacfwd` and (by JAX's transposition of that rule) `jax.grad` see exactly the JAX
-kernel, values included: a differentiated run costs what it did with the JAX kernel, and an undifferentiated
-one takes the compiled pass.  Under `jax.vmap` the members are computed one after another
+Derivatives: the kernel is a `jax.custom_jvp` whose tangent is the compiled tangent kernel, and
+JAX transposes that by the compiled adjoint kernel (`pdjax.terms.bond_tangent`): `jax.jvp`,
+`jax.jacfwd`, `jax.grad` and `jax.jacrev` all run compiled passes, and keep no per-bond residuals.
+Where the lattice itself carries a tangent the rule takes the JAX kernel's derivative
+(``reference``).  Under `jax.vmap` the members are computed one after another
 (``vmap_method="sequential"``), each a whole kernel call.
 """
 
@@ -18,9 +19,10 @@ from typing import Callable
 
 import jax
 import jax.numpy as jnp
+from jax.custom_derivatives import SymbolicZero
 
 from pdjax import material, native
-from pdjax.terms import contact
+from pdjax.terms import bond_tangent, contact
 from pdjax.terms.breakage import SharpBonds
 from pdjax.terms.smooth_breakage import SmoothBonds
 
@@ -45,26 +47,36 @@ def has_history(config) -> bool:
     return mode_of(config) != "unbreakable" and config.s0_history
 
 
-def _inputs(config, model, p, u, bonds, step):
+def _coefficients(config, model, p, dt):
+    """The kernel's six coefficients [c, s00, alpha, contact stiffness, width, contact distance]: a
+    coefficient the scene's variant does not read is 0 (nothing of a term that is off reaches the
+    kernel, as nothing of it is in the JAX kernel's trace)."""
+    mode = mode_of(config)
+    k = material.bond_coefficients(model, p)
+    kc = contact.SCALE * k.c / k.contact_horizon if config.contact else 0.0  # contact.family_weight's order
+    return jnp.stack([jnp.asarray(v, dt) for v in (
+        k.c, k.s00 if mode != "unbreakable" else 0.0, k.alpha if has_history(config) else 0.0, kc,
+        p.damage_width if mode == "smooth" else 0.0, contact.RANGE * model.spacing)])
+
+
+def _inputs(config, model, p, u, bonds, step, coef=None):
     """The kernel's arguments, in bond_family.cc's order (a 1-element stand-in where one is unused)."""
     fam, dt = model.family, u.dtype
     mode = mode_of(config)
-    k = material.bond_coefficients(model, p)
-    history = has_history(config)
-    # a coefficient the scene's variant does not read is not an input (a 0 in its place): nothing of a
-    # term that is off reaches the kernel, as nothing of it is in the JAX kernel's trace
-    kc = contact.SCALE * k.c / k.contact_horizon if config.contact else 0.0  # contact.family_weight's order
-    coef = jnp.stack([jnp.asarray(v, dt) for v in (
-        k.c, k.s00 if mode != "unbreakable" else 0.0, k.alpha if history else 0.0, kc,
-        p.damage_width if mode == "smooth" else 0.0, contact.RANGE * model.spacing)])
+    coef = _coefficients(config, model, p, dt) if coef is None else coef
     pos = model.x0 + u if config.absolute_positions else u
     length = fam.r0_abs if config.absolute_positions else fam.inv_r0
     one = jnp.zeros((1,), dt)
     intact = bonds.intact if mode == "sharp" else fam.mask
     hist = bonds.history if mode == "smooth" else one
-    s0 = bonds.s0 if history else one
+    s0 = bonds.s0 if has_history(config) else one
     return (pos, fam.nbr, fam.xi, length, fam.vlam, fam.vol, fam.r0, fam.mask, intact, hist, s0, coef,
             jnp.asarray(step, jnp.int32))
+
+
+def _attributes(config) -> dict:
+    return dict(absolute=int(config.absolute_positions), mode=MODES[mode_of(config)], contact=int(config.contact),
+                history=int(has_history(config)), first_break=int(config.first_break))
 
 
 def _call(config) -> Callable:
@@ -79,10 +91,7 @@ def _call(config) -> Callable:
                   jax.ShapeDtypeStruct((n, m) if mode == "smooth" else (1,), dt),
                   jax.ShapeDtypeStruct((n,) if history else (1,), dt)]
         kernel = jax.ffi.ffi_call(native.target("bond_family", jnp.dtype(dt).name), shapes, vmap_method="sequential")
-        f, intact, hist, s0 = kernel(*_inputs(config, model, p, u, bonds, step),
-                                     absolute=int(config.absolute_positions), mode=MODES[mode],
-                                     contact=int(config.contact), history=int(history),
-                                     first_break=int(config.first_break))
+        f, intact, hist, s0 = kernel(*_inputs(config, model, p, u, bonds, step), **_attributes(config))
         s0 = s0 if history else None
         if mode == "sharp":
             return f, SharpBonds(intact=intact, s0=s0)
@@ -93,9 +102,52 @@ def _call(config) -> Callable:
     return call
 
 
+def _is_zero(t) -> bool:
+    return isinstance(t, SymbolicZero)
+
+
+def _instantiate(tangents, primals):
+    """Tangents with every symbolic zero made an array (float0 for bool and integer primals)."""
+    return jax.tree.map(lambda t, x: bond_tangent.zero_tangent(x) if _is_zero(t) else t, tangents, primals,
+                        is_leaf=_is_zero)
+
+
+def _tangent_rule(config, call: Callable, reference: Callable) -> Callable:
+    """The custom_jvp rule: the compiled kernel's value, and its tangent by the tangent kernel
+    (`pdjax.terms.bond_tangent`), whose transpose is the adjoint kernel."""
+    mode, history = mode_of(config), has_history(config)
+    frozen = mode == "smooth" and config.damage_gradient == "frozen"
+
+    def rule(primals, tangents):
+        model, p, u, bonds, step = primals
+        t_model, t_p, t_u, t_bonds, _ = tangents
+        if not all(map(_is_zero, jax.tree.leaves(t_model, is_leaf=_is_zero))):  # the lattice itself moves
+            return jax.jvp(reference, primals, _instantiate(tangents, primals))
+        f, new = call(model, p, u, bonds, step)
+        dt = u.dtype
+        coef, t_coef = jax.jvp(lambda q: _coefficients(config, model, q, dt), (p,), (_instantiate(t_p, p),))
+        one = jnp.zeros((1,), dt)
+        t_hist = _instantiate(t_bonds.history, bonds.history) if mode == "smooth" else one
+        t_s0 = _instantiate(t_bonds.s0, bonds.s0) if history else one
+        lin = (_instantiate(t_u, u), t_hist, t_s0, t_coef)
+        t_f, t_hist, t_s0 = bond_tangent.tangent(_inputs(config, model, p, u, bonds, step, coef), lin,
+                                                 **_attributes(config), frozen=frozen)
+        t_s0 = t_s0 if history else None
+        if mode == "sharp":
+            t_new = SharpBonds(intact=bond_tangent.zero_tangent(new.intact), s0=t_s0)
+        elif mode == "smooth":
+            t_new = SmoothBonds(history=t_hist, s0=t_s0)
+        else:
+            t_new = jax.tree.map(bond_tangent.zero_tangent, new)
+        return (f, new), (t_f, t_new)
+
+    return rule
+
+
 def compiled(config, reference: Callable) -> Callable:
-    """``family(model, p, u, bonds, step) -> (f [3, N], bonds)`` by the compiled kernel, with
-    ``reference`` (the same function in JAX) for its derivatives."""
+    """``family(model, p, u, bonds, step) -> (f [3, N], bonds)`` by the compiled kernel, differentiated
+    by the compiled tangent and adjoint kernels (``reference``, the same function in JAX, where the
+    lattice itself carries a tangent)."""
     why = native.load()
     if why is not None:
         raise RuntimeError(f"the compiled bond kernel is not available: {why}; set run.bond_kernel = \"jax\"")
@@ -105,8 +157,5 @@ def compiled(config, reference: Callable) -> Callable:
     def family(model, p, u, bonds, step):
         return call(model, p, u, bonds, step)
 
-    @family.defjvp
-    def family_jvp(primals, tangents):  # the JAX kernel's values and tangents, which it computes together
-        return jax.jvp(reference, primals, tangents)
-
+    family.defjvp(_tangent_rule(config, call, reference), symbolic_zeros=True)
     return family
