@@ -180,3 +180,14 @@ def test_a_tangent_on_the_lattice_takes_the_jax_kernels_derivative():
     a = jax.jit(lambda: jax.jvp(lambda v: f(ref, v), (vlam,), (t,))[1])()
     b = jax.jit(lambda: jax.jvp(lambda v: f(fast, v), (vlam,), (t,))[1])()
     _assert_close(a, b, 1e-12)
+
+
+def test_second_derivatives_say_to_take_the_jax_kernel():
+    cfg, model, p, state = _mid_impact(SMOOTH, 5)
+    _, fast = _kernels(cfg)
+
+    def f(s00):
+        return jnp.sum(fast(model, p._replace(s00=s00), state.u, state.bonds, state.step + 1)[1].history)
+
+    with pytest.raises(NotImplementedError, match='second derivatives .* set run.bond_kernel = "jax"'):
+        jax.hessian(f)(p.s00)

@@ -69,9 +69,11 @@ def test_objective_residuals_and_jacobian(fwd, truth):
         zp = dict(z, **{name: z[name] + h})
         zm = dict(z, **{name: z[name] - h})
         fd = (np.asarray(obj.evaluate(zp)[0]) - np.asarray(obj.evaluate(zm)[0])) / (2 * h)
-        # the radius rows; 1e-3: this checks the assembly (column order, transform, weights), which would
-        # be off by O(1); the forward's own derivative is checked to 1e-4 in test_forward.py
-        np.testing.assert_allclose(np.asarray(J[:2, k]), fd[:2], rtol=1e-3)
+        # the radius rows; 5e-3: this checks the assembly (column order, transform, weights), which would
+        # be off by O(1); the forward's own derivative is checked to 1e-4 in test_forward.py.  Central
+        # differences of the compiled kernel's radius are 2e-3 off its exact derivative in alpha here (those of
+        # the JAX kernel 1.4e-4; both kernels' Jacobians agree to 1e-9): the smooth radius has round-off kinks
+        np.testing.assert_allclose(np.asarray(J[:2, k]), fd[:2], rtol=5e-3)
     assert np.all(np.abs(np.asarray(J[:2])) > 0)
 
 

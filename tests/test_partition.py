@@ -86,7 +86,8 @@ CHECK = textwrap.dedent("""
     # the pure forward and its gradient, smooth damage
     sim = pdjax.setup(pdjax.load_scene("plate-impact", ["target.radius=0.004", "clamp.0.radius=0.003",
                                                         "material.alpha=0.25", "damage.model=smooth",
-                                                        "damage.width=0.3", "run.contact_kernel=jax"]))
+                                                        "damage.width=0.3", "run.contact_kernel=jax",
+                                                        "run.bond_kernel=jax"]))  # the split's kernels
     theta = {"s00": 0.006, "alpha": 0.25}
     t0 = time.perf_counter()
     fwds = [make_forward(s, steps=60, chunk=10).sized_for([{}]) for s in (sim, partition.split(sim, "auto"))]

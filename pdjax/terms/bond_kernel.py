@@ -157,5 +157,7 @@ def compiled(config, reference: Callable) -> Callable:
     def family(model, p, u, bonds, step):
         return call(model, p, u, bonds, step)
 
-    family.defjvp(_tangent_rule(config, call, reference), symbolic_zeros=True)
+    # the rule's value through `family` itself, so that a second derivative reaches the tangent primitive
+    # (and its message) instead of an undifferentiable FFI call
+    family.defjvp(_tangent_rule(config, lambda *a: family(*a), reference), symbolic_zeros=True)
     return family

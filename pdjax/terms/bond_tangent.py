@@ -67,8 +67,22 @@ def _transpose(cts, *args, **params):
     lin = args[RESIDUALS:]
     avals = [a.aval if ad.is_undefined_primal(a) else jax.typeof(a) for a in lin]
     cts = [jnp.zeros(a.shape, a.dtype) if type(ct) is ad.Zero else ct for ct, a in zip(cts, avals)]
-    out = _adjoint_call(args, cts, **params)
+    out = _adjoint(tuple(args[:RESIDUALS]), tuple(cts), tuple(sorted(params.items())))
     return [None] * RESIDUALS + [g if ad.is_undefined_primal(a) else None for g, a in zip(out, lin)]
+
+
+def _no_second_derivative(*args, **params):
+    raise NotImplementedError("second derivatives (jax.hessian, a jvp of a grad) of the compiled bond kernel are "
+                              "not available; set run.bond_kernel = \"jax\" (or Config.bond_kernel = \"jax\") for them")
+
+
+@partial(jax.custom_jvp, nondiff_argnums=(2,))
+def _adjoint(args, cts, params: tuple):
+    """The adjoint kernel, whose own derivative (a second derivative of the force call) is refused."""
+    return _adjoint_call(args, cts, **dict(params))
+
+
+_adjoint.defjvp(_no_second_derivative)
 
 
 tangent_p.def_impl(_tangent_call)
@@ -76,6 +90,7 @@ tangent_p.def_abstract_eval(_abstract)
 mlir.register_lowering(tangent_p, mlir.lower_fun(_tangent_call, multiple_results=True))
 batching.primitive_batchers[tangent_p] = _batch
 ad.primitive_transposes[tangent_p] = _transpose
+ad.primitive_jvps[tangent_p] = _no_second_derivative
 
 
 def tangent(inputs, tangents, *, absolute: bool, mode: int, contact: bool, history: bool, first_break: int,
