@@ -288,6 +288,41 @@ void hard_adjoint(T g, Scratch<T>& sc, int64_t m) {
   }
 }
 
+// The row's Eq. 8 cotangents (smooth or sharp) in its candidates and mu, from its candidates and mu.
+template <typename T, bool Abs, int64_t M, bool Contact>
+void eq8_adjoint(const Adjoint<T>& a, int64_t i, Scratch<T>& sc, T* coef) {
+  const int64_t m = a.m;
+  const T *__restrict len = a.len.row(i), *__restrict vlam = a.vlam.row(i), *__restrict vol = a.vol.row(i);
+  const T *__restrict r0 = a.r0.row(i), *__restrict on = sc.on.data();
+  const T* __restrict hist = M == kSmooth ? a.hist + i * m : nullptr;
+  const T *__restrict ox = sc.dx.data(), *__restrict oy = sc.dy.data(), *__restrict oz = sc.dz.data();
+  T *__restrict cand = sc.cand.data(), *__restrict mu = sc.mu.data();
+  const T s00 = a.s00, alpha = a.alpha;
+#pragma omp simd
+  for (int64_t k = 0; k < m; ++k) {
+    const T h = M == kSmooth ? hist[k] : T(0);
+    const Slot<T> b = slot<T, Abs, M, Contact>(a, ox[k], oy[k], oz[k], len[k], vlam[k], vol[k], r0[k], on[k], h);
+    cand[k] = s00 - alpha * b.s, mu[k] = b.live;
+  }
+  if constexpr (M == kSmooth) soft_adjoint(a, a.gs0[i], sc, m, coef);
+  else hard_adjoint(a.gs0[i], sc, m);
+}
+
+// The row's cotangents onto its partners and itself (the scatter that keeps the slot loop apart):
+// sc.fx, fy, fz hold each slot's cotangent of the bond vector, sc.extra and sc.ts0j the crit's to s0_j, s0_i.
+template <typename T, bool ToS0>
+void scatter(const Adjoint<T>& a, int64_t i, const Scratch<T>& sc, Sums<T> out) {
+  const int64_t n = a.n, m = a.m;
+  const int32_t* nbr = a.nbr + i * m;
+  T* p = out.pos;
+  for (int64_t k = 0; k < m; ++k) {
+    const int64_t j = nbr[k];
+    p[j] += sc.fx[k], p[n + j] += sc.fy[k], p[2 * n + j] += sc.fz[k];
+    if constexpr (ToS0) out.s0[j] += sc.extra[k], out.s0[i] += sc.ts0j[k];
+  }
+  p[i] -= row_sum(sc.fx.data(), m), p[n + i] -= row_sum(sc.fy.data(), m), p[2 * n + i] -= row_sum(sc.fz.data(), m);
+}
+
 template <typename T, bool Abs, int64_t M, bool Contact, bool Hist>
 void adjoint_row(const Adjoint<T>& a, int64_t i, Scratch<T>& sc, Sums<T> out) {
   const int64_t n = a.n, m = a.m, base = i * m;
@@ -299,22 +334,12 @@ void adjoint_row(const Adjoint<T>& a, int64_t i, Scratch<T>& sc, Sums<T> out) {
   T* __restrict ghist_in = M == kSmooth ? a.ghist_in + base : nullptr;
   const T *__restrict ox = sc.dx.data(), *__restrict oy = sc.dy.data(), *__restrict oz = sc.dz.data();
   const T* __restrict os0j = sc.s0j.data();
-  T *__restrict cand = sc.cand.data(), *__restrict mu = sc.mu.data();
   T *__restrict fx = sc.fx.data(), *__restrict fy = sc.fy.data(), *__restrict fz = sc.fz.data();
   T *__restrict gj = sc.extra.data(), *__restrict gi = sc.ts0j.data();  // the crit's cotangent to s0_j, s0_i
   const T gx = a.gf[i], gy = a.gf[n + i], gz = a.gf[2 * n + i];
   const T c = a.c, kc = a.kc, s00 = a.s00, alpha = a.alpha;
   T* coef = out.coef;
-  if constexpr (M != kUnbreakable && Hist) {  // Eq. 8 first: its cotangents need the row's sums
-#pragma omp simd
-    for (int64_t k = 0; k < m; ++k) {
-      const T h = M == kSmooth ? hist[k] : T(0);
-      const Slot<T> b = slot<T, Abs, M, Contact>(a, ox[k], oy[k], oz[k], len[k], vlam[k], vol[k], r0[k], on[k], h);
-      cand[k] = s00 - alpha * b.s, mu[k] = b.live;
-    }
-    if constexpr (M == kSmooth) soft_adjoint(a, a.gs0[i], sc, m, coef);
-    else hard_adjoint(a.gs0[i], sc, m);
-  }
+  if constexpr (M != kUnbreakable && Hist) eq8_adjoint<T, Abs, M, Contact>(a, i, sc, coef);  // needs the row's sums
   const T *__restrict gcand = sc.dcand.data(), *__restrict gmu = sc.dmu.data();
   const T s0i = Hist ? a.s0[i] : T(0);
   const bool late = a.step >= a.first_break;
@@ -365,14 +390,7 @@ void adjoint_row(const Adjoint<T>& a, int64_t i, Scratch<T>& sc, Sums<T> out) {
     gj[k] = gcrit_j, gi[k] = gcrit_i;
   }
   coef[0] += gc, coef[1] += gs00, coef[2] += galpha, coef[3] += gkc, coef[4] += gw, coef[5] += gdmax;
-  const int32_t* nbr = a.nbr + i * m;
-  T* p = out.pos;
-  for (int64_t k = 0; k < m; ++k) {  // onto the partners: the scatter that keeps this loop apart
-    const int64_t j = nbr[k];
-    p[j] += sc.fx[k], p[n + j] += sc.fy[k], p[2 * n + j] += sc.fz[k];
-    if constexpr (M == kSmooth && Hist) out.s0[j] += gj[k], out.s0[i] += gi[k];
-  }
-  p[i] -= row_sum(sc.fx.data(), m), p[n + i] -= row_sum(sc.fy.data(), m), p[2 * n + i] -= row_sum(sc.fz.data(), m);
+  scatter<T, M == kSmooth && Hist>(a, i, sc, out);
 }
 
 // ---- dispatch and entry points ----
