@@ -504,19 +504,26 @@ ffi::Error adjoint(ffi::ThreadPool pool, ffi::Buffer<D> pos, ffi::Buffer<ffi::S3
   return ffi::Error::Success();
 }
 
-template <ffi::DataType D>
-auto tangent_binding() {
-  return bind_args<D>()
-      .template Arg<ffi::Buffer<D>>()  // tpos
-      .template Arg<ffi::Buffer<D>>()  // thist
-      .template Arg<ffi::Buffer<D>>()  // ts0
-      .template Arg<ffi::Buffer<D>>()  // tcoef
+// The attributes both derivative kernels take, after their arguments.
+template <typename B>
+auto with_attributes(B&& binding) {
+  return std::move(binding)
       .template Attr<int64_t>("absolute")
       .template Attr<int64_t>("mode")
       .template Attr<int64_t>("contact")
       .template Attr<int64_t>("history")
       .template Attr<int64_t>("first_break")
-      .template Attr<int64_t>("frozen")
+      .template Attr<int64_t>("frozen");
+}
+
+template <ffi::DataType D>
+auto tangent_binding() {
+  auto args = bind_args<D>()
+                  .template Arg<ffi::Buffer<D>>()   // tpos
+                  .template Arg<ffi::Buffer<D>>()   // thist
+                  .template Arg<ffi::Buffer<D>>()   // ts0
+                  .template Arg<ffi::Buffer<D>>();  // tcoef
+  return with_attributes(std::move(args))
       .template Ret<ffi::Buffer<D>>()
       .template Ret<ffi::Buffer<D>>()
       .template Ret<ffi::Buffer<D>>();
@@ -524,16 +531,11 @@ auto tangent_binding() {
 
 template <ffi::DataType D>
 auto adjoint_binding() {
-  return bind_args<D>()
-      .template Arg<ffi::Buffer<D>>()  // gf
-      .template Arg<ffi::Buffer<D>>()  // ghist
-      .template Arg<ffi::Buffer<D>>()  // gs0
-      .template Attr<int64_t>("absolute")
-      .template Attr<int64_t>("mode")
-      .template Attr<int64_t>("contact")
-      .template Attr<int64_t>("history")
-      .template Attr<int64_t>("first_break")
-      .template Attr<int64_t>("frozen")
+  auto args = bind_args<D>()
+                  .template Arg<ffi::Buffer<D>>()   // gf
+                  .template Arg<ffi::Buffer<D>>()   // ghist
+                  .template Arg<ffi::Buffer<D>>();  // gs0
+  return with_attributes(std::move(args))
       .template Ret<ffi::Buffer<D>>()
       .template Ret<ffi::Buffer<D>>()
       .template Ret<ffi::Buffer<D>>()
