@@ -34,6 +34,7 @@ median and range over the starts at a few wall times, the time each method first
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import time
@@ -47,7 +48,7 @@ from scipy import optimize
 import inverse
 import pdjax
 from inverse import transforms
-from inverse.cli import build_models
+from inverse import build_models
 from inverse.spec import load_spec
 from pdjax.impact_points import halton
 
@@ -104,13 +105,9 @@ def twin_targets(spec, ref, truth: dict | None = None, history_every: int = 0, h
 
 
 def calibrate_as_file(spec, fwd, ref, targets, init, max_iter, callback=None) -> inverse.Result:
-    """`inverse.calibrate` with the file's settings (Levenberg-Marquardt: the race compares it)."""
-    opt = spec.optimizer
-    return inverse.calibrate(fwd, targets, init, inverse.levenberg_marquardt(min_step=opt.get("min_step", 0.0)),
-                             bounds=spec.bounds or None, max_iter=max_iter, jacobian_every=opt["jacobian_every"],
-                             roughness=opt["roughness"], rank=opt.get("rank", "auto"), callback=callback,
-                             reference=ref, impact_points=spec.impact_points,
-                             uncertainty=opt.get("uncertainty", "auto"))
+    """`inverse.fit` of the file (every field of it) from ``init`` on these models and targets."""
+    return inverse.fit(dataclasses.replace(spec, init=dict(init)), models=inverse.Models(fwd, ref), targets=targets,
+                       max_iter=max_iter, callback=callback)
 
 
 def run_gradient(spec, fwd, ref, targets, init, max_iter):

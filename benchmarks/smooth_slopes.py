@@ -30,7 +30,7 @@ from ensemble_floor import ALPHA, MEMBERS_SIDE, S00, SIDE, key, plane  # noqa: E
 import inverse  # noqa: E402
 import pdjax  # noqa: E402
 from inverse import transforms  # noqa: E402
-from inverse.cli import build_models  # noqa: E402
+from inverse import build_models  # noqa: E402
 from inverse.spec import load_spec  # noqa: E402
 
 pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off

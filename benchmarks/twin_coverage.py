@@ -43,7 +43,7 @@ from optimizer_race import calibrate_as_file, twin_targets  # noqa: E402
 
 from inverse import transforms  # noqa: E402
 from inverse.calibrate import _covariance  # noqa: E402
-from inverse.cli import build_models  # noqa: E402
+from inverse import build_models  # noqa: E402
 from inverse.optimizers import fit_trend, local_trends  # noqa: E402
 from inverse.uncertainty import ensemble_covariance, wider  # noqa: E402
 from inverse.spec import load_spec  # noqa: E402

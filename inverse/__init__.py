@@ -4,16 +4,27 @@ Pipeline: `Target` (a measurement and the parameters of its experiment) -> `Obje
 one vmapped, differentiated forward call) -> an optax optimiser (`levenberg_marquardt` by default) ->
 `Result` (best point, uncertainty, full history; `Result.save`, `plot_history`, `history_figure`).
 
-    import inverse
+A calibration file (docs/calibration-file.md), as ``pdjax calibrate`` runs it:
+
+    spec = inverse.load_spec("examples/twin.toml")
+    res = inverse.fit(spec, log=print)
+    inverse.save(res, spec)
+
+The same from Python objects:
+
     res = inverse.calibrate(fwd, targets, {"s00": 0.0044, "alpha": 0.175})
 """
 
 from inverse.calibrate import CalibrationError, Evaluation, Iteration, Objective, Result, calibrate
+from inverse.fit import Models, SettlingWarning, build_models, check_outputs, describe, fit, save, settle
 from inverse.optimizers import fit_trend, levenberg_marquardt
-from inverse.report import history_figure, plot_history
+from inverse.report import history_figure, plot_history, summary
+from inverse.spec import Spec, SpecError, load_spec
 from inverse.targets import Target
 from inverse.transforms import DEFAULT_BOUNDS, to_physical, to_unconstrained
 
-__all__ = ["Target", "Objective", "Evaluation", "calibrate", "Result", "Iteration", "CalibrationError",
+__all__ = ["load_spec", "Spec", "SpecError", "fit", "build_models", "Models", "settle", "describe", "save",
+           "check_outputs", "SettlingWarning",
+           "Target", "Objective", "Evaluation", "calibrate", "Result", "Iteration", "CalibrationError",
            "levenberg_marquardt", "fit_trend",
-           "plot_history", "history_figure", "DEFAULT_BOUNDS", "to_physical", "to_unconstrained"]
+           "summary", "plot_history", "history_figure", "DEFAULT_BOUNDS", "to_physical", "to_unconstrained"]

@@ -1,59 +1,17 @@
-"""A calibration described in a TOML file (``pdjax calibrate TARGETS.toml``).
+"""A calibration described in a TOML file (``pdjax calibrate TARGETS.toml``, `load_spec`).
+
+Every field, its type, default and meaning is in docs/calibration-file.md, generated from `FIELDS`
+below (``python -m inverse.spec > docs/calibration-file.md``).  A short file:
 
     scene = "plate-impact"                 # built-in scene or a scene TOML file (relative to this file)
-    set = ["damage.width=0.1"]             # scene overrides, as with pdjax run --set
-    steps = 316                            # optional: the smooth model's horizon (its Jacobian);
-                                           # default: inverse.spec.default_steps
-    residual_steps = "end"                 # the sharp model's horizon (the residuals): "end" (default:
-                                           # the scene's run.steps, the state a measured hole is in),
-                                           # "settled" (until the radius holds for 100 steps, capped
-                                           # there; see docs/calibration.md before using it) or a number
-    gradient = "frozen"                    # "frozen" (default, bounded over long runs) or "full"
-    jacobian = "forward"                   # "forward" (jax.jacfwd, default) or "reverse"
-    residuals = "sharp"                    # the model fitted: "sharp" (LAMMPS semantics, default) or
-                                           # "smooth"; the Jacobian always comes from the smooth model
-    impact_points = 4                      # the model's radius: the mean over this many sphere centres
-                                           # at sub-lattice offsets (default DEFAULT_IMPACT_POINTS with a
-                                           # sphere indenter), or "scene": the scene's own centre only
-                                           # (to match radii of runs centred on a lattice column)
 
     [parameters]                           # what is calibrated, its start and optional bounds
-    s00 = { init = 0.0044 }
-    alpha = { init = 0.175, lower = 0.0, upper = 1.0 }
-
-    [optimizer]                            # all optional
-    method = "levenberg-marquardt"         # or "adam", "sgd" (optax), with learning_rate
-    max_iter = 20
-    tol = 1e-3
-    jacobian_every = 0                     # differentiate every k-th iteration (0: only at the start);
-    roughness = 0.1                        # in between, a trend fitted over points ~3 x roughness apart
-    min_step = 0.1                         # levenberg-marquardt: floor of the trust radius
-                                           # (these three: SHARP_DEFAULTS; SMOOTH_DEFAULTS with
-                                           # residuals = "smooth")
-    rank = "auto"                          # points ranked by the "trend"'s loss or the "loss" computed
-                                           # (auto: trend with an impact-point ensemble)
-    uncertainty = "auto"                   # "linear" covariance, or "probe" its long axis with the loss
-                                           # (auto: probe when ranked by the trend)
-
-    [output]                               # optional; default <file stem>-history.json and .png
-    history = "fit-history.json"
-    plot = "fit.png"
-
-    [truth]                                # optional: known values (twin experiments) for errors and plots
-    s00 = 0.00627
+    s00 = { init = 0.004389 }
+    alpha = { init = 0.325, lower = 0.0, upper = 1.0 }
 
     [[target]]                             # one per experiment
     speed = 200.0                          # parameters of this experiment (pdjax.forward.PARAMETERS)
-    perforation_radius = 3.25e-3           # metres; and/or back_face_deflection (m), ejected_fraction,
-                                           # mean_damage (fractions; their sigmas ejected_sigma,
-                                           # damage_sigma), absorbed_energy (J; energy_sigma)
-    absorbed_energy_history = [0.18, 2.2, 6.4]  # optional: the indenter's work so far (J) at each of
-    history_steps = [28, 56, 84]           # these time steps (of the scene's dt); one residual per
-                                           # window between them (history_sigma: J, one or a list)
-    radius_sigma = 2e-5                    # optional uncertainties (metres); an omitted radius_sigma
-                                           # is the model's own: its ensemble's standard error (at
-                                           # least one lattice column, inverse.targets.sigmas)
-    label = "200 m/s"
+    perforation_radius = 2.99131e-3        # metres
 
 Lengths are metres, as everywhere in pdjax.
 """
@@ -64,28 +22,197 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import optax
 
 from inverse.optimizers import levenberg_marquardt
-from inverse.targets import METRICS, SIGMA_FIELD, Target, last_history_step
+from inverse.targets import ENERGIES, LENGTHS, METRICS, SERIES, SIGMA_FIELD, Target, last_history_step
+from inverse.transforms import DEFAULT_BOUNDS
 from inverse.uncertainty import UNCERTAINTIES
 from pdjax.forward import PARAMETERS
-from pdjax.scene import Scene, SceneError, builtin_scenes, load_scene
+from pdjax.scene import REQUIRED, Scene, SceneError, builtin_scenes, load_scene
 
-TOP = {"scene", "set", "steps", "residual_steps", "gradient", "jacobian", "residuals", "impact_points", "parameters",
-       "optimizer", "output", "truth", "target"}
-TARGET_FIELDS = set(METRICS) | set(SIGMA_FIELD.values()) | {"label", "history_steps"}
-OPTIMIZER_FIELDS = {"method", "learning_rate", "damping", "max_step", "max_iter", "tol", "loss_tol", "jacobian_every",
-                    "roughness", "min_step", "rank", "uncertainty"}
 RANKS = ("auto", "trend", "loss")
 METHODS = ("levenberg-marquardt", "adam", "sgd")
+GRADIENTS = ("frozen", "full")
+JACOBIANS = ("forward", "reverse")
+RESIDUALS = ("sharp", "smooth")
 DEFAULT_IMPACT_POINTS = 4  # benchmarks/ensemble_floor.py: precision per CPU-second (docs/calibration.md)
 MAX_IMPACT_POINTS = 64
 # optimiser defaults per residual model (the optimizer table overrides each)
 SHARP_DEFAULTS = {"jacobian_every": 0, "roughness": 0.1, "min_step": 0.1}
 SMOOTH_DEFAULTS = {"jacobian_every": 1, "roughness": 0.02, "min_step": 0.0}
+
+
+# --- every field of a calibration file: section -> field -> Field ------------------------------------
+class Field(NamedTuple):
+    """One field: ``type``, the values allowed (Markdown); ``default``, what a file that leaves it out
+    gets (a value, `pdjax.scene.REQUIRED`, None for nothing, or a `Derived` text); ``text``, its meaning."""
+
+    type: str
+    default: Any
+    text: str
+
+
+class Derived(str):
+    """A default that depends on other fields or on the file, as it reads in docs/calibration-file.md."""
+
+
+def _one_of(options) -> str:
+    return "one of " + ", ".join(f'`"{o}"`' for o in options)
+
+
+def _by_residuals(key: str) -> Derived:
+    return Derived(f"`{SHARP_DEFAULTS[key]!r}` (`{SMOOTH_DEFAULTS[key]!r}` with residuals = \"smooth\")")
+
+
+def _bound_default(side: int) -> Derived:
+    rest = (-math.inf, math.inf)[side]
+    return Derived(", ".join(f"{n}: `{b[side]!r}`" for n, b in DEFAULT_BOUNDS.items()) + f", others: `{rest!r}`")
+
+
+TOP_TABLE = {
+    "scene": Field("string", "plate-impact", "the scene fitted: a built-in scene (listed by pdjax scenes) or a scene "
+                   "TOML file, relative to this file"),
+    "set": Field("list of strings", [], "scene overrides 'key=value', as with pdjax run --set; those of pdjax "
+                 "calibrate --set come after them"),
+    "steps": Field("integer > 0", Derived("`inverse.spec.default_steps`"), "horizon of the smooth model (its Jacobian; "
+                   "with residuals = \"smooth\" its residuals too); default the scene's run.steps, or, when the "
+                   "targets vary a sphere's speed, hole_steps at the slowest of them; at least the last of any "
+                   "history_steps"),
+    "residual_steps": Field('`"end"`, `"settled"` or an integer > 0', "end", "horizon of the sharp model (the "
+                            "residuals): end: the scene's run.steps, the state a measured hole is in; settled: until "
+                            "the radius holds for 100 steps, capped there (docs/calibration.md before using it); a "
+                            "number: that many steps; only with residuals = \"sharp\""),
+    "gradient": Field(_one_of(GRADIENTS), "frozen", "the smooth model's derivative: frozen (breaking at a frozen "
+                      "stretch, bounded over long runs) or full (exact; docs/differentiable.md)"),
+    "jacobian": Field(_one_of(JACOBIANS), "forward", "how the Jacobian is computed: forward (jax.jacfwd) or reverse "
+                      "(jax.jacrev)"),
+    "residuals": Field(_one_of(RESIDUALS), "sharp", "the model fitted: sharp (LAMMPS semantics) or smooth; the "
+                       "Jacobian always comes from the smooth model"),
+    "impact_points": Field(f'integer 1 to {MAX_IMPACT_POINTS} or `"scene"`',
+                           Derived(f'`{DEFAULT_IMPACT_POINTS}` with a sphere indenter, else `"scene"`'),
+                           "the model's radius: the mean over this many sphere centres at sub-lattice offsets "
+                           "(pdjax.impact_points; needs a sphere indenter), or scene: the scene's own centre only (to "
+                           "match radii of runs centred on a lattice column)"),
+}
+PARAMETER_TABLE = {
+    "init": Field("number", REQUIRED, "starting value, strictly inside the bounds; NAME = X is short for "
+                  "NAME = { init = X }"),
+    "lower": Field("number", _bound_default(0), "lower bound (inverse.transforms.DEFAULT_BOUNDS when neither bound is "
+                   "given, or the other one is); an upper bound needs a finite lower one"),
+    "upper": Field("number > lower", _bound_default(1), "upper bound (inverse.transforms.DEFAULT_BOUNDS when neither "
+                   "bound is given, or the other one is)"),
+}
+OPTIMIZER_TABLE = {
+    "method": Field(_one_of(METHODS), "levenberg-marquardt", "the optimiser: damped Gauss-Newton steps "
+                    "(inverse.optimizers.levenberg_marquardt), or optax's adam or sgd with learning_rate"),
+    "learning_rate": Field("number > 0", 0.05, "adam, sgd: the step size (optimiser coordinates)"),
+    "damping": Field("number >= 0", 1e-3, "levenberg-marquardt: the damping lambda at the start"),
+    "max_step": Field("number > 0", 0.5, "levenberg-marquardt: the trust radius at the start and its ceiling, in the "
+                      "optimiser's coordinates (for log s00, 1.0 is a factor e)"),
+    "max_iter": Field("integer >= 0", 20, "the most updates; pdjax calibrate --max-iter overrides it"),
+    "tol": Field("number >= 0", 1e-3, "stop when an improving step changes every parameter by less than this, "
+                 "relative to its value"),
+    "loss_tol": Field("number >= 0", 0.0, "stop when the loss drops below this"),
+    "jacobian_every": Field("integer >= 0", _by_residuals("jacobian_every"), "differentiate every k-th iteration (0: "
+                            "only at the start); in between, the steps follow a trend fitted over the points seen"),
+    "roughness": Field("number >= 0", _by_residuals("roughness"), "scale (optimiser coordinates) below which the "
+                       "objective is rough: the trend is fitted over points about 3 x roughness apart (0: no trend)"),
+    "min_step": Field("number >= 0", _by_residuals("min_step"), "levenberg-marquardt: the floor of the trust radius, "
+                      "at most max_step (its default is set for levenberg-marquardt only)"),
+    "rank": Field(_one_of(RANKS), "auto", "which point is best: trend (the lowest loss of the fitted trend) or loss "
+                  "(the lowest loss computed); auto: trend with an impact-point ensemble and a trend fitted (unless "
+                  "jacobian_every = 1 or roughness = 0), else loss"),
+    "uncertainty": Field(_one_of(UNCERTAINTIES), "auto", "the reported covariance: linear (Gauss-Newton), or probe: "
+                         "that, checked against the loss along its long axis (2 or more extra runs); auto: probe when "
+                         "ranked by the trend, else linear"),
+}
+OUTPUT_TABLE = {
+    "history": Field("string (a path)", Derived("`<file stem>-history.json`"), "the fit's history (JSON); pdjax "
+                     "calibrate --history overrides it"),
+    "plot": Field("string (a path)", Derived("`<file stem>.png`"), "loss and parameters against iteration (PNG); pdjax "
+                  "calibrate --plot overrides it"),
+}
+TRUTH_TABLE = {
+    "NAME": Field("number", None, "the known value of parameter NAME (twin experiments): the summary gives the fit's "
+                  "error and the plot draws it"),
+}
+PARAMETER_TEXT = {  # what each parameter of pdjax.forward.PARAMETERS is, as a [[target]] field
+    "micromodulus": "PMB micromodulus c (N/m^6)",
+    "density": "mass density rho (kg/m^3)",
+    "s00": "critical stretch parameter s00",
+    "alpha": "critical stretch parameter alpha",
+    "dt": "time step (s)",
+    "indenter_stiffness": "indenter stiffness K (N/m^5)",
+    "indenter_radius": "sphere radius R (m)",
+    "indenter_center": "indenter centre at t = 0 (m): one number, given to all three coordinates",
+    "indenter_velocity": "indenter velocity (m/s): one number, given to all three components; or give speed",
+    "damage_width": "width w of the smooth model's breaking band (units of s00)",
+    "speed": "indenter speed (m/s) along the scene's direction of motion",
+}
+
+
+def _metric_field(name: str) -> Field:
+    if name in SERIES:
+        return Field("list of numbers", None, "the indenter's work so far (J) at each of history_steps: one "
+                     "residual per window between them (the first from step 0)")
+    unit = " (m)" if name in LENGTHS else " (J)" if name in ENERGIES else ""  # else a fraction, 0 to 1
+    kind = "number >= 0" if unit else "number, 0 <= x <= 1"
+    text = {"perforation_radius": "measured perforation radius", "back_face_deflection": "measured back-face "
+            "deflection", "ejected_fraction": "fraction of the plate's nodes (or mass) moved out of its thickness",
+            "mean_damage": "mean damage of the plate (pdjax.metrics)", "absorbed_energy": "the indenter's work on the "
+            "plate; for a projectile, the kinetic energy it lost"}.get(name, name.replace("_", " "))
+    return Field(kind, None, text + unit)
+
+
+_SIGMA_DEFAULT = {  # inverse.targets.sigmas; with an impact-point ensemble at least its standard error
+    "radius_sigma": "one lattice column: a^2 / (2 pi r)", "deflection_sigma": "5 % of the value",
+    "ejected_sigma": "one node in N", "damage_sigma": "one node in N",
+    "energy_sigma": "5 % of the value (needs a value > 0)",
+    "history_sigma": "0.1 % of the series' largest value"}
+
+
+def _sigma_field(metric: str, name: str) -> Field:
+    unit = "m" if metric in LENGTHS else "J" if metric in ENERGIES + SERIES else "a fraction"
+    kind = "number > 0, or a list of them, one per window" if metric in SERIES else "number > 0"
+    return Field(kind, Derived(_SIGMA_DEFAULT.get(name, "(none)")), f"standard uncertainty of {metric} ({unit})")
+
+
+TARGET_TABLE = {
+    **{k: f for metric in METRICS for k, f in ((metric, _metric_field(metric)),
+                                               (SIGMA_FIELD[metric], _sigma_field(metric, SIGMA_FIELD[metric])))},
+    "history_steps": Field("list of increasing integers > 0", None, "the time steps (of the scene's dt) of "
+                           "absorbed_energy_history, one per value; needs absorbed_energy_history"),
+    "label": Field("string", "", "the target's name in the output (default its parameters)"),
+    **{name: Field("number", None, f"this experiment's {PARAMETER_TEXT.get(name, name)}") for name in PARAMETERS},
+}
+FIELDS: dict[str, dict[str, Field]] = {"": TOP_TABLE, "parameters": PARAMETER_TABLE, "optimizer": OPTIMIZER_TABLE,
+                                       "output": OUTPUT_TABLE, "truth": TRUTH_TABLE, "target": TARGET_TABLE}
+SECTIONS_LIST = {"target"}  # [[target]]: a list of tables
+SECTION_NOTES = {
+    "parameters": "What is calibrated (required, at least one): `NAME = { init = 0.0044, lower = 0.0 }`, or "
+                  "`NAME = 0.0044` for init alone. NAME is one of pdjax.forward.PARAMETERS: "
+                  + ", ".join(PARAMETERS) + ". A parameter is either calibrated or set per target, not both. The "
+                  "fields of each:",
+    "optimizer": "Optional. The defaults of jacobian_every, roughness and min_step depend on residuals "
+                 "(inverse.spec.SHARP_DEFAULTS, SMOOTH_DEFAULTS; docs/calibration.md, \"Defaults\"). damping, "
+                 "max_step and min_step act with levenberg-marquardt only, learning_rate with adam and sgd only.",
+    "output": "Optional: where pdjax calibrate writes (paths relative to the working directory).",
+    "truth": "Optional: `NAME = value` for any parameter, the known values (twin experiments).",
+    "target": "One table per experiment (required, at least one): the parameters that differ between experiments "
+              "(any of pdjax.forward.PARAMETERS; the rest are the scene's or the calibrated values) and at least one "
+              "measured metric: " + ", ".join(METRICS) + ". Residuals are (predicted - measured) / sigma; an "
+              "omitted sigma has the default below, and with an impact-point ensemble at least the ensemble's "
+              "standard error (inverse.targets.sigmas).",
+}
+# the fields load_spec accepts, from the tables above
+TOP = set(TOP_TABLE) | (set(FIELDS) - {""})  # the tables are top-level fields too
+PARAMETER_FIELDS = set(PARAMETER_TABLE)
+OPTIMIZER_FIELDS = set(OPTIMIZER_TABLE)
+OUTPUT_FIELDS = set(OUTPUT_TABLE)
+TARGET_FIELDS = set(TARGET_TABLE) - set(PARAMETERS)
 
 
 class SpecError(ValueError):
@@ -111,11 +238,12 @@ class Spec:
     impact_points: int | str = "scene"
 
     def make_optimizer(self) -> optax.GradientTransformation:
-        o = self.optimizer
+        o, d = self.optimizer, OPTIMIZER_TABLE
         if o["method"] == "levenberg-marquardt":
-            return levenberg_marquardt(damping=o.get("damping", 1e-3), max_step=o.get("max_step", 0.5),
+            return levenberg_marquardt(damping=o.get("damping", d["damping"].default),
+                                       max_step=o.get("max_step", d["max_step"].default),
                                        min_step=o.get("min_step", 0.0))
-        lr = o.get("learning_rate", 0.05)
+        lr = o.get("learning_rate", d["learning_rate"].default)
         return optax.adam(lr) if o["method"] == "adam" else optax.sgd(lr)
 
 
@@ -127,51 +255,94 @@ def _num(where: str, v, positive: bool = False) -> float:
     return float(v)
 
 
+def _table(where: str, name: str, v, example: str) -> dict:
+    """``v`` must be a TOML table (``[name]``): a clear error instead of a traceback further on."""
+    if not isinstance(v, dict):
+        raise SpecError(f"{where}: {name} = {v!r}: must be a table, e.g. {example}")
+    return v
+
+
+def _positive_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v > 0
+
+
 def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
-    """Read and check a calibration file; ``overrides`` are extra scene overrides (``--set``)."""
+    """Read and check a calibration file (its fields: `FIELDS`, docs/calibration-file.md); ``overrides``
+    are extra scene overrides (``--set``)."""
+    path = Path(path)
+    raw = _read(path)
+    where = path.name
+    unknown = sorted(set(raw) - TOP)
+    if unknown:
+        raise SpecError(f"{where}: unknown field '{unknown[0]}'; allowed: {', '.join(sorted(TOP))}")
+    scene = _scene(raw, path, overrides)
+    top = _model_options(raw, where, scene)
+    init, bounds = _parameters(raw, where)
+    opt = _optimizer(raw, where, top["residuals"])
+    targets = _targets(raw, where)
+    _check_horizons(where, targets, scene, top)
+    history, plot = _output(raw, path)
+    truth = _truth(raw, where)
+    return Spec(path=path, scene=scene, init=init, bounds=bounds, targets=targets, optimizer=opt, history=history,
+                plot=plot, truth=truth, **top)
+
+
+def _truth(raw: dict, where: str) -> dict[str, float]:
+    """[truth]: known values of calibratable parameters (twin experiments)."""
+    table = _table(where, "truth", raw.get("truth", {}), "[truth] with s00 = 0.00627")
+    bad = sorted(set(table) - set(PARAMETERS))
+    if bad:
+        raise SpecError(f"{where}: truth.{bad[0]}: not a parameter pdjax can calibrate; allowed: {', '.join(PARAMETERS)}")
+    return {k: _num(f"{where}: truth.{k}", v) for k, v in table.items()}
+
+
+def _read(path: Path) -> dict:
     from pdjax.paths import PathError, read_text
 
-    path = Path(path)
     try:
-        raw = tomllib.loads(read_text(path, "calibration file"))
+        return tomllib.loads(read_text(path, "calibration file"))
     except PathError as e:
         raise SpecError(str(e)) from None
     except OSError as e:
         raise SpecError(f"{path}: cannot read: {e.strerror or e}") from None
     except tomllib.TOMLDecodeError as e:
         raise SpecError(f"{path}: not valid TOML: {e}") from None
+
+
+def _scene(raw: dict, path: Path, overrides: list[str] | None) -> Scene:
     where = path.name
-    unknown = sorted(set(raw) - TOP)
-    if unknown:
-        raise SpecError(f"{where}: unknown field '{unknown[0]}'; allowed: {', '.join(sorted(TOP))}")
-    scene_src = raw.get("scene", "plate-impact")
+    scene_src = raw.get("scene", TOP_TABLE["scene"].default)
     if not isinstance(scene_src, str):
         raise SpecError(f"{where}: scene = {scene_src!r}: must be a built-in scene name or a TOML file")
     if scene_src not in builtin_scenes() and not Path(scene_src).is_absolute():
         scene_src = str(path.parent / scene_src)
-    sets = raw.get("set", [])
+    sets = raw.get("set", TOP_TABLE["set"].default)
     if not (isinstance(sets, list) and all(isinstance(s, str) for s in sets)):
         raise SpecError(f"{where}: set = {sets!r}: must be a list of 'key=value' strings")
     try:
-        scene = load_scene(scene_src, list(sets) + list(overrides or []))
+        return load_scene(scene_src, list(sets) + list(overrides or []))
     except SceneError as e:
         raise SpecError(f"{where}: scene: {e}") from None
+
+
+def _model_options(raw: dict, where: str, scene: Scene) -> dict:
+    """steps, gradient, jacobian, residuals, residual_steps and impact_points, checked."""
+    d = {k: f.default for k, f in TOP_TABLE.items()}
     steps = raw.get("steps")
-    if steps is not None and not (isinstance(steps, int) and not isinstance(steps, bool) and steps > 0):
+    if steps is not None and not _positive_int(steps):
         raise SpecError(f"{where}: steps = {steps!r}: must be a positive integer")
-    gradient = raw.get("gradient", "frozen")
-    if gradient not in ("frozen", "full"):
+    gradient = raw.get("gradient", d["gradient"])
+    if gradient not in GRADIENTS:
         raise SpecError(f"{where}: gradient = {gradient!r}: must be 'frozen' or 'full'")
-    jacobian = raw.get("jacobian", "forward")
-    if jacobian not in ("forward", "reverse"):
+    jacobian = raw.get("jacobian", d["jacobian"])
+    if jacobian not in JACOBIANS:
         raise SpecError(f"{where}: jacobian = {jacobian!r}: must be 'forward' or 'reverse'")
 
-    residuals = raw.get("residuals", "sharp")
-    if residuals not in ("sharp", "smooth"):
+    residuals = raw.get("residuals", d["residuals"])
+    if residuals not in RESIDUALS:
         raise SpecError(f"{where}: residuals = {residuals!r}: must be 'sharp' (fit the LAMMPS model) or 'smooth'")
-    residual_steps = raw.get("residual_steps", "end")
-    if not (residual_steps in ("settled", "end") or (isinstance(residual_steps, int)
-                                                      and not isinstance(residual_steps, bool) and residual_steps > 0)):
+    residual_steps = raw.get("residual_steps", d["residual_steps"])
+    if not (residual_steps in ("settled", "end") or _positive_int(residual_steps)):
         raise SpecError(f"{where}: residual_steps = {residual_steps!r}: must be 'end' (the scene's run.steps), "
                         "'settled' (run until the radius holds) or a positive integer")
     if residuals == "smooth" and "residual_steps" in raw:
@@ -180,18 +351,22 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
 
     has_sphere = scene.indenter is not None and scene.indenter.shape == "sphere"
     impact_points = raw.get("impact_points", DEFAULT_IMPACT_POINTS if has_sphere else "scene")
-    if not (impact_points == "scene" or (isinstance(impact_points, int) and not isinstance(impact_points, bool)
-                                         and 1 <= impact_points <= MAX_IMPACT_POINTS)):
+    if not (impact_points == "scene" or (_positive_int(impact_points) and impact_points <= MAX_IMPACT_POINTS)):
         raise SpecError(f"{where}: impact_points = {impact_points!r}: must be 'scene' (the scene's indenter centre) "
                         f"or an integer from 1 to {MAX_IMPACT_POINTS} (sphere centres at sub-lattice offsets)")
     if impact_points != "scene" and not has_sphere:
         raise SpecError(f"{where}: impact_points = {impact_points!r}: needs a sphere indenter, and scene "
                         f"{scene.name} has none; use impact_points = 'scene'")
+    return dict(steps=steps, gradient=gradient, jacobian=jacobian, residuals=residuals,
+                residual_steps=residual_steps, impact_points=impact_points)
 
+
+def _parameters(raw: dict, where: str) -> tuple[dict[str, float], dict[str, tuple]]:
+    """(init, bounds) of [parameters]; bounds only for the parameters that give lower or upper."""
     params = raw.get("parameters")
     if not isinstance(params, dict) or not params:
         raise SpecError(f"{where}: [parameters] is missing or empty: name what to calibrate, "
-                        "e.g. s00 = {{ init = 0.0044 }}")
+                        "e.g. s00 = { init = 0.0044 }")
     init, bounds = {}, {}
     for name, p in params.items():
         if name not in PARAMETERS:
@@ -201,11 +376,11 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
             p = {"init": p}
         if not isinstance(p, dict) or "init" not in p:
             raise SpecError(f"{where}: parameters.{name} = {p!r}: must be a table with init (and optional lower, upper)")
-        bad = sorted(set(p) - {"init", "lower", "upper"})
+        bad = sorted(set(p) - PARAMETER_FIELDS)
         if bad:
-            raise SpecError(f"{where}: parameters.{name}.{bad[0]}: unknown; allowed: init, lower, upper")
+            raise SpecError(f"{where}: parameters.{name}.{bad[0]}: unknown; allowed: "
+                            f"{', '.join(sorted(PARAMETER_FIELDS))}")
         init[name] = _num(f"{where}: parameters.{name}.init", p["init"])
-        from inverse.transforms import DEFAULT_BOUNDS
         lo, hi = DEFAULT_BOUNDS.get(name, (-math.inf, math.inf))
         if "lower" in p or "upper" in p:
             lo = _num(f"{where}: parameters.{name}.lower", p.get("lower", lo))
@@ -216,12 +391,16 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
         if not lo < init[name] < hi:
             raise SpecError(f"{where}: parameters.{name}.init = {init[name]!r}: must lie strictly inside its bounds "
                             f"({lo:g}, {hi:g})")
+    return init, bounds
 
-    opt = dict(raw.get("optimizer", {}))
+
+def _optimizer(raw: dict, where: str, residuals: str) -> dict[str, Any]:
+    """[optimizer] with its defaults filled in (`OPTIMIZER_TABLE`), checked."""
+    opt = dict(_table(where, "optimizer", raw.get("optimizer", {}), "[optimizer] with max_iter = 20"))
     bad = sorted(set(opt) - OPTIMIZER_FIELDS)
     if bad:
         raise SpecError(f"{where}: optimizer.{bad[0]}: unknown; allowed: {', '.join(sorted(OPTIMIZER_FIELDS))}")
-    opt.setdefault("method", "levenberg-marquardt")
+    opt.setdefault("method", OPTIMIZER_TABLE["method"].default)
     if opt["method"] not in METHODS:
         raise SpecError(f"{where}: optimizer.method = {opt['method']!r}: must be one of {', '.join(METHODS)}")
     # Sharp residuals are rough below ~1 % of s00 (benchmarks/noise_floor.py): one derivative at the start,
@@ -231,13 +410,13 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
     for k, v in rough_defaults.items():
         if k != "min_step" or opt["method"] == "levenberg-marquardt":
             opt.setdefault(k, v)
-    for k, default in (("max_iter", 20), ("jacobian_every", 1)):
+    for k, default in (("max_iter", OPTIMIZER_TABLE["max_iter"].default), ("jacobian_every", 1)):
         mi = opt.setdefault(k, default)
         if not (isinstance(mi, int) and not isinstance(mi, bool) and mi >= 0):
             raise SpecError(f"{where}: optimizer.{k} = {mi!r}: must be an integer >= 0")
-    if opt.setdefault("rank", "auto") not in RANKS:
+    if opt.setdefault("rank", OPTIMIZER_TABLE["rank"].default) not in RANKS:
         raise SpecError(f"{where}: optimizer.rank = {opt['rank']!r}: must be one of {', '.join(RANKS)}")
-    if opt.setdefault("uncertainty", "auto") not in UNCERTAINTIES:
+    if opt.setdefault("uncertainty", OPTIMIZER_TABLE["uncertainty"].default) not in UNCERTAINTIES:
         raise SpecError(f"{where}: optimizer.uncertainty = {opt['uncertainty']!r}: must be one of "
                         f"{', '.join(UNCERTAINTIES)}")
     for k in ("learning_rate", "damping", "max_step", "min_step", "tol", "loss_tol", "roughness"):
@@ -245,7 +424,14 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
             opt[k] = _num(f"{where}: optimizer.{k}", opt[k], positive=k in ("learning_rate", "max_step"))
             if opt[k] < 0:
                 raise SpecError(f"{where}: optimizer.{k} = {opt[k]!r}: must be >= 0")
+    top = opt.get("max_step", OPTIMIZER_TABLE["max_step"].default)
+    if opt["method"] == "levenberg-marquardt" and opt.get("min_step", 0.0) > top:
+        raise SpecError(f"{where}: optimizer.min_step = {opt['min_step']!r}: must not exceed max_step = {top!r} "
+                        "(the trust radius's floor and ceiling)")
+    return opt
 
+
+def _targets(raw: dict, where: str) -> list[Target]:
     rows = raw.get("target")
     if not isinstance(rows, list) or not rows:
         raise SpecError(f"{where}: no [[target]] tables: give one per measurement (its parameters, e.g. speed, "
@@ -253,6 +439,7 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
     targets = []
     for i, t in enumerate(rows):
         tw = f"{where}: target {i + 1}"
+        _table(tw, "the row", t, "[[target]] with speed = 300.0 and perforation_radius = 2.3e-3")
         bad = sorted(set(t) - TARGET_FIELDS - set(PARAMETERS))
         if bad:
             raise SpecError(f"{tw}: unknown field '{bad[0]}'; allowed: {', '.join(sorted(TARGET_FIELDS))} and the "
@@ -262,10 +449,15 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
             targets.append(Target(overrides=ov, **{k: v for k, v in t.items() if k in TARGET_FIELDS}))
         except (KeyError, ValueError) as e:
             raise SpecError(f"{tw}: {e.args[0] if e.args else e}") from None
+    return targets
 
-    last = last_history_step(targets)  # a model that stops earlier has no value for the last window
+
+def _check_horizons(where: str, targets: list[Target], scene: Scene, top: dict) -> None:
+    """A model that stops earlier than the last step of an energy history has no value for its last window."""
+    last = last_history_step(targets)
+    steps, residual_steps = top["steps"], top["residual_steps"]
     limits = [("steps", steps)] if steps is not None else []
-    if residuals == "sharp":
+    if top["residuals"] == "sharp":
         limits.append(("residual_steps", residual_steps) if isinstance(residual_steps, int)
                       else ("run.steps", scene.run.steps))
     for name, n in limits:
@@ -274,18 +466,16 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
                             f"model must run that far; set {name} >= {last}"
                             + (" (--set run.steps=N)" if name == "run.steps" else ""))
 
-    out = raw.get("output", {})
-    bad = sorted(set(out) - {"history", "plot"})
+
+def _output(raw: dict, path: Path) -> tuple[Path, Path]:
+    out = _table(path.name, "output", raw.get("output", {}), '[output] with history = "fit.json"')
+    bad = sorted(set(out) - OUTPUT_FIELDS)
     if bad:
-        raise SpecError(f"{where}: output.{bad[0]}: unknown; allowed: history, plot")
-    history = Path(out.get("history", f"{path.stem}-history.json"))
-    plot = Path(out.get("plot", f"{path.stem}.png"))
-    truth = {k: _num(f"{where}: truth.{k}", v) for k, v in raw.get("truth", {}).items()}
-    return Spec(path=path, scene=scene, steps=steps, residual_steps=residual_steps, impact_points=impact_points,
-                gradient=gradient,
-                jacobian=jacobian, residuals=residuals,
-                init=init, bounds=bounds,
-                targets=targets, optimizer=opt, history=history, plot=plot, truth=truth)
+        raise SpecError(f"{path.name}: output.{bad[0]}: unknown; allowed: {', '.join(sorted(OUTPUT_FIELDS))}")
+    for key in ("history", "plot"):
+        if key in out and not (isinstance(out[key], str) and out[key].strip()):
+            raise SpecError(f"{path.name}: output.{key} = {out[key]!r}: must be a file name (a non-empty string)")
+    return Path(out.get("history", f"{path.stem}-history.json")), Path(out.get("plot", f"{path.stem}.png"))
 
 
 def default_steps(scene: Scene, targets: list[Target]) -> int:
@@ -317,3 +507,67 @@ def residual_horizon(spec: Spec) -> tuple[int, list[int]]:
         return cap, history
     return cap, [max(hole_steps(scene, t.overrides.get("speed"), margin=1.0), h)
                  for t, h in zip(spec.targets, history)]
+
+
+# --- the tables as a reference page: docs/calibration-file.md -----------------------------------------
+SCHEMA_DOC_COMMAND = "python -m inverse.spec > docs/calibration-file.md"
+EXAMPLE = '''scene = "plate-impact"
+
+[parameters]
+s00 = { init = 0.004389 }
+alpha = { init = 0.325 }
+
+[truth]
+s00 = 0.00627
+alpha = 0.25
+
+[[target]]
+speed = 200.0
+perforation_radius = 2.99131e-3
+
+[[target]]
+speed = 300.0
+perforation_radius = 2.09164e-3
+
+[[target]]
+speed = 400.0
+perforation_radius = 1.81163e-3
+'''  # examples/twin.toml without its comments (tests/test_spec_doc.py checks that they agree)
+
+
+def schema_markdown() -> str:
+    """The calibration file's fields (`FIELDS`) as a Markdown reference: every table and field with its type
+    or allowed values, default and description, and an example.  ``python -m inverse.spec`` prints it;
+    docs/calibration-file.md holds it."""
+    from pdjax.scene import _default_markdown, _text_markdown
+
+    lines = ["# Calibration file reference", "",
+             f"*Generated from the tables in `inverse/spec.py` (`inverse.spec.schema_markdown`); do not edit, "
+             f"regenerate with `{SCHEMA_DOC_COMMAND}`.*", "",
+             "Every field of a calibration file (TOML: `pdjax calibrate FILE.toml`, `inverse.load_spec`), by table: "
+             "the scene, the parameters to fit with their starting values and the measurements to fit them to. "
+             "A field left out takes its default; a **required** one must be given; `[parameters]` and at least "
+             "one `[[target]]` are required, the other tables are optional; a `[[table]]` is a list, one table per "
+             "entry. Lengths are metres, as everywhere in pdjax. `pdjax calibrate FILE.toml --set TABLE.FIELD=VALUE` "
+             "overrides a field of the scene (docs/scenes.md), after the file's `set`. Why the defaults are what "
+             "they are: docs/calibration.md, \"Defaults\"."]
+    for name, fields in FIELDS.items():
+        title = "top level (no table)" if not name else f"[[{name}]]" if name in SECTIONS_LIST else f"[{name}]"
+        lines += ["", f"## {title}", ""]
+        if name in SECTION_NOTES:
+            lines += [SECTION_NOTES[name], ""]
+        lines += ["| field | type | default | description |", "|---|---|---|---|"]
+        for key, f in fields.items():
+            default = f.default if isinstance(f.default, Derived) else _default_markdown(f.default)
+            lines.append(f"| `{key}` | {_text_markdown(f.type)} | {default} | {_text_markdown(f.text)} |")
+    lines += ["", "## Example", "",
+              "`examples/twin.toml` without its comments: a twin experiment with every default, nothing but the "
+              "scene, the starting values, the true values and three measured radii "
+              "(`pdjax calibrate examples/twin.toml`).", "", "```toml", *EXAMPLE.splitlines(), "```"]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":  # python -m inverse.spec: the package's own copy of this module, not this __main__ one
+    from inverse import spec as _spec
+
+    print(_spec.schema_markdown(), end="")

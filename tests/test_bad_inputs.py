@@ -180,7 +180,8 @@ def test_bad_input_stops_with_a_message(files, capsys, argv, words):
     err = capsys.readouterr().err
     assert rc == 2, f"exit {rc}, stderr: {err}"
     assert "Traceback" not in err
-    lines = [ln for ln in err.splitlines() if ln.strip()]
+    # the one-time note of a first build of the compiled kernels (each test worker has its own cache) is not an error
+    lines = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith("pdjax: building the compiled kernels")]
     assert len(lines) == 1 and lines[0].startswith("pdjax: error: "), err
     for w in words:
         assert w in lines[0], f"{w!r} not in: {lines[0]}"

@@ -225,7 +225,8 @@ def test_cli_calibrate_reads_settled_sharp_residuals(tmp_path, capsys):
     assert m, out
     h = json.loads((tmp_path / "h.json").read_text())
     assert h["settings"]["residual_steps"] == int(m.group(1)) <= 200 and h["settings"]["steps"] == 60
-    assert h["settings"]["residuals"] == "sharp"
+    assert h["settings"]["residuals"] == "sharp" and h["settings"]["residual_rule"] == "settled"
+    assert h["settings"]["settling"].startswith(f"{m.group(1)} steps (the radius checked every")
     assert f"residuals of the sharp model over {m.group(1)} steps, Jacobian of the smooth one over 60" in out
     assert [r["metric"] for r in h["rows"]] == ["perforation_radius"] * 2 + ["absorbed_energy_history"] * 2
     assert [r["measured"] for r in h["rows"][2:]] == [0.5, 1.5]

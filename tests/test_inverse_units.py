@@ -431,12 +431,26 @@ def test_spec_reads_a_calibration_file(tmp_path):
      r"parameters.s00.init = -0.0044: must lie strictly inside its bounds \(0, inf\)"),
     (("s00 = { init = 0.0044 }", "s00 = { init = 0.0044, lower = 0.005, upper = 0.001 }"),
      "parameters.s00: lower = 0.005, upper = 0.001: need lower < upper"),
+    # sections that are not tables, and their values: an error naming the field, not a traceback
+    (("^", "truth = 1\n"), "truth = 1: must be a table"),
+    (("^", "optimizer = 3\n"), "optimizer = 3: must be a table"),
+    (("^", 'output = "x"\n'), "output = 'x': must be a table"),
+    (("[[target]]", "[truth]\ns0 = 0.006\n[[target]]"), "truth.s0: not a parameter pdjax can calibrate"),
+    (("[[target]]", "[output]\nhistory = 3\n[[target]]"), "output.history = 3: must be a file name"),
+    (("[[target]]", "[optimizer]\nmin_step = 0.6\n[[target]]"), "optimizer.min_step = 0.6: must not exceed max_step"),
 ])
 def test_spec_errors_name_the_field(tmp_path, change, match):
     p = tmp_path / "fit.toml"
     text = change[1] + GOOD if change[0] == "^" else GOOD.replace(*change)
     p.write_text(text)
     with pytest.raises(SpecError, match=match):
+        load_spec(p)
+
+
+def test_spec_target_rows_must_be_tables(tmp_path):
+    p = tmp_path / "fit.toml"
+    p.write_text("target = [1]\n" + GOOD.split("[[target]]")[0])
+    with pytest.raises(SpecError, match="target 1: the row = 1: must be a table"):
         load_spec(p)
 
 

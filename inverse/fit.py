@@ -1,0 +1,159 @@
+"""A calibration file, fitted: the one entry point that ``pdjax calibrate``, the notebooks and the
+benchmarks share, so that each of them honours every field of the file.
+
+    spec = inverse.load_spec("examples/twin.toml")
+    result = inverse.fit(spec, log=print)       # what `pdjax calibrate examples/twin.toml` runs
+    inverse.save(result, spec)                  # to the file's output.history and output.plot
+
+`build_models` gives the forwards the file asks for (the smooth model whose Jacobian steers the fit, the
+sharp model whose radii are the residuals); `fit` builds them unless given, runs the sharp model until
+the holes settle where ``residual_steps = "settled"``, and fits.  docs/calibration-file.md lists the fields.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+from inverse.calibrate import Iteration, Result
+from inverse.spec import Spec, default_steps, residual_horizon
+from inverse.targets import Target
+from inverse.targets import thetas as target_thetas
+
+
+class SettlingWarning(UserWarning):
+    """A target's hole still changed at the residual model's cap: its residual is read before it settles."""
+
+
+@dataclass(frozen=True)
+class Models:
+    """The forwards of a calibration file (`pdjax.forward.Forward`s).
+
+    jacobian: the smooth model, whose Jacobian steers the fit (and whose predictions are the residuals
+    with ``residuals = "smooth"``); residuals: the sharp model (LAMMPS's semantics) with ``residuals =
+    "sharp"``, else None; settling: where each target's hole settled (`pdjax.forward.Settling`) once the
+    sharp model has been run to settle (``residual_steps = "settled"``), else None."""
+
+    jacobian: object
+    residuals: object | None = None
+    settling: object | None = None
+
+    def __iter__(self):  # ``fwd, ref = inverse.build_models(spec)``
+        return iter((self.jacobian, self.residuals))
+
+
+def build_models(spec: Spec) -> Models:
+    """The smooth and (with ``residuals = "sharp"``) the sharp forward of a calibration file, over the
+    file's horizons (``steps``, ``residual_steps``), gradient mode and calibrated parameters."""
+    import pdjax
+    from pdjax import smooth_metrics
+    from pdjax.forward import make_forward
+
+    sim = pdjax.setup(spec.scene)
+    steps = spec.steps or default_steps(spec.scene, spec.targets)
+    alpha = True if "alpha" in spec.init else None
+    fwd = make_forward(sim, steps=steps, damage="smooth", alpha=alpha, gradient=spec.gradient)
+    ref = None
+    if spec.residuals == "sharp":
+        ref = make_forward(sim, steps=residual_horizon(spec)[0], damage="sharp", alpha=alpha,
+                           temperatures=smooth_metrics.Temperatures(0.0, 0.0, 0.0))
+    return Models(fwd, ref)
+
+
+def settle(spec: Spec, models: Models, targets: Sequence[Target] | None = None,
+           log: Callable[[str], None] | None = None) -> Models:
+    """``models`` with the sharp model's horizon where every target's hole has settled at the file's
+    start (``residual_steps = "settled"``; `pdjax.forward.Forward.settle`, which also sizes its contact
+    list); unchanged for any other ``residual_steps``, for smooth residuals, or once settled.  A hole
+    still changing at the cap warns (`SettlingWarning`, or a "WARNING:" line to ``log``)."""
+    if models.residuals is None or spec.residual_steps != "settled" or models.settling is not None:
+        return models
+    t0 = time.perf_counter()
+    cap, earliest = residual_horizon(spec)
+    ref = models.residuals
+    first = None if spec.impact_points == "scene" else ref.impact_centers(1)  # each target's first impact point
+    thetas = target_thetas(spec.init, list(spec.targets if targets is None else targets), first)
+    ref, settling = ref.settle(thetas, cap=cap, earliest=earliest)
+    _say(log, f"residual horizon: {settling.describe()} [{time.perf_counter() - t0:.1f} s]")
+    if not settling.settled:
+        message = (f"a hole still changed at step {cap} (the scene's run.steps): its residual is read before it "
+                   "settles; raise run.steps with --set run.steps=N")
+        if log is None:
+            warnings.warn(message, SettlingWarning, stacklevel=2)
+        else:
+            log(f"WARNING: {message}")
+    return Models(models.jacobian, ref, settling)
+
+
+def describe(spec: Spec, models: Models, targets: Sequence[Target] | None = None) -> str:
+    """One line: what is calibrated against what, by which models and optimiser."""
+    fwd, ref = models
+    steps = fwd.steps
+    horizons = (f"residuals of the sharp model over {ref.steps} steps, Jacobian of the smooth one over {steps}"
+                if ref is not None else f"residuals and Jacobian of the smooth model over {steps} steps")
+    k = spec.impact_points
+    points = ("the scene's impact point" if k == "scene" else
+              f"the mean over {k} impact point{'s' if k > 1 else ''} at sub-lattice offsets (pdjax.impact_points)")
+    n = len(spec.targets if targets is None else targets)
+    return (f"calibrating {', '.join(sorted(spec.init))} of scene {spec.scene.name} ({fwd.model.n} nodes) against "
+            f"{n} targets, each {points}: {horizons} (w = {spec.scene.damage.width:g}, {spec.gradient} gradient, "
+            f"{spec.jacobian} mode); {spec.optimizer['method']}")
+
+
+def fit(spec: Spec, *, models: Models | None = None, targets: Sequence[Target] | None = None,
+        max_iter: int | None = None, callback: Callable[[Iteration], None] | None = None,
+        log: Callable[[str], None] | None = None) -> Result:
+    """Fit a calibration file (`inverse.load_spec`) as ``pdjax calibrate`` does: its parameters, start,
+    bounds, models and horizons (``residual_steps = "settled"`` included), impact points, optimiser and
+    its options.  ``models`` (default `build_models(spec)`) reuses forwards built before; ``targets``
+    and ``max_iter`` replace the file's; ``callback(iteration)`` after every evaluation; ``log`` gets the
+    lines ``pdjax calibrate`` prints before the first iteration (None: silent).  Returns the
+    `inverse.Result`, whose ``settings`` also name the scene, the file, its truth and ``residual_steps``
+    (``residual_rule``; ``residual_steps`` is the horizon it gave); raises
+    `inverse.CalibrationError` or `pdjax.forward.ForwardError` if the fit stops."""
+    from inverse.calibrate import calibrate
+
+    targets = list(spec.targets if targets is None else targets)
+    models = settle(spec, build_models(spec) if models is None else models, targets, log)
+    _say(log, describe(spec, models, targets))
+    opt = spec.optimizer
+    res = calibrate(models.jacobian, targets, spec.init, spec.make_optimizer(), bounds=spec.bounds or None,
+                    max_iter=opt["max_iter"] if max_iter is None else max_iter, tol=opt.get("tol", 1e-3),
+                    loss_tol=opt.get("loss_tol", 0.0), jacobian=spec.jacobian, jacobian_every=opt["jacobian_every"],
+                    roughness=opt.get("roughness", 0.02), rank=opt["rank"], callback=callback,
+                    reference=models.residuals, impact_points=spec.impact_points, uncertainty=opt["uncertainty"])
+    res.settings.update(scene=spec.scene.name, file=str(spec.path), truth=dict(spec.truth),
+                        residual_rule=spec.residual_steps)
+    if models.settling is not None:
+        res.settings["settling"] = models.settling.describe()
+    return res
+
+
+def check_outputs(spec: Spec, history: str | Path | None = None, plot: str | Path | None = None) -> tuple[Path, Path]:
+    """(history, plot): the paths `save` will write (default the file's ``[output]``), checked before a
+    fit so that a finished fit is not lost to a path that cannot be written, nor overwrites the file
+    itself (`pdjax.paths.PathError` names the field)."""
+    from pdjax.paths import output_file
+
+    h_what = "--history" if history else "output.history"
+    h = output_file(history or spec.history, h_what, inputs=[spec.path])
+    p = output_file(plot or spec.plot, "--plot" if plot else "output.plot", inputs=[spec.path], others=[(h_what, h)])
+    return h, p
+
+
+def save(result: Result, spec: Spec, history: str | Path | None = None,
+         plot: str | Path | None = None) -> tuple[Path, Path]:
+    """Write the result's history (JSON) and its plot (PNG) where the file's ``[output]`` says (or to
+    ``history``, ``plot``); returns both paths."""
+    from inverse.report import plot_history
+
+    h, p = check_outputs(spec, history, plot)
+    return result.save(h), plot_history(result, p, spec.truth)
+
+
+def _say(log, line: str) -> None:
+    if log is not None:
+        log(line)
