@@ -78,15 +78,18 @@ HISTORY_SHARE = 0.01  # a history target's windows run while each does at least 
 
 def twin_targets(spec, ref, truth: dict | None = None, history_every: int = 0, history_end: int | None = None) -> list:
     """The file's targets with the sharp model's radii at ``truth`` (default the file's [truth]), each
-    the mean over impact points K+1..2K (the model's own ensemble uses 1..K).  With ``history_every``
+    the mean over impact points K+1..2K (the model's own ensemble uses 1..K); with impact_points =
+    "scene", the radius at the scene's own impact point (the model's: a centred twin is exact at its truth).  With ``history_every``
     > 0 each also gives that mean's absorbed-energy history, at every ``history_every``-th step while
     a window does at least 1 % of the final work (as benchmarks/ensemble_floor.work_windows cuts it)
     and no later than ``history_end`` (the smooth model's horizon)."""
     k = spec.impact_points
-    k = 1 if k == "scene" else k
-    centers = ref.impact_centers(2 * k)[k:]
     truth = spec.truth if truth is None else truth
-    runs = [{**t.overrides, **truth, "indenter_center": tuple(c)} for t in spec.targets for c in centers]
+    if k == "scene":  # the model's own impact point, as a centred LAMMPS run shares the model's lattice
+        k, runs = 1, [{**t.overrides, **truth} for t in spec.targets]
+    else:
+        runs = [{**t.overrides, **truth, "indenter_center": tuple(c)} for t in spec.targets
+                for c in ref.impact_centers(2 * k)[k:]]
     fwd = ref.sized_for(runs)
     out = fwd.check(fwd.map({key: jnp.asarray([r[key] for r in runs]) for key in runs[0]}))
     radii = np.asarray(out.perforation_radius).reshape(len(spec.targets), k).mean(axis=1)
@@ -100,7 +103,9 @@ def twin_targets(spec, ref, truth: dict | None = None, history_every: int = 0, h
             keep = np.flatnonzero(per >= HISTORY_SHARE * w[-1])
             steps = steps[:keep[-1] + 1] if len(keep) else steps[:1]
             extra = {"absorbed_energy_history": w[steps - 1].tolist(), "history_steps": steps.tolist()}
-        targets.append(inverse.Target(t.overrides, perforation_radius=float(r), label=t.label, **extra))
+        # the file's own radius sigma, if it gives one (a centred file's: the radius's scatter about its trend)
+        targets.append(inverse.Target(t.overrides, perforation_radius=float(r), label=t.label,
+                                      radius_sigma=t.radius_sigma, **extra))
     return targets
 
 

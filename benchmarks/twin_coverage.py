@@ -104,6 +104,8 @@ def run_twin(spec, fwd, ref, truth: dict, history_every: int = 0) -> dict:
             "jacobian_prior": res.settings.get("jacobian_prior"), "roughness": res.settings["roughness"],
             "uncertainty": res.settings.get("uncertainty"),
             "bounds": res.settings["bounds"],
+            **({k: res.settings[k] for k in ("basins", "within_noise", "best_basin", "basin_covariance", "survey")}
+               if "basins" in res.settings else {}),
             "points": [{"params": h.params, "predictions": h.predictions, "loss": h.loss} for h in res.history],
             **inside(res.params, res.covariance, res.names, truth)}
 

@@ -20,11 +20,12 @@ from inverse.fit import Models, SettlingWarning, build_models, check_outputs, de
 from inverse.optimizers import fit_trend, levenberg_marquardt
 from inverse.report import history_figure, plot_history, summary
 from inverse.spec import Spec, SpecError, load_spec
+from inverse.survey import Survey, search, survey
 from inverse.targets import Target
 from inverse.transforms import DEFAULT_BOUNDS, to_physical, to_unconstrained
 
 __all__ = ["load_spec", "Spec", "SpecError", "fit", "build_models", "Models", "settle", "describe", "save",
-           "check_outputs", "SettlingWarning",
+           "check_outputs", "SettlingWarning", "search", "survey", "Survey",
            "Target", "Objective", "Evaluation", "calibrate", "Result", "Iteration", "CalibrationError",
            "levenberg_marquardt", "fit_trend",
            "summary", "plot_history", "history_figure", "DEFAULT_BOUNDS", "to_physical", "to_unconstrained"]

@@ -178,11 +178,12 @@ class Objective:
         self.given = np.asarray([getattr(self.targets[i], SIGMA_FIELD[m]) is not None for i, m, _, _ in self.rows])
         self.sigma = self.resolution.copy()
         self.model_sigma = np.zeros(len(self.rows))
+        self.scatter_fixed = False  # True: a fit keeps the sigmas set before (`inverse.search`'s later basins)
         values = {k: [t.overrides[k] if k in t.overrides else forward.value(k) for t in self.targets]
                   for k in self.keys}
         self._members = self._batch_of(values, self.centers)
-        self._first = self._members if reference is None else self._batch_of(
-            values, None if self.centers is None else self.centers[:1])
+        self._first_point = self._batch_of(values, None if self.centers is None else self.centers[:1])
+        self._first = self._members if reference is None else self._first_point
         self._compile()
 
     def _batch_of(self, values, centers):
@@ -206,20 +207,34 @@ class Objective:
         meas = jnp.asarray([v for *_, v, _ in self.rows])
         bounds, mode, n_targets = self.bounds, self.mode, len(self.targets)
 
-        def errors(zflat, unravel, fwd, batch):
-            theta = transforms.to_physical(unravel(zflat), bounds)
-            out = fwd.map(batch, theta)  # every target and impact point in one batched run
+        def predictions(out, steps):
+            """[rows] predictions and [rows, K] members from one parameter set's runs (targets x K)."""
             members = []
             if used:
                 per_target = jnp.stack([getattr(out, m).reshape(n_targets, -1) for m in used])  # [metrics, targets, K]
                 members.append(per_target[which, idx])  # [rows, impact points]
             if windows:  # the work in each window: W(after) - W(before), with W(0) = 0
-                w = out.energy_history.reshape(n_targets, -1, fwd.steps)
+                w = out.energy_history.reshape(n_targets, -1, steps)
                 w = jnp.concatenate([jnp.zeros_like(w[..., :1]), w], axis=-1)  # [targets, K, 1 + steps]: by step
                 members.append(w[hist_idx, :, hi] - w[hist_idx, :, lo])
             members = jnp.concatenate(members)
-            pred = jnp.mean(members, axis=1)
+            return jnp.mean(members, axis=1), members
+
+        def errors(zflat, unravel, fwd, batch):
+            theta = transforms.to_physical(unravel(zflat), bounds)
+            out = fwd.map(batch, theta)  # every target and impact point in one batched run
+            pred, members = predictions(out, fwd.steps)
             return pred - meas, (pred, members, out)
+
+        def many(zs, unravel, fwd, batch):  # P parameter sets, every run of all of them in one batched call
+            theta = jax.vmap(lambda zf: transforms.to_physical(unravel(zf), bounds))(zs)
+            p, runs = zs.shape[0], next(iter(batch.values())).shape[0]
+            big = {k: jnp.tile(v, (p,) + (1,) * (v.ndim - 1)) for k, v in batch.items()}
+            big.update({n: jnp.repeat(jnp.asarray(theta[n]), runs, axis=0) for n in theta})
+            out = jax.tree.map(lambda x: x.reshape((p, runs) + x.shape[1:]), fwd.map(big))
+            pred, members = jax.vmap(lambda o: predictions(o, fwd.steps))(out)
+            ok = jnp.all(out.finite.reshape(p, -1), axis=1) & ~jnp.any(out.overflow.reshape(p, -1), axis=1)
+            return pred - meas, members, ok
 
         def top_speed(out):
             return jnp.max(jnp.sqrt(jnp.sum(out.v ** 2, axis=-2)))
@@ -242,6 +257,7 @@ class Objective:
         z0 = {n: jnp.zeros(()) for n in self.names}
         _, self._unravel = ravel_pytree(z0)
         self._evaluate = jax.jit(evaluate, static_argnums=(4, 6))
+        self._many = jax.jit(many, static_argnums=(1,))
 
     @property
     def sigmas(self) -> np.ndarray:
@@ -285,6 +301,17 @@ class Objective:
         return ev._replace(residuals=ev.residuals / sig,
                            jacobian=None if ev.jacobian is None else ev.jacobian / sig[:, None])
 
+    def evaluate_many(self, zs: Sequence[Mapping[str, Any]], members: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """The weighted residuals [P, m] at P points (optimiser coordinates) and whether each point's runs
+        stayed finite [P], from the residual model (the reference's, or the forward's), all P x targets
+        runs in one batched call: each target at its first impact point, or with ``members`` at all K
+        (`Evaluation.residuals` of the same point with K = 1 gives the same values)."""
+        zs = jnp.stack([ravel_pytree({n: jnp.asarray(z[n], jnp.float64) for n in self.names})[0] for z in zs])
+        model = self.forward if self.reference is None else self.reference
+        batch = self._members if members else self._first_point
+        d, _, ok = self._many(zs, self._unravel, model, batch)
+        return np.asarray(d) / self.sigmas, np.asarray(ok)
+
     def resize(self, theta: Mapping[str, float], again: bool = False):
         """Reallocate the contact lists for the targets at ``theta`` (recompiles); a forward sized for
         them already is kept, unless ``again`` (its run overflowed all the same: then sized for every
@@ -317,7 +344,7 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
               jacobian_every: int = 1, roughness: float = 0.02, rank: str = "auto",
               callback: Callable[[Iteration], None] | None = None, size_contact: bool = True,
               reference: Forward | None = None, impact_points: int | str = "scene",
-              uncertainty: str = "auto") -> Result:
+              uncertainty: str = "auto", objective: Objective | None = None) -> Result:
     """Fit the parameters named in ``init`` (starting there) to ``targets``.
 
     optimizer: an optax transformation (default `levenberg_marquardt()`); bounds: {name: (lower,
@@ -365,7 +392,10 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     impact-point ensemble, the covariance is first widened wherever the members' own noise says the
     fit knows less (`inverse.uncertainty.ensemble_covariance`: the rows' noise with its correlations,
     measured from the members at the points within 3 x roughness of the best, or at the best alone),
-    ``settings["uncertainty"]["ensemble"]`` its sigmas."""
+    ``settings["uncertainty"]["ensemble"]`` its sigmas.
+
+    objective: an `Objective` of the same parameters and bounds built before (by `inverse.search` for
+    its survey and each basin's fit), whose compiled programs are then reused."""
     if not init:
         raise ValueError("init is empty: name the parameters to calibrate with their starting values, "
                          "e.g. {'s00': 0.0044, 'alpha': 0.175}")
@@ -393,7 +423,12 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     optimizer = levenberg_marquardt() if optimizer is None else optimizer
     opt = optax.with_extra_args_support(optimizer)
     t_start = time.perf_counter()
-    obj = Objective(forward, targets, names, bnd, jacobian, reference, impact_points)
+    if objective is None:
+        obj = Objective(forward, targets, names, bnd, jacobian, reference, impact_points)
+    elif objective.names != names or objective.bounds != bnd:
+        raise ValueError(f"objective: built for {objective.names} within {objective.bounds}, not {names} within {bnd}")
+    else:  # one built before (a survey's, another basin's fit): its compiled programs are reused
+        obj = objective
     if size_contact:
         obj.resize(init)
     state = opt.init(z)
@@ -420,7 +455,7 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
             ev = obj.evaluate(z, jacobian=fresh)
         notes = [] if fresh in compiled else ["wall time includes compilation"]
         compiled.add(fresh)
-        if it == 0 and obj.k > 1 and bool(ev.finite):
+        if it == 0 and obj.k > 1 and bool(ev.finite) and not obj.scatter_fixed:
             # the model's own scatter at the start point weights every later residual: one loss throughout
             before = obj.sigmas
             obj.set_model_scatter(ev.members)

@@ -107,24 +107,30 @@ def fit(spec: Spec, *, models: Models | None = None, targets: Sequence[Target] |
         max_iter: int | None = None, callback: Callable[[Iteration], None] | None = None,
         log: Callable[[str], None] | None = None) -> Result:
     """Fit a calibration file (`inverse.load_spec`) as ``pdjax calibrate`` does: its parameters, start,
-    bounds, models and horizons (``residual_steps = "settled"`` included), impact points, optimiser and
-    its options.  ``models`` (default `build_models(spec)`) reuses forwards built before; ``targets``
+    bounds, models and horizons (``residual_steps = "settled"`` included), impact points, the global stage
+    (``survey``: `inverse.search`), optimiser and its options.  ``models`` (default `build_models(spec)`) reuses forwards built before; ``targets``
     and ``max_iter`` replace the file's; ``callback(iteration)`` after every evaluation; ``log`` gets the
     lines ``pdjax calibrate`` prints before the first iteration (None: silent).  Returns the
     `inverse.Result`, whose ``settings`` also name the scene, the file, its truth and ``residual_steps``
     (``residual_rule``; ``residual_steps`` is the horizon it gave); raises
     `inverse.CalibrationError` or `pdjax.forward.ForwardError` if the fit stops."""
     from inverse.calibrate import calibrate
+    from inverse.survey import search
 
     targets = list(spec.targets if targets is None else targets)
     models = settle(spec, build_models(spec) if models is None else models, targets, log)
     _say(log, describe(spec, models, targets))
     opt = spec.optimizer
-    res = calibrate(models.jacobian, targets, spec.init, spec.make_optimizer(), bounds=spec.bounds or None,
-                    max_iter=opt["max_iter"] if max_iter is None else max_iter, tol=opt.get("tol", 1e-3),
-                    loss_tol=opt.get("loss_tol", 0.0), jacobian=spec.jacobian, jacobian_every=opt["jacobian_every"],
-                    roughness=opt.get("roughness", 0.02), rank=opt["rank"], callback=callback,
-                    reference=models.residuals, impact_points=spec.impact_points, uncertainty=opt["uncertainty"])
+    options = dict(bounds=spec.bounds or None, max_iter=opt["max_iter"] if max_iter is None else max_iter,
+                   tol=opt.get("tol", 1e-3), loss_tol=opt.get("loss_tol", 0.0), jacobian=spec.jacobian,
+                   jacobian_every=opt["jacobian_every"], roughness=opt.get("roughness", 0.02), rank=opt["rank"],
+                   callback=callback, reference=models.residuals, impact_points=spec.impact_points,
+                   uncertainty=opt["uncertainty"])
+    if spec.survey > 0:  # global before local
+        res = search(models.jacobian, targets, spec.init, spec.make_optimizer(), points=spec.survey, log=log,
+                     **options)
+    else:
+        res = calibrate(models.jacobian, targets, spec.init, spec.make_optimizer(), **options)
     res.settings.update(scene=spec.scene.name, file=str(spec.path), truth=dict(spec.truth),
                         residual_rule=spec.residual_steps)
     if models.settling is not None:

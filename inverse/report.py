@@ -65,6 +65,29 @@ def _value(metric: str, v: float, width: int = 0) -> str:
     return f"{v:{width}.5g} J " if metric in ENERGIES or metric in SERIES else f"{v:{width}.5f}   "
 
 
+def _basin_lines(result) -> list[str]:
+    """The global stage's basins (`inverse.search`): each one's fit, and a warning where several fit."""
+    basins = result.settings.get("basins")
+    if not basins:
+        return []
+    best, near = result.settings["best_basin"], result.settings["within_noise"]
+
+    def one(k):
+        b = basins[k]
+        return (f"basin {k + 1}: " + ", ".join(f"{n} {b['params'][n]:.5g} +- {b['stderr'][n]:.2g}" for n in result.names)
+                + f", loss {b['loss']:.4g}")
+
+    lines = [f"  survey of {len(result.settings['survey']['points'])} points, {len(basins)} basin"
+             f"{'s' if len(basins) > 1 else ''} fitted; the result is basin {best + 1}'s"]
+    if len(near) > 1:
+        lines.append(f"  WARNING: {len(near)} basins fit within the noise (loss within the 95 % range of the best's, "
+                     "parameters more than 2 sigma apart): the targets do not decide between")
+        lines += [f"    {one(k)}" for k in near]
+    else:
+        lines += [f"    {one(k)}" for k in range(len(basins)) if k != best]
+    return lines
+
+
 def summary(result, truth: Mapping[str, float] | None = None) -> str:
     """The fitted parameters with uncertainties, the residual table and why it stopped, as text."""
     lines = [f"{'converged' if result.converged else 'stopped'} after {result.iterations} iterations "
@@ -92,6 +115,7 @@ def summary(result, truth: Mapping[str, float] | None = None) -> str:
         else:
             lines.append(f"  {len(unc['probes'])} probe runs confirm the linearised sigmas along the covariance's "
                          "long axis")
+    lines += _basin_lines(result)
     ens = result.settings.get("impact_points", {})
     if ens.get("members", 1) > 1:
         lines.append(f"  the model's values are means over {ens['members']} impact points; each sigma is the measurement's "

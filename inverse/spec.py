@@ -96,6 +96,11 @@ TOP_TABLE = {
                            "the model's radius: the mean over this many sphere centres at sub-lattice offsets "
                            "(pdjax.impact_points; needs a sphere indenter), or scene: the scene's own centre only (to "
                            "match radii of runs centred on a lattice column)"),
+    "survey": Field("integer >= 0", 0, "the global stage (inverse.survey): the residual model at the start and this "
+                    "many Halton points over a box around it (alpha 0-0.5, a scale parameter a factor 2 either way), "
+                    "in one batched call, each target at its first impact point; then a local fit from the best point "
+                    "of each basin whose loss comes near the best (at most 3), and the result names every basin that "
+                    "fits within the noise; 0: one local fit from the start"),
 }
 PARAMETER_TABLE = {
     "init": Field("number", REQUIRED, "starting value, strictly inside the bounds; NAME = X is short for "
@@ -236,6 +241,7 @@ class Spec:
     truth: dict[str, float] = field(default_factory=dict)
     residual_steps: int | str = "end"
     impact_points: int | str = "scene"
+    survey: int = 0
 
     def make_optimizer(self) -> optax.GradientTransformation:
         o, d = self.optimizer, OPTIMIZER_TABLE
@@ -326,7 +332,7 @@ def _scene(raw: dict, path: Path, overrides: list[str] | None) -> Scene:
 
 
 def _model_options(raw: dict, where: str, scene: Scene) -> dict:
-    """steps, gradient, jacobian, residuals, residual_steps and impact_points, checked."""
+    """steps, gradient, jacobian, residuals, residual_steps, impact_points and survey, checked."""
     d = {k: f.default for k, f in TOP_TABLE.items()}
     steps = raw.get("steps")
     if steps is not None and not _positive_int(steps):
@@ -357,8 +363,11 @@ def _model_options(raw: dict, where: str, scene: Scene) -> dict:
     if impact_points != "scene" and not has_sphere:
         raise SpecError(f"{where}: impact_points = {impact_points!r}: needs a sphere indenter, and scene "
                         f"{scene.name} has none; use impact_points = 'scene'")
+    survey = raw.get("survey", d["survey"])
+    if not (isinstance(survey, int) and not isinstance(survey, bool) and survey >= 0):
+        raise SpecError(f"{where}: survey = {survey!r}: must be an integer >= 0 (points of the global stage; 0: none)")
     return dict(steps=steps, gradient=gradient, jacobian=jacobian, residuals=residuals,
-                residual_steps=residual_steps, impact_points=impact_points)
+                residual_steps=residual_steps, impact_points=impact_points, survey=survey)
 
 
 def _parameters(raw: dict, where: str) -> tuple[dict[str, float], dict[str, tuple]]:

@@ -146,3 +146,17 @@ def test_progress_lines_bound_the_time_left(capsys):
     lines = capsys.readouterr().out.splitlines()
     assert "left" not in lines[0]
     assert lines[1].endswith("at most 40 s left)") and lines[2].endswith("at most 45 s left)"), lines
+
+
+def test_a_survey_in_the_file_runs_the_global_stage(spec, monkeypatch):
+    """survey = N: `inverse.search` with N points and the file's options; 0 (the default): one local fit."""
+    seen = {}
+
+    def fake(forward, targets, init, optimizer, **kw):
+        seen.update(kw)
+        return SimpleNamespace(settings={})
+
+    monkeypatch.setattr(sys.modules["inverse.survey"], "search", fake)
+    spec.survey = 12
+    inverse.fit(spec, models=_models())
+    assert seen["points"] == 12 and seen["max_iter"] == 7 and seen["impact_points"] == 3

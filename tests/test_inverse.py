@@ -96,6 +96,35 @@ def test_reference_model_gives_the_residuals(fwd, truth):
     np.testing.assert_allclose(n_open, np.round(n_open), atol=1e-9)
 
 
+def test_many_points_in_one_call_match_one_by_one(fwd, truth):
+    """`Objective.evaluate_many` (the survey's batched call) gives each point's residuals as `evaluate` does."""
+    obj, b = _objective(fwd, truth)
+    zs = [transforms.to_unconstrained({"s00": S00 * f, "alpha": ALPHA * g}, b) for f, g in ((1.05, 0.95), (0.9, 1.1))]
+    r, ok = obj.evaluate_many(zs)
+    assert r.shape == (2, 4) and ok.tolist() == [True, True]
+    for k, z in enumerate(zs):
+        np.testing.assert_allclose(r[k], np.asarray(obj.evaluate(z, jacobian=False).residuals), rtol=1e-9, atol=1e-9)
+    assert not np.allclose(r[0], r[1])
+
+
+def test_search_surveys_then_fits_each_basin(fwd, truth):
+    """`inverse.search`: the survey's points (the start first) in one call, a local fit from each start it
+    picks, every basin reported and the best returned; the summary lists the basins."""
+    radii, _ = truth
+    targets = [inverse.Target({"speed": v}, perforation_radius=r) for v, r in zip(SPEEDS, radii)]
+    lines = []
+    res = inverse.search(fwd, targets, {"s00": S00 * 1.2, "alpha": 0.2}, points=6, max_iter=2, log=lines.append)
+    sv = res.settings["survey"]
+    assert len(sv["points"]) == 7 and sv["points"][0] == {"s00": S00 * 1.2, "alpha": 0.2}
+    assert lines[0].startswith("survey: 7 points over alpha 0-0.5; s00 ")
+    basins = res.settings["basins"]
+    assert 1 <= len(basins) <= 3 and res.loss == min(b["loss"] for b in basins)
+    assert basins[res.settings["best_basin"]]["params"] == res.params
+    assert all(b["start"] in sv["points"] for b in basins)
+    assert res.settings["within_noise"][0] == res.settings["best_basin"]
+    assert "survey of 7 points" in inverse.summary(res)
+
+
 def test_calibration_recovers_self_consistent_targets(fwd, truth):
     """Targets from the same smooth model at a known s00: from 15 % off, Levenberg-Marquardt recovers it
     to 0.5 % in a few iterations, and its uncertainty estimate is of the size of the error.  (Two

@@ -48,7 +48,7 @@ def test_the_tables_are_what_load_spec_accepts():
     keys, and the tables cover every field of a Target, every metric, sigma and parameter."""
     assert S.TOP == set(S.TOP_TABLE) | {"parameters", "optimizer", "output", "truth", "target"}
     assert set(S.TOP_TABLE) == {"scene", "set", "steps", "residual_steps", "gradient", "jacobian", "residuals",
-                                "impact_points"}
+                                "impact_points", "survey"}
     assert S.OPTIMIZER_FIELDS == set(S.OPTIMIZER_TABLE) == {
         "method", "learning_rate", "damping", "max_step", "max_iter", "tol", "loss_tol", "jacobian_every",
         "roughness", "min_step", "rank", "uncertainty"}
