@@ -22,6 +22,7 @@ import numpy as np
 
 from inverse import transforms
 from inverse.calibrate import Objective, Result, calibrate
+from pdjax.impact_points import halton
 
 DEFAULT_POINTS = 24  # with the start: 25 points, 75 runs of three targets
 MAX_BASINS = 3
@@ -40,15 +41,6 @@ def default_box(name: str, start: float, bounds: tuple[float, float]) -> tuple[f
         return lo, hi
     a, b = sorted((start / SCALE, start * SCALE)) if start != 0 else (-1.0, 1.0)
     return max(lo, a), min(hi, b)
-
-
-def halton(i: int, base: int) -> float:
-    f, r = 1.0, 0.0
-    while i > 0:
-        f /= base
-        r += f * (i % base)
-        i //= base
-    return r
 
 
 PRIMES = (2, 3, 5, 7, 11, 13, 17, 19)
