@@ -396,39 +396,14 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
 
     objective: an `Objective` of the same parameters and bounds built before (by `inverse.search` for
     its survey and each basin's fit), whose compiled programs are then reused."""
-    if not init:
-        raise ValueError("init is empty: name the parameters to calibrate with their starting values, "
-                         "e.g. {'s00': 0.0044, 'alpha': 0.175}")
-    bad = sorted(set(init) - set(PARAMETERS))
-    if bad:
-        raise KeyError(f"cannot calibrate '{bad[0]}': not a parameter of pdjax.forward; allowed: {', '.join(PARAMETERS)}")
-    if not (isinstance(max_iter, int) and max_iter >= 0):
-        raise ValueError(f"max_iter = {max_iter!r}: must be an integer >= 0")
-    if not (tol >= 0 and loss_tol >= 0):
-        raise ValueError(f"tol = {tol!r}, loss_tol = {loss_tol!r}: must be >= 0")
-    if not (isinstance(jacobian_every, int) and jacobian_every >= 0):
-        raise ValueError(f"jacobian_every = {jacobian_every!r}: must be an integer >= 0 (1: a Jacobian every "
-                         "iteration, k: every k-th, 0: only at the start)")
-    if rank not in ("auto", "trend", "loss"):
-        raise ValueError(f"rank = {rank!r}: must be 'auto', 'trend' (the fitted trend's loss) or 'loss' (the loss "
-                         "computed at each point)")
-    if uncertainty not in UNCERTAINTIES:
-        raise ValueError(f"uncertainty = {uncertainty!r}: must be 'auto', 'linear' (the Gauss-Newton covariance) or "
-                         "'probe' (that covariance widened along its long axis where the loss says so)")
-    if not roughness >= 0:
-        raise ValueError(f"roughness = {roughness!r}: must be >= 0 (optimiser coordinates; 0: no trend fit)")
+    _check_arguments(init, max_iter, tol, loss_tol, jacobian_every, rank, uncertainty, roughness)
     names = sorted(init)
     bnd = transforms.bounds_for(names, bounds)
     z = transforms.to_unconstrained(init, bnd)
     optimizer = levenberg_marquardt() if optimizer is None else optimizer
     opt = optax.with_extra_args_support(optimizer)
     t_start = time.perf_counter()
-    if objective is None:
-        obj = Objective(forward, targets, names, bnd, jacobian, reference, impact_points)
-    elif objective.names != names or objective.bounds != bnd:
-        raise ValueError(f"objective: built for {objective.names} within {objective.bounds}, not {names} within {bnd}")
-    else:  # one built before (a survey's, another basin's fit): its compiled programs are reused
-        obj = objective
+    obj = _objective_for(objective, forward, targets, names, bnd, jacobian, reference, impact_points)
     if size_contact:
         obj.resize(init)
     state = opt.init(z)
@@ -544,6 +519,67 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
         z = optax.apply_updates(z, upd)
     loss, zb, J, r, pred, rm = best
     theta = {n: float(v) for n, v in transforms.to_physical(zb, bnd).items()}
+    cov, probed = _uncertainty(obj, points, best, by_trend, roughness, uncertainty, bnd, names, size_contact,
+                               callback, theta)
+    settings = {"steps": obj.forward.steps,
+                "residual_steps": (obj.forward if obj.reference is None else obj.reference).steps,
+                "damage": obj.forward.config.damage,
+                "residuals": "smooth" if reference is None else reference.config.damage,
+                "gradient": obj.forward.config.damage_gradient, "jacobian": jacobian,
+                "jacobian_every": jacobian_every, "roughness": roughness,
+                "rank": "trend" if by_trend else "loss", "trend_loss": trend_loss,
+                "jacobian_prior": None if prior is None else np.asarray(prior).tolist(),
+                "uncertainty": probed,
+                "covariance_jacobian": "fitted trend" if fitted else "automatic differentiation",
+                "width": float(obj.forward.params.damage_width),
+                "bounds": {n: list(b) for n, b in bnd.items()},
+                "impact_points": _ensemble_settings(obj, best_members)}
+    return Result(names=names, params=theta, stderr=_stderr(cov, names), covariance=cov, loss=loss,
+                  predictions=[float(p) for p in pred],
+                  rows=[(i, m, v, float(sg)) for (i, m, v, _), sg in zip(obj.rows, obj.sigmas)],
+                  history=history, converged=converged,
+                  reason=reason, wall_s=time.perf_counter() - t_start, targets=list(targets), settings=settings)
+
+
+def _check_arguments(init, max_iter, tol, loss_tol, jacobian_every, rank, uncertainty, roughness) -> None:
+    """`calibrate`'s arguments, each refused with what is allowed."""
+    if not init:
+        raise ValueError("init is empty: name the parameters to calibrate with their starting values, "
+                         "e.g. {'s00': 0.0044, 'alpha': 0.175}")
+    bad = sorted(set(init) - set(PARAMETERS))
+    if bad:
+        raise KeyError(f"cannot calibrate '{bad[0]}': not a parameter of pdjax.forward; allowed: {', '.join(PARAMETERS)}")
+    if not (isinstance(max_iter, int) and max_iter >= 0):
+        raise ValueError(f"max_iter = {max_iter!r}: must be an integer >= 0")
+    if not (tol >= 0 and loss_tol >= 0):
+        raise ValueError(f"tol = {tol!r}, loss_tol = {loss_tol!r}: must be >= 0")
+    if not (isinstance(jacobian_every, int) and jacobian_every >= 0):
+        raise ValueError(f"jacobian_every = {jacobian_every!r}: must be an integer >= 0 (1: a Jacobian every "
+                         "iteration, k: every k-th, 0: only at the start)")
+    if rank not in ("auto", "trend", "loss"):
+        raise ValueError(f"rank = {rank!r}: must be 'auto', 'trend' (the fitted trend's loss) or 'loss' (the loss "
+                         "computed at each point)")
+    if uncertainty not in UNCERTAINTIES:
+        raise ValueError(f"uncertainty = {uncertainty!r}: must be 'auto', 'linear' (the Gauss-Newton covariance) or "
+                         "'probe' (that covariance widened along its long axis where the loss says so)")
+    if not roughness >= 0:
+        raise ValueError(f"roughness = {roughness!r}: must be >= 0 (optimiser coordinates; 0: no trend fit)")
+
+
+def _objective_for(objective, forward, targets, names, bnd, jacobian, reference, impact_points) -> Objective:
+    """A new `Objective`, or ``objective`` (built before: its compiled programs are reused) if it fits."""
+    if objective is None:
+        return Objective(forward, targets, names, bnd, jacobian, reference, impact_points)
+    if objective.names != names or objective.bounds != bnd:
+        raise ValueError(f"objective: built for {objective.names} within {objective.bounds}, not {names} within {bnd}")
+    return objective
+
+
+def _uncertainty(obj, points, best, by_trend, roughness, uncertainty, bnd, names, size_contact, callback,
+                 theta) -> tuple[np.ndarray, dict]:
+    """The reported covariance at the best point and how it was found: the linearised one (the trend's
+    with a trend), widened by the members' correlated noise, then probed along its long axis."""
+    loss, zb, J, r, _, rm = best
     cov = _covariance(J, rm if by_trend else r, zb, bnd, names)
     linear = _stderr(cov, names)
     ens = _ensemble(obj, points, zb, J, roughness if by_trend else 0.0, bnd, names)
@@ -556,25 +592,7 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     probed["linear_stderr"] = linear
     if ens is not None:
         probed["ensemble"] = {k: v for k, v in ens.items() if k != "covariance"}
-    stderr = _stderr(cov, names)
-    return Result(names=names, params=theta, stderr=stderr, covariance=cov, loss=loss,
-                  predictions=[float(p) for p in pred],
-                  rows=[(i, m, v, float(sg)) for (i, m, v, _), sg in zip(obj.rows, obj.sigmas)],
-                  history=history, converged=converged,
-                  reason=reason, wall_s=time.perf_counter() - t_start, targets=list(targets),
-                  settings={"steps": obj.forward.steps,
-                            "residual_steps": (obj.forward if obj.reference is None else obj.reference).steps,
-                            "damage": obj.forward.config.damage,
-                            "residuals": "smooth" if reference is None else reference.config.damage,
-                            "gradient": obj.forward.config.damage_gradient, "jacobian": jacobian,
-                            "jacobian_every": jacobian_every, "roughness": roughness,
-                            "rank": "trend" if by_trend else "loss", "trend_loss": trend_loss,
-                            "jacobian_prior": None if prior is None else np.asarray(prior).tolist(),
-                            "uncertainty": probed,
-                            "covariance_jacobian": "fitted trend" if fitted else "automatic differentiation",
-                            "width": float(obj.forward.params.damage_width),
-                            "bounds": {n: list(b) for n, b in bnd.items()},
-                            "impact_points": _ensemble_settings(obj, best_members)})
+    return cov, probed
 
 
 def _ensemble_settings(obj: Objective, members) -> dict:
