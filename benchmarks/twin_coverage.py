@@ -45,7 +45,7 @@ from inverse import transforms  # noqa: E402
 from inverse.calibrate import _covariance  # noqa: E402
 from inverse import build_models  # noqa: E402
 from inverse.optimizers import fit_trend, local_trends  # noqa: E402
-from inverse.uncertainty import ensemble_covariance, wider  # noqa: E402
+from inverse.uncertainty import ensemble_covariance, posterior_map, wider  # noqa: E402
 from inverse.spec import load_spec  # noqa: E402
 import pdjax  # noqa: E402
 from pdjax.impact_points import halton  # noqa: E402
@@ -140,7 +140,8 @@ def rescore(t: dict, rule: str) -> np.ndarray:
     Jacobian at the reported point, from ``--smooth-at-best``), "corrected" (the trend's information less
     what the noise in its fitted slopes adds), "wide" (the same trend with a kernel 3 x as wide),
     "profile" (the reported one, each sigma widened to half the extent of the points whose trend loss
-    is within 2 of the best).  NaN where a rule's data was not computed for this twin."""
+    is within 2 of the best), "map" (the probe's, or the reported one, widened to the posterior of the
+    loss mapped around the reported point, `inverse.uncertainty.posterior_map`, from ``--map``).  NaN where a rule's data was not computed for this twin."""
     names = t["names"]
     z, r, bnd = _points(t)
     rough, prior = t["roughness"], np.array(t["jacobian_prior"])
@@ -148,8 +149,10 @@ def rescore(t: dict, rule: str) -> np.ndarray:
     zbf = np.array([float(zb[n]) for n in names])
     if rule == "reported":
         return np.asarray(t["covariance"], float)
-    if rule == "probe":
-        return np.asarray(t["probe"]["covariance"], float) if "probe" in t else np.full((len(names),) * 2, np.nan)
+    if rule == "map" and "map" not in t and (t.get("uncertainty") or {}).get("rule") == "map":
+        return np.asarray(t["covariance"], float)  # fitted with uncertainty = "map": the reported one
+    if rule in ("probe", "map"):
+        return np.asarray(t[rule]["covariance"], float) if rule in t else np.full((len(names),) * 2, np.nan)
     b = int(np.argmin(np.sum((z - zbf) ** 2, axis=1)))
     C, Js = local_trends(z, r, prior, rough)
     if rule == "ensemble":  # what the fit reported, widened by the members' correlated noise (--members)
@@ -205,7 +208,7 @@ def rescore(t: dict, rule: str) -> np.ndarray:
     raise ValueError(rule)
 
 
-RULES = ("reported", "probe", "ensemble", "prior", "smooth", "corrected", "wide", "profile")
+RULES = ("reported", "probe", "ensemble", "map", "prior", "smooth", "corrected", "wide", "profile")
 NOISE = 0.5  # a point's residual noise variance in sigma units: the model's half of a row's variance, the
 # targets having given no sigma (their measurement sigma is then the model's standard error)
 
@@ -331,6 +334,42 @@ def probe(spec, ref, t: dict) -> dict:
     return out
 
 
+def mapped(spec, ref, t: dict) -> dict:
+    """What ``uncertainty = "map"`` does at the end of a fit, on a twin saved without it: `inverse.calibrate._map`
+    of the covariance the fit reported (its probe's where one was added) at the reported point, with the
+    fit's targets and sigmas."""
+    from inverse.calibrate import _map
+
+    obj, bnd = _objective(spec, t, ref)
+    base = np.asarray(t["probe"]["covariance"] if "probe" in t else t["covariance"], float)
+    out = _map(obj, transforms.to_unconstrained(t["params"], bnd), base, t["loss"], bnd, t["names"])
+    out["covariance"] = out["covariance"].tolist()
+    return out
+
+
+def remapped(t: dict) -> dict:
+    """The saved map of one twin again through the present `inverse.uncertainty.posterior_map`, its losses
+    replayed from the saved points (no runs): the rule's covariance after a change of how it reads them."""
+    names = t["names"]
+    bnd = transforms.bounds_for(names, {n: tuple(b) for n, b in t["bounds"].items()})
+    zb = transforms.to_unconstrained(t["params"], bnd)
+    dd = transforms.jacobian_diag(zb, bnd)
+    D = np.array([float(dd[k]) for k in names])
+    m = t["map"] if "map" in t else t["uncertainty"]  # added by --map, or the fit's own (uncertainty = "map")
+    saved = iter(m["points"][1:])
+
+    def losses(zs):
+        got = [next(saved) for _ in zs]
+        th = [transforms.to_physical(dict(zip(names, map(float, zi))), bnd) for zi in zs]
+        assert all(math.isclose(float(a[n]), q["params"][n], rel_tol=1e-9) for a, q in zip(th, got) for n in names)
+        return np.array([t["loss"] + q["rise"] for q in got])
+
+    base = np.asarray(m["mapped_covariance"] if "mapped_covariance" in m else t["probe"]["covariance"]
+                      if "probe" in t else t["covariance"], float)
+    pm = posterior_map(losses, np.array([float(zb[n]) for n in names]), base / np.outer(D, D), t["loss"])
+    return dict(m, covariance=(np.outer(D, D) * pm.cz).tolist(), closed=pm.closed, lowest_rise=pm.lowest_rise)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("file", nargs="?", help="calibration file (TOML) with a [truth] table: the twins' centre")
@@ -345,9 +384,21 @@ def main(argv=None):
                     "history at every N-th step while a window does >= 1 %% of the work (0: radii only)")
     ap.add_argument("--members", type=int, default=0, help="only add, per saved twin, the members at its N saved "
                     "points nearest the reported one (N residual runs; the 'ensemble' rule) to --out")
+    ap.add_argument("--map", action="store_true", help="only add, per saved twin, what uncertainty = 'map' gives "
+                    "(rings of 8 points around the reported point, one batched call each) to --out")
     ap.add_argument("--smooth-at-best", action="store_true", help="only add the smooth model's Jacobian at each "
                     "saved twin's reported point (the 'smooth' rule of the table) to --out")
+    ap.add_argument("--remap", type=Path, default=None, help="recompute the 'map' rule of every twin in a saved "
+                    "JSON from its saved points with the present posterior_map (no runs), save it and print the table")
     args = ap.parse_args(argv)
+    if args.remap:
+        data = json.loads(args.remap.read_text())
+        for t in data["twins"]:
+            if "map" in t or (t.get("uncertainty") or {}).get("rule") == "map":
+                t["map"] = remapped(t)
+        args.remap.write_text(json.dumps(data, indent=1, default=float))
+        analyse(data)
+        return
     if args.analyse:
         analyse(json.loads(args.analyse.read_text()))
         return
@@ -368,9 +419,9 @@ def main(argv=None):
                              f"{old.get('history_every', 0)}; give another --out")
         data["twins"] = old["twins"]
     extra = {"probe": lambda t: probe(spec, ref, t), "near_members": lambda t: near_members(spec, ref, t, args.members),
-             "smooth_jacobian": lambda t: smooth_at_best(spec, fwd, ref, t)}
+             "smooth_jacobian": lambda t: smooth_at_best(spec, fwd, ref, t), "map": lambda t: mapped(spec, ref, t)}
     key = "probe" if args.probe else "near_members" if args.members else "smooth_jacobian" if args.smooth_at_best \
-        else None
+        else "map" if args.map else None
     if key:  # add one measurement to every saved twin that lacks it, saving after each
         for i, t in enumerate(data["twins"]):
             if key not in t:

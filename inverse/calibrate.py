@@ -42,7 +42,7 @@ from inverse.optimizers import fit_trend, levenberg_marquardt, local_trends
 from inverse.targets import METRICS, SERIES, SIGMA_FIELD, Target, check_consistent, history_bounds, \
     last_history_step, sigmas
 from inverse.targets import thetas as target_thetas
-from inverse.uncertainty import UNCERTAINTIES, ensemble_covariance, probe_long_axis, wider
+from inverse.uncertainty import UNCERTAINTIES, ensemble_covariance, posterior_map, probe_long_axis, wider
 from pdjax.forward import PARAMETERS, Forward
 
 
@@ -67,7 +67,7 @@ class Iteration:
     wall_s: float
     note: str = ""
     jacobian: str = "automatic differentiation"  # or "fitted" (the trend through the points seen, no derivative
-    # run), or "probe" (`calibrate`'s uncertainty probes, reported to the callback only)
+    # run), "probe" or "map" (`calibrate`'s uncertainty probes or map, reported to the callback only)
     best_params: dict[str, float] = field(default_factory=dict)
 
 
@@ -386,9 +386,13 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     uncertainty: "linear" (the Gauss-Newton covariance above), "probe" (that covariance, then checked
     against the loss along its long axis by `inverse.uncertainty.probe_long_axis`: 2 or more extra
     residual-only runs, each as dear as an iteration, and the axis widened to where the loss has risen
-    by 2) or "auto" (default: "probe" when the points are ranked by the trend, i.e. with an ensemble,
-    where the linearised covariance misses twins' truths by 4-5 sigma along the valley of the reduced
-    plate; benchmarks/twin_coverage.py).  ``settings["uncertainty"]`` records the probes.  With an
+    by 2), "map" (that covariance widened to what the loss mapped around the estimate says, by
+    `inverse.uncertainty.posterior_map`: rings of 8 directions at 2, 4, 8, 16 sigmas, one batched call
+    of every impact point a ring, each direction's sigma read where its loss has risen by 4.5; it finds
+    valleys the probes miss, and other points that fit as well) or "auto" (default: "map" where a trend
+    is fitted, i.e. on a rough loss such as the sharp model's, where the linearised covariance covered
+    14-16 of 20 twins' truths and the map 18-20; benchmarks/twin_coverage.py; else "linear").
+    ``settings["uncertainty"]`` records the probes or the map.  With an
     impact-point ensemble, the covariance is first widened wherever the members' own noise says the
     fit knows less (`inverse.uncertainty.ensemble_covariance`: the rows' noise with its correlations,
     measured from the members at the points within 3 x roughness of the best, or at the best alone),
@@ -519,7 +523,8 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
         z = optax.apply_updates(z, upd)
     loss, zb, J, r, pred, rm = best
     theta = {n: float(v) for n, v in transforms.to_physical(zb, bnd).items()}
-    cov, probed = _uncertainty(obj, points, best, by_trend, roughness, uncertainty, bnd, names, size_contact,
+    rule = uncertainty if uncertainty != "auto" else "map" if fitted else "linear"  # fitted: a rough loss
+    cov, probed = _uncertainty(obj, points, best, by_trend, roughness, rule, bnd, names, size_contact,
                                callback, theta)
     settings = {"steps": obj.forward.steps,
                 "residual_steps": (obj.forward if obj.reference is None else obj.reference).steps,
@@ -560,8 +565,9 @@ def _check_arguments(init, max_iter, tol, loss_tol, jacobian_every, rank, uncert
         raise ValueError(f"rank = {rank!r}: must be 'auto', 'trend' (the fitted trend's loss) or 'loss' (the loss "
                          "computed at each point)")
     if uncertainty not in UNCERTAINTIES:
-        raise ValueError(f"uncertainty = {uncertainty!r}: must be 'auto', 'linear' (the Gauss-Newton covariance) or "
-                         "'probe' (that covariance widened along its long axis where the loss says so)")
+        raise ValueError(f"uncertainty = {uncertainty!r}: must be 'auto', 'linear' (the Gauss-Newton covariance), "
+                         "'probe' (that covariance widened along its long axis where the loss says so) or 'map' "
+                         "(widened to the posterior of the loss mapped around the estimate)")
     if not roughness >= 0:
         raise ValueError(f"roughness = {roughness!r}: must be >= 0 (optimiser coordinates; 0: no trend fit)")
 
@@ -578,7 +584,8 @@ def _objective_for(objective, forward, targets, names, bnd, jacobian, reference,
 def _uncertainty(obj, points, best, by_trend, roughness, uncertainty, bnd, names, size_contact, callback,
                  theta) -> tuple[np.ndarray, dict]:
     """The reported covariance at the best point and how it was found: the linearised one (the trend's
-    with a trend), widened by the members' correlated noise, then probed along its long axis."""
+    with a trend), widened by the members' correlated noise, then mapped or probed as ``uncertainty``
+    ("linear", "probe" or "map") says."""
     loss, zb, J, r, _, rm = best
     cov = _covariance(J, rm if by_trend else r, zb, bnd, names)
     linear = _stderr(cov, names)
@@ -586,7 +593,10 @@ def _uncertainty(obj, points, best, by_trend, roughness, uncertainty, bnd, names
     if ens is not None:  # the members' correlated noise, where it says the fit knows less
         cov = wider(cov, ens["covariance"])
     probed = {"rule": "linear"}
-    if uncertainty == "probe" or (uncertainty == "auto" and by_trend):
+    if uncertainty == "map":
+        probed = _map(obj, zb, cov, loss, bnd, names, callback, theta)
+        cov = probed.pop("covariance")
+    elif uncertainty == "probe":
         probed = _probe(obj, zb, cov, loss, bnd, names, size_contact, callback, theta)
         cov = probed.pop("covariance")
     probed["linear_stderr"] = linear
@@ -666,6 +676,39 @@ def _probe(obj: Objective, zb, cov, best_loss: float, bnd, names, size_contact: 
     return {"rule": "probe", "covariance": np.outer(D, D) * pr.cz, "stretch": pr.stretch, "closed": list(pr.closed),
             "probes": [{"sigmas": s, "params": th, "rise": rise, "predictions": pred}
                        for (s, _, rise), (th, pred) in zip(pr.probes, seen)],
+            "wall_s": time.perf_counter() - t0}
+
+
+def _map(obj: Objective, zb, cov, best_loss: float, bnd, names, callback=None, best_params=None) -> dict:
+    """`inverse.uncertainty.posterior_map` of ``cov`` (physical units) at the best point ``zb``: the loss of
+    ``obj``'s residual model (every impact point) in rings around it, one batched call a ring, each ring
+    reported to ``callback`` as an `Iteration` with ``jacobian="map"`` and iteration -1."""
+    d = transforms.jacobian_diag(zb, bnd)
+    D = np.array([float(d[k]) for k in names])
+    zf = np.array([float(zb[k]) for k in names])
+
+    def losses(zs):
+        t1 = time.perf_counter()
+        r, ok = obj.evaluate_many([dict(zip(names, map(float, row))) for row in zs], members=True)
+        v = np.where(ok & np.all(np.isfinite(r), axis=1), 0.5 * np.sum(r ** 2, axis=1), np.inf)
+        if callback is not None:
+            i = int(np.argmin(v))
+            th = {n: float(x) for n, x in transforms.to_physical(dict(zip(names, map(float, zs[i]))), bnd).items()}
+            callback(Iteration(iteration=-1, params=th, loss=float(v[i]), grad_norm=math.nan, predictions=[],
+                               improved=False, wall_s=time.perf_counter() - t1, jacobian="map", best_params=best_params,
+                               note=f"uncertainty map: {len(zs)} points in one call, loss rise "
+                                    f"{np.min(v) - best_loss:.3g} to {np.max(v) - best_loss:.3g}"))
+        return v
+
+    t0 = time.perf_counter()
+    pm = posterior_map(losses, zf, np.asarray(cov) / np.outer(D, D), best_loss)
+    phys = [{n: float(x) for n, x in transforms.to_physical(dict(zip(names, map(float, zi))), bnd).items()}
+            for _, zi, _ in pm.points]
+    base, cov = cov, np.outer(D, D) * pm.cz
+    return {"rule": "map", "covariance": cov, "mapped_covariance": np.asarray(base).tolist(),
+            "stderr": _stderr(cov, names), "closed": pm.closed,
+            "lowest_rise": pm.lowest_rise,
+            "points": [{"sigmas": r, "params": th, "rise": rise} for (r, _, rise), th in zip(pm.points, phys)],
             "wall_s": time.perf_counter() - t0}
 
 

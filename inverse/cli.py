@@ -43,8 +43,8 @@ def progress_printer(names: list[str], max_iter: int):
     def progress(h):
         ps = "  ".join(f"{n} {h.params[n]:.6g}" for n in names)
         total = f"{h.wall_s:6.1f} s (total {time.perf_counter() - t0:6.1f} s"
-        if h.jacobian == "probe":
-            print(f"probe     loss {h.loss:10.4g}  {ps}  {total})  {h.note}", flush=True)
+        if h.jacobian in ("probe", "map"):
+            print(f"{h.jacobian:9s} loss {h.loss:10.4g}  {ps}  {total})  {h.note}", flush=True)
             return
         tag = "" if h.improved else "  (no improvement)"
         print(f"iter {h.iteration:3d}  loss {h.loss:10.4g}  {ps}  |grad| {h.grad_norm:9.3g}  {total}{left(h)}){tag}"

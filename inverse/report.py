@@ -115,6 +115,8 @@ def summary(result, truth: Mapping[str, float] | None = None) -> str:
         else:
             lines.append(f"  {len(unc['probes'])} probe runs confirm the linearised sigmas along the covariance's "
                          "long axis")
+    if unc.get("rule") == "map":
+        lines.append(_map_line(unc, result.names))
     lines += _basin_lines(result)
     ens = result.settings.get("impact_points", {})
     if ens.get("members", 1) > 1:
@@ -127,3 +129,28 @@ def summary(result, truth: Mapping[str, float] | None = None) -> str:
         label = result.targets[i].describe() if result.targets else str(i)
         lines.append(f"  {label:27s} {name:22s} {_value(m, v, 8)} {_value(m, p, 8)}   {(p - v) / s:+.2f}")
     return "\n".join(lines)
+
+
+REGION_95 = 3.0  # 0.5 x the 95 % quantile of chi^2 with 2 degrees of freedom
+
+
+def _map_line(unc: dict, names) -> str:
+    """What the posterior map of the loss around the estimate did to the sigmas, and the span of the
+    mapped points that the data do not rule out (loss within REGION_95 of the lowest)."""
+    lin, widened = unc["linear_stderr"], unc.get("stderr", {})
+    runs = len(unc["points"]) - 1
+    what = ", ".join(f"{n} {lin[n]:.2g} -> {widened[n]:.2g}" for n in names if n in widened)
+    line = f"  the loss mapped at {runs} points around the estimate gives the posterior's sigmas ({what})"
+    if not unc["closed"]:
+        line += "; the loss has not risen by 4.5 at the map's edge in some direction, so they are lower bounds"
+    low = min(q["rise"] for q in unc["points"])
+    within = [q for q in unc["points"] if q["rise"] - low <= REGION_95]
+    ring = sum(q["sigmas"] > 0 for q in within)  # the estimate is the map's point at 0 sigmas
+    if len(within) > 1:
+        span = ", ".join(f"{n} {min(q['params'][n] for q in within):.4g}-{max(q['params'][n] for q in within):.4g}"
+                         for n in names)
+        also = "with the estimate, " if ring < len(within) else ""
+        verb = "is" if ring == 1 else "are"
+        line += (f"\n  {ring} of the {runs} mapped points {verb} within the 95 % region (loss within {REGION_95:g} "
+                 f"of the lowest); {also}they span {span}")
+    return line

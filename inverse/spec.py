@@ -130,9 +130,11 @@ OPTIMIZER_TABLE = {
     "rank": Field(_one_of(RANKS), "auto", "which point is best: trend (the lowest loss of the fitted trend) or loss "
                   "(the lowest loss computed); auto: trend with an impact-point ensemble and a trend fitted (unless "
                   "jacobian_every = 1 or roughness = 0), else loss"),
-    "uncertainty": Field(_one_of(UNCERTAINTIES), "auto", "the reported covariance: linear (Gauss-Newton), or probe: "
-                         "that, checked against the loss along its long axis (2 or more extra runs); auto: probe when "
-                         "ranked by the trend, else linear"),
+    "uncertainty": Field(_one_of(UNCERTAINTIES), "auto", "the reported covariance: linear (Gauss-Newton); probe: "
+                         "that, checked against the loss along its long axis (2 or more extra runs); map: widened to "
+                         "the posterior of the loss mapped in rings of 8 points around the estimate (8 to 32 extra "
+                         "runs of every impact point, one batched call a ring); auto: map where a trend is fitted (a "
+                         "rough loss: sharp residuals, unless jacobian_every = 1 or roughness = 0), else linear"),
 }
 OUTPUT_TABLE = {
     "history": Field("string (a path)", Derived("`<file stem>-history.json`"), "the fit's history (JSON); pdjax "

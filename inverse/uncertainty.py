@@ -15,6 +15,13 @@ has a larger hole at every speed and more work in one window of its energy histo
 next.  `ensemble_covariance` measures the noise from the members themselves, correlations included,
 and gives the covariance of the least-squares point under it (the sandwich A J^T S J A, A = (J^T J)^-1);
 `wider` keeps the wider of two covariances in every direction.
+
+Probes along one axis miss a valley that the linearised covariance has turned the wrong way, or
+misplaced.  `posterior_map` maps the loss itself around the estimate, in rings of directions whitened by
+the covariance (2, 4, 8 ... sigmas, each ring one batched call, a direction leaving the map once its loss
+has risen past 3 sigma).  Each direction's sigma is read where its loss crossed 3 sigma, and the
+covariance that fits those sigmas, with the offset of any lower point, is the posterior's about the
+estimate.
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-UNCERTAINTIES = ("auto", "linear", "probe")  # calibrate(uncertainty=...), optimizer.uncertainty in a file
+UNCERTAINTIES = ("auto", "linear", "probe", "map")  # calibrate(uncertainty=...), optimizer.uncertainty in a file
 RISE = 2.0  # the loss a 2-sigma step costs: 0.5 x 2^2
 STEPS = 2.0  # the first probe, in sigmas along the long axis
 
@@ -119,3 +126,116 @@ def wider(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return a
     w, U = np.linalg.eigh(0.5 * ((b - a) + (b - a).T))
     return a + U @ np.diag(np.maximum(w, 0.0)) @ U.T
+
+
+MAP_RISE = 4.5  # 0.5 x 3^2: where a direction's loss has risen this far (3 sigmas) its map ends and its sigma is read
+MAP_FIRST = 2.0  # the first ring, in sigmas of the covariance mapped
+MAP_MAX = 16.0  # the last ring
+
+
+class PosteriorMap(NamedTuple):
+    """The posterior's covariance about the estimate ``cz`` (optimiser coordinates; at least the one
+    mapped, in every direction), each map point's (ring in sigmas, z, loss rise over the estimate's),
+    whether every direction's loss rose past MAP_RISE within the map (False: the posterior reaches past
+    the last ring there, the covariance is a lower bound), and the lowest ring point's rise over the
+    lowest loss seen (0: a ring point is lower than the estimate)."""
+    cz: np.ndarray
+    points: list
+    closed: bool
+    lowest_rise: float
+
+
+def directions(n: int) -> np.ndarray:
+    """[D, n] unit vectors to every point of {-1, 0, 1}^n but the origin: the axes and the diagonals
+    (8 in two dimensions, 26 in three)."""
+    grid = np.stack(np.meshgrid(*[[-1.0, 0.0, 1.0]] * n, indexing="ij"), -1).reshape(-1, n)
+    grid = grid[np.any(grid != 0, axis=1)]
+    return grid / np.linalg.norm(grid, axis=1, keepdims=True)
+
+
+def posterior_map(losses: Callable[[np.ndarray], np.ndarray], z: np.ndarray, cz: np.ndarray, best_loss: float,
+                  first: float = MAP_FIRST, last: float = MAP_MAX) -> PosteriorMap:
+    """The covariance about the estimate ``z`` [n] of the posterior exp(-loss), the loss mapped in rings
+    around it: z + rho B d for the `directions` d, B the square root of ``cz`` [n, n] (the covariance
+    to check), rho = first, 2 first, ... up to ``last``.  ``losses`` maps points [P, n] to their losses
+    [P] in one call (inf or nan where a run failed), one call per ring, each with the directions whose
+    loss has not yet risen by MAP_RISE over the lowest seen.
+
+    Each direction's sigma is a third of the distance at which its loss crossed MAP_RISE (3 sigmas),
+    interpolated in sqrt(rise): exact for a quadratic.  An open direction counts twice its last ring (a
+    lower bound); a failed run leaves its direction to the opposite one; each line through the estimate
+    takes its farther side.  The precision that fits those sigmas by least squares
+    (`precision_from_sigmas`) gives the posterior's covariance, plus the offset of a mapped point lower
+    than the estimate.  The result is ``cz`` widened to it (`wider`), never narrowed."""
+    z, cz = np.asarray(z, float), np.asarray(cz, float)
+    n = len(z)
+    if not np.all(np.isfinite(cz)) or cz.shape != (n, n) or not math.isfinite(best_loss):
+        return PosteriorMap(cz, [], False, math.nan)
+    w, U = np.linalg.eigh(0.5 * (cz + cz.T))
+    B = U @ np.diag(np.sqrt(np.maximum(w, 0.0)))
+    dirs = directions(n)
+    points = [(0.0, z, 0.0, -1)]  # (ring, z, loss rise over the estimate, direction)
+    open_, rho, low = np.ones(len(dirs), bool), first, best_loss
+    while open_.any() and rho <= last * (1 + 1e-12):
+        idx = np.flatnonzero(open_)
+        zs = z + rho * (dirs[idx] @ B.T)
+        v = np.asarray(losses(zs), float)
+        v = np.where(np.isfinite(v), v, np.inf)
+        low = min(low, float(np.min(v)))
+        points += [(rho, zi, vi - best_loss, int(j)) for j, zi, vi in zip(idx, zs, v)]
+        open_[idx] = v - low < MAP_RISE
+        rho *= 2.0
+    rise = np.array([p[2] for p in points]) + best_loss - low  # over the lowest seen
+    post = _crossing_posterior(points, rise, dirs, B, low < best_loss)
+    pts = [(r, zi.tolist(), float(ri)) for r, zi, ri, _ in points]
+    lowest = float(np.min(rise[1:])) if len(rise) > 1 else math.nan
+    return PosteriorMap(cz if post is None else wider(cz, post), pts, not open_.any(), lowest)
+
+
+def _crossing_posterior(points, rise, dirs, B, offset: bool) -> np.ndarray | None:
+    """The posterior's covariance (optimiser coordinates) from each direction's crossing of MAP_RISE
+    (`posterior_map`); None where too few directions give one or their precision is not positive."""
+    k, qk = math.sqrt(2.0 * MAP_RISE), math.sqrt(MAP_RISE)  # the crossing: 3 sigmas, sqrt(rise) 3 / sqrt 2
+    sig = np.full(len(dirs), np.nan)
+    for j in range(len(dirs)):
+        prev_r, prev_q = 0.0, math.sqrt(max(rise[0], 0.0))
+        ray = [(r, ri) for (r, _, _, d), ri in zip(points, rise) if d == j]
+        for r, ri in ray:
+            if not math.isfinite(ri):  # a failed run: where this direction's posterior ends is unknown
+                break
+            q = math.sqrt(max(ri, 0.0))
+            if q >= qk:
+                sig[j] = (prev_r + (r - prev_r) * (qk - prev_q) / (q - prev_q) if q > prev_q else r) / k
+                break
+            prev_r, prev_q = r, q
+        else:  # open: beyond its last ring
+            sig[j] = 2.0 * prev_r / k if ray else np.nan
+    opposite = np.argmin(np.linalg.norm(dirs[:, None, :] + dirs[None, :, :], axis=2), axis=1)
+    sig = np.fmax(sig, sig[opposite])  # a line's farther crossing: a valley open on one side stays open
+    P = precision_from_sigmas(dirs, sig, 2.0 * max(r for r, *_ in points) / k)
+    if P is None:
+        return None
+    post = B @ np.linalg.inv(P) @ B.T
+    if offset:  # the lowest mapped point is not the estimate: the posterior reaches it
+        m = points[int(np.argmin(rise))][1] - points[0][1]
+        post = post + np.outer(m, m)
+    return post
+
+
+def precision_from_sigmas(dirs: np.ndarray, sig: np.ndarray, widest: float) -> np.ndarray | None:
+    """The symmetric P [n, n] with d.P.d = 1 / sig_d^2 along the unit directions ``dirs`` [D, n], by least
+    squares over the directions whose sigma is finite and positive, no direction's sigma over ``widest``
+    (a valley whose sides the directions do not agree on counts as open); None where the directions
+    do not determine P."""
+    ok = np.isfinite(sig) & (sig > 0)
+    n = dirs.shape[1]
+    pairs = [(a, b) for a in range(n) for b in range(a, n)]
+    X = np.stack([dirs[ok, a] * dirs[ok, b] * (1.0 if a == b else 2.0) for a, b in pairs], axis=1)
+    if len(X) < len(pairs) or np.linalg.matrix_rank(X) < len(pairs):
+        return None
+    p = np.linalg.lstsq(X, 1.0 / sig[ok] ** 2, rcond=None)[0]
+    P = np.zeros((n, n))
+    for (a, b), c in zip(pairs, p):
+        P[a, b] = P[b, a] = c
+    w, U = np.linalg.eigh(P)
+    return U @ np.diag(np.maximum(w, 1.0 / widest ** 2)) @ U.T

@@ -78,7 +78,9 @@ def test_calibration_recovers_lammps_set_a(sharp):
     assert res.loss < 0.2 * res.history[0].loss, [h.loss for h in res.history]
     for n, true in SETS["A"].items():
         assert abs(res.params[n] - true) < 2 * res.stderr[n], (n, res.params, res.stderr)
-    # the ensemble's default uncertainty: the linearised covariance checked by probes along its long axis
+    # the default uncertainty on a rough loss: the linearised covariance widened by the loss mapped
+    # around the estimate, a ring of 8 points at least, never narrower
     unc = res.settings["uncertainty"]
-    assert unc["rule"] == "probe" and len(unc["probes"]) >= 2 and unc["stretch"] >= 1.0
+    assert unc["rule"] == "map" and len(unc["points"]) >= 9, unc
+    assert {p["sigmas"] for p in unc["points"]} >= {0.0, 2.0}
     assert all(res.stderr[n] >= unc["linear_stderr"][n] * (1 - 1e-12) for n in res.names)

@@ -165,6 +165,29 @@ def test_trend_calibration_differentiates_only_at_the_start(fwd, truth):
         inverse.calibrate(fwd, targets, {"s00": S00}, jacobian_every=-1)
 
 
+def test_the_uncertainty_map_confirms_a_smooth_fit(fwd, truth):
+    """uncertainty = "map" on the smooth model, one target fitted exactly: the loss mapped around the
+    estimate (rings of two directions for one parameter, each one batched call reported to the callback)
+    rises at least as the Gauss-Newton covariance says (2 at 2 sigma; more where the radius bends), so
+    the reported sigma stays the linearised one: the map widens only where the loss says so."""
+    radii, _ = truth
+    targets = [inverse.Target({"speed": SPEEDS[0], "alpha": ALPHA}, perforation_radius=radii[0])]
+    seen = []
+    res = inverse.calibrate(fwd, targets, {"s00": S00 * 1.05}, max_iter=8, tol=1e-4, uncertainty="map",
+                            callback=seen.append)
+    assert res.converged and abs(res.params["s00"] / S00 - 1) < 1e-4, (res.reason, res.params)
+    unc = res.settings["uncertainty"]
+    rings = [h for h in seen if h.jacobian == "map"]
+    assert unc["rule"] == "map" and unc["closed"] and len(rings) >= 1 and all(h.iteration == -1 for h in rings)
+    sizes = [int(h.note.split()[2]) for h in rings]  # "uncertainty map: N points in one call, ..."
+    assert sizes[0] == 2 and len(unc["points"]) == 1 + sum(sizes)  # the estimate, then each ring's open directions
+    assert [q["sigmas"] for q in unc["points"][1:3]] == [2.0, 2.0]
+    rise = [q["rise"] for q in unc["points"][1:3]]
+    assert all(1.5 < r < 20.0 for r in rise), rise
+    assert res.stderr["s00"] == pytest.approx(unc["linear_stderr"]["s00"], rel=1e-9)
+    assert "the loss mapped at" in inverse.summary(res)
+
+
 def test_calibration_with_an_optax_optimizer(fwd, truth):
     import optax
     radii, _ = truth

@@ -15,7 +15,8 @@ from inverse.report import summary
 from inverse.optimizers import fit_trend, levenberg_marquardt, local_trends
 from inverse.spec import SpecError, default_steps, load_spec, residual_horizon
 from inverse.targets import Target, history_bounds, last_history_step, row_names, sigmas
-from inverse.uncertainty import ensemble_covariance, probe_long_axis, wider
+from inverse.uncertainty import (MAP_RISE, directions, ensemble_covariance, posterior_map, precision_from_sigmas,
+                                 probe_long_axis, wider)
 
 
 def test_transforms_round_trip_and_stay_inside_bounds():
@@ -118,6 +119,32 @@ def test_the_summary_names_each_history_window():
     assert lines[0].split()[:3] == ["200", "m/s", "perforation_radius"]
     assert lines[1].split()[2:] == ["work,", "steps", "0-28", "0.2", "J", "0.25", "J", f"{0.05 / 2.2e-3:+.2f}"]
     assert lines[2].split()[2:] == ["work,", "steps", "28-56", "2", "J", "1.9", "J", f"{-0.1 / 2.2e-3:+.2f}"]
+
+
+def test_the_summary_says_what_the_map_found():
+    """With uncertainty = "map": the sigmas before and after, whether the map closed, and the span of
+    the mapped points within the 95 % region (loss within 3 of the lowest, a point below the estimate's
+    included)."""
+    t = [Target({"speed": 200.0}, perforation_radius=2e-3)]
+    pts = [{"sigmas": 0.0, "params": {"alpha": 0.3, "s00": 0.006}, "rise": 0.0, "weight": 1.0},
+           {"sigmas": 2.0, "params": {"alpha": 0.2, "s00": 0.007}, "rise": 1.0, "weight": 0.1},
+           {"sigmas": 4.0, "params": {"alpha": 0.01, "s00": 0.009}, "rise": -0.5, "weight": 0.1},
+           {"sigmas": 2.0, "params": {"alpha": 0.4, "s00": 0.005}, "rise": 2.6, "weight": 0.0}]
+    unc = {"rule": "map", "linear_stderr": {"alpha": 0.03, "s00": 1e-4}, "stderr": {"alpha": 0.4, "s00": 1e-3},
+           "closed": False, "points": pts}
+    res = Result(names=["alpha", "s00"], params={"alpha": 0.3, "s00": 0.006}, stderr=unc["stderr"],
+                 covariance=np.eye(2), loss=1.0, predictions=[2.1e-3], rows=sigmas(t, 5e-4), history=[],
+                 converged=True, reason="test", wall_s=1.0, targets=t, settings={"uncertainty": unc})
+    text = summary(res)
+    assert "the loss mapped at 3 points around the estimate gives the posterior's sigmas (alpha 0.03 -> 0.4, " \
+           "s00 0.0001 -> 0.001); the loss has not risen by 4.5" in text
+    assert "2 of the 3 mapped points are within the 95 % region (loss within 3 of the lowest); with the " \
+           "estimate, they span alpha 0.01-0.3, s00 0.006-0.009" in text
+    pts[2]["rise"] = -3.5  # the estimate is now outside the region
+    assert "1 of the 3 mapped points are within the 95 % region" not in summary(res)
+    pts[1]["rise"] = -3.0
+    assert "2 of the 3 mapped points are within the 95 % region (loss within 3 of the lowest); they span " \
+           "alpha 0.01-0.2, s00 0.007-0.009" in summary(res)
 
 
 @pytest.mark.parametrize("fields, match", [
@@ -336,6 +363,91 @@ def test_probes_report_an_open_valley_and_take_failed_runs_as_steep():
     assert pr.stretch == 1.0 and pr.closed == (True, True) and np.allclose(pr.cz, cov)
     pr = probe_long_axis(lambda z: 0.3, np.zeros(2), np.full((2, 2), np.inf), 0.3)  # nothing to probe
     assert pr.probes == [] and pr.stretch == 1.0
+
+
+def _batched_quadratic(cov, centre=(0.0, 0.0), floor=0.3):
+    """A loss 0.5 (z - centre) cov^-1 (z - centre) + floor over points [P, 2], recording each call's size."""
+    inv, c, calls = np.linalg.inv(cov), np.asarray(centre), []
+
+    def losses(zs):
+        calls.append(len(zs))
+        d = np.asarray(zs) - c
+        return floor + 0.5 * np.einsum("pi,ij,pj->p", d, inv, d)
+
+    return losses, calls
+
+
+def test_the_map_finds_a_valley_turned_away_from_the_covariance_and_its_offset():
+    cov = np.diag([0.04, 0.0025])
+    t = 0.3  # the valley is 17 degrees off the covariance's axes and 3x as long
+    R = np.array([[math.cos(t), -math.sin(t)], [math.sin(t), math.cos(t)]])
+    true = R @ np.diag([9 * 0.04, 0.01]) @ R.T
+    losses, calls = _batched_quadratic(true)
+    pm = posterior_map(losses, np.zeros(2), cov, 0.3)
+    np.testing.assert_allclose(pm.cz, true, rtol=1e-8)  # each crossing is exact for a quadratic
+    assert calls[:2] == [8, 8] and all(a >= b for a, b in zip(calls, calls[1:]))  # rings, closing directions
+    assert pm.closed and len(pm.points) == 1 + sum(calls) and pm.lowest_rise > 0
+    m = np.array([0.3, 0.05])  # the same valley, its minimum set off from the estimate
+    losses, _ = _batched_quadratic(true, centre=m)
+    pm = posterior_map(losses, np.zeros(2), cov, float(losses(np.zeros((1, 2)))[0]))
+    assert pm.lowest_rise == 0.0  # a ring point is lower than the estimate
+    assert m @ np.linalg.solve(pm.cz, m) < 1.0  # the minimum is within 1 sigma of the estimate
+    assert np.all(np.linalg.eigvalsh(pm.cz - true) >= 0)  # and the valley's own width is kept
+
+
+def test_the_map_keeps_a_valley_open_on_one_side_open():
+    """A loss that rises along one axis on one side only: that line takes its farther side, open, so its
+    sigma is the map's lower bound (twice the last ring, over 3) and the report says it is open."""
+    cov = np.diag([0.04, 0.0025])
+    inv = np.linalg.inv(cov)
+
+    def losses(zs):
+        zs = np.asarray(zs)
+        steep = 0.3 + 0.5 * np.einsum("pi,ij,pj->p", zs, inv, zs)
+        return np.where(zs[:, 0] < -1e-12, 0.3 + 0.5 * zs[:, 1] ** 2 / 0.0025, steep)
+
+    pm = posterior_map(losses, np.zeros(2), cov, 0.3)
+    sd = np.sqrt(np.diag(pm.cz))
+    assert sd[0] == pytest.approx(2 * 16 / 3 * 0.2, rel=1e-6) and 0.05 <= sd[1] < 0.0505  # the steep axis kept
+    assert not pm.closed
+
+
+def test_a_precision_from_sigmas_along_directions():
+    P = np.array([[2.0, 0.7], [0.7, 1.0]])
+    d = directions(2)
+    sig = 1.0 / np.sqrt(np.einsum("di,ij,dj->d", d, P, d))
+    np.testing.assert_allclose(precision_from_sigmas(d, sig, 100.0), P, rtol=1e-12)
+    # sigmas no quadratic form fits (one side of a line far longer than the other, as on a twin of the
+    # reduced plate): the least-squares form is not positive, its weak direction counts as open, at the
+    # widest sigma allowed
+    bad = np.array([0.556, 2.667, 10.667, 0.519, 1.735, 1.232, 2.112, 2.667])
+    Q = precision_from_sigmas(d, bad, 20.0)
+    assert np.linalg.eigvalsh(Q).min() == pytest.approx(1 / 20.0 ** 2)
+    assert precision_from_sigmas(d, np.where(np.arange(8) < 6, np.nan, 1.0), 20.0) is None  # one line: too few
+
+
+def test_the_map_never_narrows_and_leaves_failed_runs_out():
+    cov = np.diag([0.04, 0.01])
+    losses, calls = _batched_quadratic(cov / 4)  # the loss is steeper than the covariance says: kept
+    pm = posterior_map(losses, np.zeros(2), cov, 0.3)
+    assert np.allclose(pm.cz, cov) and calls == [8] and pm.closed  # rise 8 at 2 sigma: one ring
+    losses, _ = _batched_quadratic(cov * 9)
+    half = lambda zs: np.where(np.asarray(zs)[:, 0] > 1e-9, np.nan, losses(zs))  # one side blows up: no weight
+    pm = posterior_map(half, np.zeros(2), cov, 0.3)
+    assert np.all(np.linalg.eigvalsh(pm.cz - cov) >= -1e-12)  # still wider than the covariance mapped
+    assert all(math.isinf(r) for _, zi, r in pm.points if zi[0] > 1e-9)
+
+
+def test_the_map_says_when_the_valley_runs_past_its_last_ring():
+    cov = np.diag([0.04, 0.01])
+    pm = posterior_map(lambda zs: np.full(len(zs), 0.3), np.zeros(2), cov, 0.3)  # flat: never rises
+    assert not pm.closed and len(pm.points) == 1 + 8 * 4  # rings at 2, 4, 8, 16 sigmas, every direction open
+    np.testing.assert_allclose(pm.cz, (2 * 16 / 3) ** 2 * cov, rtol=1e-12)  # each sigma the lower bound
+    pm = posterior_map(lambda zs: np.zeros(len(zs)), np.zeros(2), np.full((2, 2), np.inf), 0.3)
+    assert pm.points == [] and not pm.closed  # nothing to map
+    assert directions(2).shape == (8, 2) and directions(3).shape == (26, 3)
+    assert np.allclose(np.linalg.norm(directions(3), axis=1), 1.0)
+    assert MAP_RISE == pytest.approx(4.5)
 
 
 def test_ensemble_covariance_is_the_sandwich_of_the_members_noise():
