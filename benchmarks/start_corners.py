@@ -5,6 +5,7 @@ paper's 0.00627, alpha 0.05 and 0.45), the same answer or the same set of basins
     python benchmarks/start_corners.py examples/twin.toml --out benchmarks/start_corners_twin.json
     python benchmarks/start_corners.py examples/twin.toml --set target.radius=0.006 --set clamp.0.radius=0.005 \\
         --set run.steps=400 --out start_corners_reduced.json
+    python benchmarks/start_corners.py examples/twin.toml --survey 24 --out benchmarks/start_corners_twin_survey.json
     python benchmarks/start_corners.py --analyse benchmarks/start_corners_twin.json
 
 Each start is one `inverse.fit` of the file with every other setting as the file has it (the models
@@ -22,6 +23,7 @@ import json
 import math
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -48,8 +50,6 @@ def starts(spec) -> dict[str, dict[str, float]]:
 
 
 def run_start(spec, models, init: dict) -> dict:
-    from dataclasses import replace
-
     t0 = time.perf_counter()
     res = inverse.fit(replace(spec, init=init), models=models)
     return {"init": init, "params": res.params, "stderr": res.stderr, "covariance": np.asarray(res.covariance).tolist(),
@@ -60,7 +60,8 @@ def run_start(spec, models, init: dict) -> dict:
 
 def analyse(data: dict) -> None:
     truth = data.get("truth") or {}
-    print(f"{data['file']} {' '.join(data['set'])}: {len(data['starts'])} starts; float64, this machine")
+    print(f"{data['file']} {' '.join(data['set'])}: {len(data['starts'])} starts, survey = {data.get('survey', 0)}; "
+          "float64, this machine")
     print("| start | estimate s00, alpha | error s00 %, alpha | 1 sigma s00 %, alpha | loss | basins | wall s | end |")
     print("|---|---|---|---|---|---|---|---|")
     rows = list(data["starts"].items())
@@ -92,6 +93,7 @@ def main(argv=None):
     ap.add_argument("--set", action="append", default=[], help="scene override, as pdjax calibrate --set")
     ap.add_argument("--out", type=Path, default=Path("start_corners.json"))
     ap.add_argument("--only", action="append", default=[], help="run only these starts (names as printed)")
+    ap.add_argument("--survey", type=int, default=None, help="replace the file's survey (global stage) points")
     ap.add_argument("--analyse", type=Path, default=None, help="print the table of a saved JSON, run nothing")
     args = ap.parse_args(argv)
     if args.analyse:
@@ -99,11 +101,14 @@ def main(argv=None):
     if not args.file:
         ap.error("a calibration file is needed unless --analyse is given")
     spec = load_spec(args.file, args.set)
-    data = {"file": args.file, "set": args.set, "truth": dict(spec.truth), "starts": {}}
+    if args.survey is not None:
+        spec = replace(spec, survey=args.survey)
+    data = {"file": args.file, "set": args.set, "survey": spec.survey, "truth": dict(spec.truth), "starts": {}}
     if args.out.exists():
         old = json.loads(args.out.read_text())
-        if (old["file"], old["set"]) != (args.file, args.set):
-            raise SystemExit(f"{args.out}: saved for {old['file']} {old['set']}; give another --out")
+        if (old["file"], old["set"], old.get("survey", 0)) != (args.file, args.set, spec.survey):
+            raise SystemExit(f"{args.out}: saved for {old['file']} {old['set']} survey {old.get('survey', 0)}; "
+                             "give another --out")
         data["starts"] = old["starts"]
     models = inverse.build_models(spec)
     for name, init in starts(spec).items():
