@@ -126,10 +126,10 @@ def test_the_summary_says_what_the_map_found():
     the mapped points within the 95 % region (loss within 3 of the lowest, a point below the estimate's
     included)."""
     t = [Target({"speed": 200.0}, perforation_radius=2e-3)]
-    pts = [{"sigmas": 0.0, "params": {"alpha": 0.3, "s00": 0.006}, "rise": 0.0, "weight": 1.0},
-           {"sigmas": 2.0, "params": {"alpha": 0.2, "s00": 0.007}, "rise": 1.0, "weight": 0.1},
-           {"sigmas": 4.0, "params": {"alpha": 0.01, "s00": 0.009}, "rise": -0.5, "weight": 0.1},
-           {"sigmas": 2.0, "params": {"alpha": 0.4, "s00": 0.005}, "rise": 2.6, "weight": 0.0}]
+    pts = [{"sigmas": 0.0, "params": {"alpha": 0.3, "s00": 0.006}, "rise": 0.0},
+           {"sigmas": 2.0, "params": {"alpha": 0.2, "s00": 0.007}, "rise": 1.0},
+           {"sigmas": 4.0, "params": {"alpha": 0.01, "s00": 0.009}, "rise": -0.5},
+           {"sigmas": 2.0, "params": {"alpha": 0.4, "s00": 0.005}, "rise": 2.6}]
     unc = {"rule": "map", "linear_stderr": {"alpha": 0.03, "s00": 1e-4}, "stderr": {"alpha": 0.4, "s00": 1e-3},
            "closed": False, "points": pts}
     res = Result(names=["alpha", "s00"], params={"alpha": 0.3, "s00": 0.006}, stderr=unc["stderr"],
