@@ -141,7 +141,9 @@ def rescore(t: dict, rule: str) -> np.ndarray:
     what the noise in its fitted slopes adds), "wide" (the same trend with a kernel 3 x as wide),
     "profile" (the reported one, each sigma widened to half the extent of the points whose trend loss
     is within 2 of the best), "map" (the probe's, or the reported one, widened to the posterior of the
-    loss mapped around the reported point, `inverse.uncertainty.posterior_map`, from ``--map``).  NaN where a rule's data was not computed for this twin."""
+    loss mapped around the reported point, `inverse.uncertainty.posterior_map`, from ``--map``, or the
+    reported one of a fit with uncertainty = "map").  NaN where a rule's data was not computed for this
+    twin."""
     names = t["names"]
     z, r, bnd = _points(t)
     rough, prior = t["roughness"], np.array(t["jacobian_prior"])
@@ -341,10 +343,17 @@ def mapped(spec, ref, t: dict) -> dict:
     from inverse.calibrate import _map
 
     obj, bnd = _objective(spec, t, ref)
-    base = np.asarray(t["probe"]["covariance"] if "probe" in t else t["covariance"], float)
-    out = _map(obj, transforms.to_unconstrained(t["params"], bnd), base, t["loss"], bnd, t["names"])
+    out = _map(obj, transforms.to_unconstrained(t["params"], bnd), _mapped_from(t, {}), t["loss"], bnd, t["names"])
     out["covariance"] = out["covariance"].tolist()
     return out
+
+
+def _mapped_from(t: dict, m: dict) -> np.ndarray:
+    """The covariance a twin's map starts from: the one its map ``m`` recorded, else the probes' or the
+    reported one (physical units)."""
+    if "mapped_covariance" in m:
+        return np.asarray(m["mapped_covariance"], float)
+    return np.asarray(t["probe"]["covariance"] if "probe" in t else t["covariance"], float)
 
 
 def remapped(t: dict) -> dict:
@@ -364,9 +373,8 @@ def remapped(t: dict) -> dict:
         assert all(math.isclose(float(a[n]), q["params"][n], rel_tol=1e-9) for a, q in zip(th, got) for n in names)
         return np.array([t["loss"] + q["rise"] for q in got])
 
-    base = np.asarray(m["mapped_covariance"] if "mapped_covariance" in m else t["probe"]["covariance"]
-                      if "probe" in t else t["covariance"], float)
-    pm = posterior_map(losses, np.array([float(zb[n]) for n in names]), base / np.outer(D, D), t["loss"])
+    pm = posterior_map(losses, np.array([float(zb[n]) for n in names]), _mapped_from(t, m) / np.outer(D, D),
+                       t["loss"])
     return dict(m, covariance=(np.outer(D, D) * pm.cz).tolist(), closed=pm.closed, lowest_rise=pm.lowest_rise)
 
 

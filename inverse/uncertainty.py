@@ -194,7 +194,7 @@ def posterior_map(losses: Callable[[np.ndarray], np.ndarray], z: np.ndarray, cz:
 
 def _crossing_posterior(points, rise, dirs, B, offset: bool) -> np.ndarray | None:
     """The posterior's covariance (optimiser coordinates) from each direction's crossing of MAP_RISE
-    (`posterior_map`); None where too few directions give one or their precision is not positive."""
+    (`posterior_map`); None where too few directions give one to determine it."""
     k, qk = math.sqrt(2.0 * MAP_RISE), math.sqrt(MAP_RISE)  # the crossing: 3 sigmas, sqrt(rise) 3 / sqrt 2
     sig = np.full(len(dirs), np.nan)
     for j in range(len(dirs)):
