@@ -86,9 +86,10 @@ def _pdjax(*args, **kw):
                             text=True, **kw)
 
 
-def _wait_frames(path, k, proc, timeout=240):
+def _wait_frames(path, k, proc, timeout=240, pause=False):
     """Wait until the running ``proc`` has written ``k`` frames to ``path``, reading the file while it
-    is being written (which HDF5 refuses unless the writer uses SWMR)."""
+    is being written (which HDF5 refuses unless the writer uses SWMR).  ``pause``: stop ``proc``
+    (SIGSTOP) there, so that what the test does next cannot race the run to its end on a busy machine."""
     t0 = time.time()
     while time.time() - t0 < timeout:
         assert proc.poll() is None, proc.communicate()
@@ -96,10 +97,12 @@ def _wait_frames(path, k, proc, timeout=240):
             try:
                 fr = read_frame(path)
                 if fr["frames"] >= k:
+                    if pause:
+                        proc.send_signal(signal.SIGSTOP)
                     return fr
             except ValueError:  # no frame yet
                 pass
-        time.sleep(0.1)
+        time.sleep(0.02)
     raise AssertionError(f"no {k} frames in {timeout} s")
 
 
@@ -115,19 +118,21 @@ def test_ctrl_c_kill_and_resume_end_to_end(tmp_path):
     assert done.returncode == 0, done.stderr
     out = tmp_path / "r.h5"
     p = _pdjax("run", *scene, "-o", str(out), "--dump", str(tmp_path / "r.dump"), "--no-progress")
-    _wait_frames(out, 3, p)
+    _wait_frames(out, 3, p, pause=True)  # the file open for writing, its writer stopped mid-run
     live = subprocess.run([sys.executable, "-m", "pdjax.cli", "metrics", str(out), "--json"], capture_output=True,
                           text=True)
     assert live.returncode == 0 and "perforation_radius" in live.stdout, live.stderr
     p.kill()
     p.communicate()
     _, ck = read_checkpoint(out)
-    assert ck is not None and ck.step >= 100
+    assert ck is not None and 100 <= ck.step <= 1000
 
     p = _pdjax("run", "--resume", str(out), "--no-progress")
-    _wait_frames(out, ck.frames + 3, p)
+    _wait_frames(out, ck.frames + 3, p, pause=True)
+    assert read_frame(out)["step"] < 2000, "the resumed run ended before the test could interrupt it"
+    p.send_signal(signal.SIGINT)  # delivered when the run goes on
     t0 = time.time()
-    p.send_signal(signal.SIGINT)
+    p.send_signal(signal.SIGCONT)
     stdout, stderr = p.communicate(timeout=30)
     assert time.time() - t0 < 5, f"{time.time() - t0:.1f} s from Ctrl-C to exit"
     assert p.returncode == 130, stderr
