@@ -55,7 +55,14 @@ pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves
 S00, ALPHA = 0.00627, 0.25
 SPEEDS = (200.0, 240.0, 280.0, 300.0, 320.0, 360.0, 400.0)
 SETS = {"3 speeds": (200.0, 300.0, 400.0), "6 speeds": (200.0, 240.0, 280.0, 320.0, 360.0, 400.0)}
-SIDE = ((S00 * 0.95, ALPHA), (S00 * 1.05, ALPHA), (S00, 0.21), (S00, 0.29))
+SIDE = ((S00 * 0.95, ALPHA), (S00 * 1.05, ALPHA), (S00, ALPHA - 0.04), (S00, ALPHA + 0.04))
+
+
+def set_point(s00: float, alpha: float) -> None:
+    """Measure the floor at (s00, alpha) instead of the twin's truth (--point)."""
+    global S00, ALPHA, SIDE
+    S00, ALPHA = s00, alpha
+    SIDE = ((S00 * 0.95, ALPHA), (S00 * 1.05, ALPHA), (S00, ALPHA - 0.04), (S00, ALPHA + 0.04))
 MEMBERS_TRUTH, MEMBERS_SIDE = 16, 4
 KS = (1, 4, 8, 16)
 
@@ -69,6 +76,8 @@ def measure(path: Path, speeds, steps: int | None, overrides=()) -> dict:
     if data.get("set", []) != list(overrides):
         raise SystemExit(f"{path}: measured with --set {data.get('set', [])}, not {list(overrides)}; "
                          "give another --out")
+    if data.setdefault("point", [S00, ALPHA]) != [S00, ALPHA]:
+        raise SystemExit(f"{path}: measured at --point {data['point']}, not {[S00, ALPHA]}; give another --out")
     sim = pdjax.setup(pdjax.load_scene("plate-impact", ["material.alpha=0.25", *overrides]))
     fwd = make_forward(sim, steps=steps, damage="sharp", temperatures=Temperatures(0.0, 0.0, 0.0))
     data["steps"], data["nodes"] = fwd.steps, sim.n_nodes
@@ -398,7 +407,12 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=None, help="default: the scene's run.steps (800)")
     ap.add_argument("--set", action="append", default=[], help="scene override (another plate: another --out)")
     ap.add_argument("--analyse", action="store_true", help="no runs: the tables from --out")
+    ap.add_argument("--point", type=float, nargs=2, metavar=("S00", "ALPHA"), default=[S00, ALPHA],
+                    help="where to measure the floor (default: the twin's truth, 0.00627 0.25)")
     args = ap.parse_args(argv)
+    set_point(*args.point)
+    if args.analyse and json.loads(args.out.read_text()).get("point", [0.00627, 0.25]) != list(args.point):
+        raise SystemExit(f"{args.out} was measured at another --point")
     data = json.loads(args.out.read_text()) if args.analyse else measure(args.out, args.speeds, args.steps, args.set)
     analyse(data, list(args.speeds))
     analyse_observables(data, list(args.speeds))

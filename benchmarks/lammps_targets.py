@@ -9,7 +9,7 @@ positions and damage.  Writes every radius to ``--out`` (JSON; runs found there 
 prints the [[target]] tables of two calibration files: centred radii (``impact_points = "scene"``)
 and the offsets' means (``impact_points = K``).
 
-    python benchmarks/lammps_targets.py                      # 2 sets x 3 speeds x (1 + 4) runs, ~10 min
+    python benchmarks/lammps_targets.py                      # 3 sets x 3 speeds x (1 + 4) runs, ~15 min
     python benchmarks/lammps_targets.py --reduced --out tests/data/lammps_targets_reduced.json
 """
 
@@ -31,7 +31,8 @@ import numpy as np  # noqa: E402
 from pdjax import impact_points  # noqa: E402
 from vs_lammps import plate_script  # noqa: E402
 
-SETS = {"A": (0.0058, 0.20), "B": (0.0068, 0.30)}  # (s00, alpha): never used to tune pdjax's calibration
+# (s00, alpha): never used to tune pdjax's calibration; C is issue 31's held-out set (docs/calibration.md)
+SETS = {"A": (0.0058, 0.20), "B": (0.0068, 0.30), "C": (0.0045, 0.15)}
 SPEEDS = (200.0, 300.0, 400.0)
 SPACING, Y0 = 0.0005, 0.00155
 

@@ -55,6 +55,7 @@ def run_start(spec, models, init: dict) -> dict:
     return {"init": init, "params": res.params, "stderr": res.stderr, "covariance": np.asarray(res.covariance).tolist(),
             "names": res.names, "loss": res.loss, "iterations": res.iterations, "converged": res.converged,
             "reason": res.reason, "wall_s": time.perf_counter() - t0, "basins": res.settings.get("basins"),
+            "global_stage": res.settings.get("global_stage"),
             "uncertainty_rule": (res.settings.get("uncertainty") or {}).get("rule")}
 
 
@@ -93,7 +94,8 @@ def main(argv=None):
     ap.add_argument("--set", action="append", default=[], help="scene override, as pdjax calibrate --set")
     ap.add_argument("--out", type=Path, default=Path("start_corners.json"))
     ap.add_argument("--only", action="append", default=[], help="run only these starts (names as printed)")
-    ap.add_argument("--survey", type=int, default=None, help="replace the file's survey (global stage) points")
+    ap.add_argument("--survey", type=lambda v: v if v == "auto" else int(v), default=None,
+                    help="replace the file's survey (global stage): auto or a number of points")
     ap.add_argument("--analyse", type=Path, default=None, help="print the table of a saved JSON, run nothing")
     args = ap.parse_args(argv)
     if args.analyse:

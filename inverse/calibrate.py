@@ -471,8 +471,9 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
             if finite:
                 J = Js[-1]
             near = np.sum(np.sum((np.stack([q[0] for q in points]) - zb) ** 2, axis=1) < (3.0 * roughness) ** 2)
+            remaining, fits = _step_sigmas(best[2], best[5]), _fits_the_sigmas(best[5], len(names))
             notes.append(f"trend loss {tl[-1]:.4g} here, best {trend_loss:.4g} at point {b} of {len(points)} "
-                         f"({int(near)} within 3 x roughness)")
+                         f"({int(near)} within 3 x roughness), its least-squares point {remaining:.2g} sigma away")
         else:
             improved = best is None or loss < best[0]
             if improved:
@@ -506,7 +507,6 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
             prev_best_theta = theta
         if by_trend:  # the trend's least-squares point reached, it fits as well as the sigmas allow, and
             # sharp points around the best one, not the smooth prior, set the trend (and the covariance)
-            remaining, fits = _step_sigmas(best[2], best[5]), _fits_the_sigmas(best[5], len(names))
             if remaining < 0.2 and fits and near >= 2 * len(names) + 1:
                 reason, converged = (f"the trend's least-squares point is {remaining:.2g} sigma from the best point "
                                      f"(< 0.2), its chi^2 is within the sigmas' 95 % range, and {int(near)} points "

@@ -126,7 +126,9 @@ def fit(spec: Spec, *, models: Models | None = None, targets: Sequence[Target] |
                    jacobian_every=opt["jacobian_every"], roughness=opt.get("roughness", 0.02), rank=opt["rank"],
                    callback=callback, reference=models.residuals, impact_points=spec.impact_points,
                    uncertainty=opt["uncertainty"])
-    if spec.survey > 0:  # global before local
+    if spec.survey == "auto":
+        res = _local_then_global(spec, models, targets, options, log)
+    elif spec.survey > 0:  # global before local
         res = search(models.jacobian, targets, spec.init, spec.make_optimizer(), points=spec.survey, log=log,
                      **options)
     else:
@@ -135,6 +137,29 @@ def fit(spec: Spec, *, models: Models | None = None, targets: Sequence[Target] |
                         residual_rule=spec.residual_steps)
     if models.settling is not None:
         res.settings["settling"] = models.settling.describe()
+    return res
+
+
+def _local_then_global(spec: Spec, models: Models, targets: Sequence[Target], options: dict, log) -> Result:
+    """``survey = "auto"``: one local fit from the start; if its loss says it missed (`inverse.survey.misfit`),
+    the global stage from there, through the same compiled objective, the first fit one of its basins."""
+    from inverse import transforms
+    from inverse.calibrate import Objective, calibrate
+    from inverse.survey import DEFAULT_POINTS, misfit, search
+
+    names = sorted(spec.init)
+    obj = Objective(models.jacobian, targets, names, transforms.bounds_for(names, options["bounds"]),
+                    spec.jacobian, models.residuals, spec.impact_points)
+    first = calibrate(models.jacobian, targets, spec.init, spec.make_optimizer(), objective=obj, **options)
+    why = misfit(first)
+    if why is None:
+        first.settings["global_stage"] = (f"not needed: the local fit's loss {first.loss:.4g} is within the 95 % range "
+                                          "of chi^2 (survey = \"auto\")")
+        return first
+    _say(log, f"{why}; the global stage follows (survey = \"auto\": {DEFAULT_POINTS} points)")
+    res = search(models.jacobian, targets, spec.init, spec.make_optimizer(), points=DEFAULT_POINTS, log=log,
+                 objective=obj, first=first, **options)
+    res.settings["global_stage"] = why
     return res
 
 

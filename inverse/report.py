@@ -67,9 +67,9 @@ def _value(metric: str, v: float, width: int = 0) -> str:
 
 def _basin_lines(result) -> list[str]:
     """The global stage's basins (`inverse.search`): each one's fit, and a warning where several fit."""
-    basins = result.settings.get("basins")
+    basins, why = result.settings.get("basins"), result.settings.get("global_stage")
     if not basins:
-        return []
+        return [f"  global stage {why}"] if why else []
     best, near = result.settings["best_basin"], result.settings["within_noise"]
 
     def one(k):
@@ -77,8 +77,9 @@ def _basin_lines(result) -> list[str]:
         return (f"basin {k + 1}: " + ", ".join(f"{n} {b['params'][n]:.5g} +- {b['stderr'][n]:.2g}" for n in result.names)
                 + f", loss {b['loss']:.4g}")
 
-    lines = [f"  survey of {len(result.settings['survey']['points'])} points, {len(basins)} basin"
-             f"{'s' if len(basins) > 1 else ''} fitted; the result is basin {best + 1}'s"]
+    lines = [f"  global stage run because {why}"] if why else []
+    lines += [f"  survey of {len(result.settings['survey']['points'])} points, {len(basins)} basin"
+              f"{'s' if len(basins) > 1 else ''} fitted; the result is basin {best + 1}'s"]
     if len(near) > 1:
         lines.append(f"  WARNING: {len(near)} basins fit within the noise (loss within the 95 % range of the best's, "
                      "parameters more than 2 sigma apart): the targets do not decide between")

@@ -96,11 +96,13 @@ TOP_TABLE = {
                            "the model's radius: the mean over this many sphere centres at sub-lattice offsets "
                            "(pdjax.impact_points; needs a sphere indenter), or scene: the scene's own centre only (to "
                            "match radii of runs centred on a lattice column)"),
-    "survey": Field("integer >= 0", 0, "the global stage (inverse.survey): the residual model at the start and this "
-                    "many Halton points over a box around it (alpha 0-0.5, a scale parameter a factor 2 either way), "
-                    "in one batched call, each target at its first impact point; then a local fit from the best point "
-                    "of each basin whose loss comes near the best (at most 3), and the result names every basin that "
-                    "fits within the noise; 0: one local fit from the start"),
+    "survey": Field('`"auto"` or an integer >= 0', "auto", "the global stage (inverse.survey): the residual model "
+                    "at the start and this many Halton points over a box around it (alpha 0-0.5, a scale parameter a "
+                    "factor 2 either way), in one batched call, each target at its first impact point; then a local "
+                    "fit from the best point of each basin whose loss comes near the best (at most 3), and the result "
+                    "names every basin that fits within the noise; 0: one local fit from the start; auto: one local "
+                    "fit from the start, then the global stage of 24 points only if that fit's loss is above the 95 % "
+                    "range of chi^2 (a false basin), the first fit one of its basins"),
 }
 PARAMETER_TABLE = {
     "init": Field("number", REQUIRED, "starting value, strictly inside the bounds; NAME = X is short for "
@@ -243,7 +245,7 @@ class Spec:
     truth: dict[str, float] = field(default_factory=dict)
     residual_steps: int | str = "end"
     impact_points: int | str = "scene"
-    survey: int = 0
+    survey: int | str = "auto"
 
     def make_optimizer(self) -> optax.GradientTransformation:
         o, d = self.optimizer, OPTIMIZER_TABLE
@@ -366,8 +368,9 @@ def _model_options(raw: dict, where: str, scene: Scene) -> dict:
         raise SpecError(f"{where}: impact_points = {impact_points!r}: needs a sphere indenter, and scene "
                         f"{scene.name} has none; use impact_points = 'scene'")
     survey = raw.get("survey", d["survey"])
-    if not (isinstance(survey, int) and not isinstance(survey, bool) and survey >= 0):
-        raise SpecError(f"{where}: survey = {survey!r}: must be an integer >= 0 (points of the global stage; 0: none)")
+    if not (survey == "auto" or (isinstance(survey, int) and not isinstance(survey, bool) and survey >= 0)):
+        raise SpecError(f"{where}: survey = {survey!r}: must be 'auto' (the global stage only where the local fit "
+                        "misfits) or an integer >= 0 (points of the global stage before the local fits; 0: none)")
     return dict(steps=steps, gradient=gradient, jacobian=jacobian, residuals=residuals,
                 residual_steps=residual_steps, impact_points=impact_points, survey=survey)
 

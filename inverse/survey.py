@@ -117,10 +117,12 @@ def survey(objective: Objective, start: Mapping[str, float], box: Mapping[str, t
     return Survey(list(names), box, pts, unit, losses, time.perf_counter() - t0)
 
 
-def starts(sv: Survey, max_basins: int = MAX_BASINS, separation: float = SEPARATION) -> list[int]:
+def starts(sv: Survey, max_basins: int = MAX_BASINS, separation: float = SEPARATION,
+           avoid: Sequence[np.ndarray] = ()) -> list[int]:
     """Indices of the points to fit from: the best, then, best first, each point farther than
     ``separation`` (unit coordinates) from every one picked, while its loss is at most twice the best's
-    plus the 95 % chi^2 range of the parameters (what a basin's floor could still come down to)."""
+    plus the 95 % chi^2 range of the parameters (what a basin's floor could still come down to).
+    ``avoid``: unit coordinates of basins fitted already (a point near one of them is not picked)."""
     from scipy.stats import chi2
 
     order = [int(i) for i in np.argsort(sv.losses) if np.isfinite(sv.losses[i])]
@@ -132,9 +134,25 @@ def starts(sv: Survey, max_basins: int = MAX_BASINS, separation: float = SEPARAT
     for i in order:
         if sv.losses[i] > cut or len(picks) == max_basins:
             break
-        if all(np.linalg.norm(sv.unit[i] - sv.unit[j]) > separation for j in picks):
+        taken = [sv.unit[j] for j in picks] + [np.asarray(u) for u in avoid]
+        if all(np.linalg.norm(sv.unit[i] - u) > separation for u in taken):
             picks.append(i)
     return picks
+
+
+def misfit(result: Result) -> str | None:
+    """Why a local fit's answer may be a false basin, or None: its loss outside the 95 % range of chi^2
+    with m - n degrees of freedom (m residual rows, n parameters; m <= n: above 0.02, an exact fit
+    missed), what `survey = "auto"` runs the global stage for."""
+    from scipy.stats import chi2
+
+    m, n = len(result.rows), len(result.names)
+    limit = 0.5 * chi2.ppf(0.95, m - n) if m > n else 0.02
+    if np.isfinite(result.loss) and result.loss <= limit:
+        return None
+    within = (f"{limit:.3g}, the 95 % range of chi^2 with {m - n} degree{'s' * (m - n != 1)} of freedom" if m > n else
+              f"{limit:.3g}: {m} rows for {n} parameters fit exactly")
+    return f"the local fit's loss {result.loss:.4g} is above {within}; it may sit in a false basin"
 
 
 def _basin(res: Result, start: Mapping[str, float], survey_loss: float) -> dict:
@@ -168,29 +186,39 @@ def fits_within_noise(basins: Sequence[dict], n_params: int) -> list[int]:
 def search(forward, targets, init: Mapping[str, float], optimizer=None, *, bounds=None, box=None,
            points: int = DEFAULT_POINTS, max_basins: int = MAX_BASINS, jacobian: str = "forward",
            reference=None, impact_points="scene", callback: Callable | None = None,
-           log: Callable[[str], None] | None = None, **options) -> Result:
+           log: Callable[[str], None] | None = None, objective: Objective | None = None,
+           first: Result | None = None, **options) -> Result:
     """`survey` the box around ``init``, then `inverse.calibrate` from each of its `starts` (``options``:
-    calibrate's keywords), all through one `Objective` (compiled once).  Returns the fit with the lowest
-    loss; its ``settings["survey"]`` holds the map, ``settings["basins"]`` every basin's fit, and
-    ``settings["within_noise"]`` the basins (indices) that fit as well within the noise, best first: more
-    than one means the data admit several answers (`inverse.report.summary` lists them), and the
-    reported covariance then spans all of them (`spanning_covariance`; the best basin's own is kept in
-    ``settings["basin_covariance"]``)."""
+    calibrate's keywords), all through one `Objective` (compiled once; ``objective``: one built
+    before).  Returns the fit with the lowest loss; its ``settings["survey"]`` holds the map,
+    ``settings["basins"]`` every basin's fit, and ``settings["within_noise"]`` the basins (indices) that
+    fit as well within the noise, best first: more than one means the data admit several answers
+    (`inverse.report.summary` lists them), and the reported covariance then spans all of them
+    (`spanning_covariance`; the best basin's own is kept in ``settings["basin_covariance"]``).
+
+    first: a fit from ``init`` made before through ``objective`` (`survey = "auto"`: the local fit whose
+    loss `misfit` questions); it is basin 1, it counts towards ``max_basins``, and no survey point
+    near its answer is fitted again."""
     names = sorted(init)
     bnd = transforms.bounds_for(names, bounds)
-    obj = Objective(forward, targets, names, bnd, jacobian, reference, impact_points)
-    if options.get("size_contact", True):
+    obj = objective or Objective(forward, targets, names, bnd, jacobian, reference, impact_points)
+    if options.get("size_contact", True) and objective is None:
         obj.resize(init)
     sv = survey(obj, init, box, points)
-    picks = starts(sv, max_basins)
+    avoid = [] if first is None else [survey_points(names, sv.box, first.params, 0)[1][0]]
+    picks = starts(sv, max_basins - len(avoid), avoid=avoid)
     if log is not None:
-        log(sv.describe() + f"; {len(picks)} basin{'s' if len(picks) > 1 else ''} to fit")
+        log(sv.describe() + f"; {len(picks)} {'more ' if first else ''}basin{'s' if len(picks) != 1 else ''} to fit")
     basins, results = [], []
+    if first is not None:
+        obj.scatter_fixed = True  # the new basins' losses in the first fit's sigmas
+        results.append(first)
+        basins.append(_basin(first, init, float(sv.losses[0])))
     for k, i in enumerate(picks):
         start = sv.points[i]
-        if log is not None and len(picks) > 1:
-            log(f"basin {k + 1} of {len(picks)}: from " + ", ".join(f"{n} {start[n]:.5g}" for n in names)
-                + f" (survey loss {sv.losses[i]:.4g})")
+        if log is not None and len(picks) + len(avoid) > 1:
+            log(f"basin {k + 1 + len(avoid)} of {len(picks) + len(avoid)}: from "
+                + ", ".join(f"{n} {start[n]:.5g}" for n in names) + f" (survey loss {sv.losses[i]:.4g})")
         res = calibrate(forward, targets, start, optimizer, bounds=bounds, jacobian=jacobian, reference=reference,
                         impact_points=impact_points, callback=callback, objective=obj, **options)
         obj.scatter_fixed = True  # every later basin's loss in the sigmas of the first: comparable losses

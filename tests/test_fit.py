@@ -69,9 +69,14 @@ def recorded(monkeypatch):
 
     def fake(forward, targets, init, optimizer, **kw):
         seen.update(forward=forward, targets=targets, init=init, optimizer=optimizer, **kw)
-        return SimpleNamespace(settings={})
+        return SimpleNamespace(settings={}, loss=seen.get("loss", 0.5), names=sorted(init), rows=[()] * 3)
+
+    def objective(*args):
+        seen["objective_args"] = args
+        return "the objective"
 
     monkeypatch.setattr(sys.modules["inverse.calibrate"], "calibrate", fake)  # the module, not inverse.calibrate
+    monkeypatch.setattr(sys.modules["inverse.calibrate"], "Objective", objective)
     return seen
 
 
@@ -90,7 +95,12 @@ def test_every_field_reaches_the_fit(spec, recorded):
     assert [t.perforation_radius for t in recorded["targets"]] == [2.3e-3]
     assert recorded["optimizer"] is optimizer
     assert res.settings == {"scene": "plate-impact", "file": str(spec.path), "truth": {"s00": 0.005},
-                            "residual_rule": 90}
+                            "residual_rule": 90, "global_stage": "not needed: the local fit's loss 0.5 is within the "
+                            "95 % range of chi^2 (survey = \"auto\")"}
+    assert recorded["objective"] == "the objective"
+    assert recorded["objective_args"] == (models.jacobian, recorded["targets"], ["alpha", "s00"],
+                                          inverse.transforms.bounds_for(["alpha", "s00"], recorded["bounds"]),
+                                          "reverse", models.residuals, 3)
     assert lines == [inverse.describe(spec, models)]
     assert "over 90 steps, Jacobian of the smooth one over 70" in lines[0] and "mean over 3 impact points" in lines[0]
 
@@ -148,8 +158,34 @@ def test_progress_lines_bound_the_time_left(capsys):
     assert lines[1].endswith("at most 40 s left)") and lines[2].endswith("at most 45 s left)"), lines
 
 
+@pytest.mark.parametrize("loss, survey", [(1.9, False), (1.93, True), (float("nan"), True)])
+def test_auto_runs_the_global_stage_only_after_a_misfit(spec, recorded, monkeypatch, loss, survey):
+    """survey = "auto" (the default): one local fit; the global stage (24 points, through the same
+    objective, the first fit one of its basins) only if that fit's loss is above the 95 % range of
+    chi^2 with m - n degrees of freedom: 3 rows, 2 parameters, 0.5 x 3.84 = 1.92."""
+    seen = {}
+
+    def fake(forward, targets, init, optimizer, **kw):
+        seen.update(kw)
+        return SimpleNamespace(settings={})
+
+    monkeypatch.setattr(sys.modules["inverse.survey"], "search", fake)
+    recorded["loss"] = loss
+    lines = []
+    res = inverse.fit(spec, models=_models(), log=lines.append)
+    assert bool(seen) == survey
+    if survey:
+        assert seen["points"] == 24 and seen["objective"] == "the objective" and seen["first"].loss is loss
+        assert seen["max_iter"] == 7 and seen["impact_points"] == 3
+        assert "may sit in a false basin; the global stage follows" in lines[-1]
+        assert res.settings["global_stage"].startswith(f"the local fit's loss {loss:.4g} is above 1.92, the 95 % "
+                                                       "range of chi^2 with 1 degree of freedom")
+    else:
+        assert res.settings["global_stage"].startswith("not needed")
+
+
 def test_a_survey_in_the_file_runs_the_global_stage(spec, monkeypatch):
-    """survey = N: `inverse.search` with N points and the file's options; 0 (the default): one local fit."""
+    """survey = N: `inverse.search` with N points and the file's options first."""
     seen = {}
 
     def fake(forward, targets, init, optimizer, **kw):

@@ -125,6 +125,27 @@ def test_search_surveys_then_fits_each_basin(fwd, truth):
     assert "survey of 7 points" in inverse.summary(res)
 
 
+def test_search_after_a_first_fit_keeps_it_as_a_basin(fwd, truth):
+    """`inverse.search(first=...)` (survey = "auto" after a misfit): the first fit is basin 1 with the
+    start as its start, it counts towards max_basins, and no basin is fitted again from near its answer."""
+    from inverse.survey import SEPARATION, survey_points
+
+    radii, _ = truth
+    targets = [inverse.Target({"speed": v}, perforation_radius=r) for v, r in zip(SPEEDS, radii)]
+    init, names = {"s00": S00 * 1.2, "alpha": 0.2}, ["alpha", "s00"]
+    obj = inverse.Objective(fwd, targets, names, transforms.bounds_for(names, None))
+    first = inverse.calibrate(fwd, targets, init, max_iter=2, objective=obj)
+    res = inverse.search(fwd, targets, init, points=6, max_iter=2, objective=obj, first=first, max_basins=2)
+    basins, box = res.settings["basins"], res.settings["survey"]["box"]
+    assert basins[0]["params"] == first.params and basins[0]["start"] == init and 1 <= len(basins) <= 2
+    assert res.loss == min(b["loss"] for b in basins) and obj.scatter_fixed
+
+    def unit(p):
+        return survey_points(names, box, p, 0)[1][0]
+
+    assert all(np.linalg.norm(unit(b["start"]) - unit(first.params)) > SEPARATION for b in basins[1:])
+
+
 def test_calibration_recovers_self_consistent_targets(fwd, truth):
     """Targets from the same smooth model at a known s00: from 15 % off, Levenberg-Marquardt recovers it
     to 0.5 % in a few iterations, and its uncertainty estimate is of the size of the error.  (Two

@@ -101,3 +101,11 @@ def test_a_key_outside_the_tables_is_refused(tmp_path, section, text):
     p.write_text(body)
     with pytest.raises(S.SpecError, match=text):
         S.load_spec(p)
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "examples").glob("*.toml")), ids=lambda p: p.name)
+def test_every_example_calibration_file_loads(path):
+    """Each file in examples/ is a valid calibration file: its targets, parameters and truth load."""
+    spec = S.load_spec(path)
+    assert spec.targets and spec.init
+    assert set(spec.truth) <= set(spec.init)
