@@ -349,8 +349,9 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
 
     optimizer: an optax transformation (default `levenberg_marquardt()`); bounds: {name: (lower,
     upper)} (defaults: s00 > 0, 0 < alpha < 1); stops after ``max_iter`` updates, when an improving
-    step changes every parameter by less than ``tol`` relative to its value, or when the loss drops
-    below ``loss_tol``; ``callback(iteration)`` is called after every evaluation (progress output);
+    step changes every parameter by less than ``tol`` relative to its value (with a fitted trend ranking
+    the points, only where the trend's chi^2 is inside its 95 % range), or when the loss drops below
+    ``loss_tol``; ``callback(iteration)`` is called after every evaluation (progress output);
     size_contact: size the forward's contact list for the targets at ``init`` first (and again
     whenever it overflows); reference: a forward (e.g. the sharp model) whose predictions define the
     residuals, ``forward`` then only giving the Jacobian (see `Objective`); impact_points: "scene" or K,
@@ -500,7 +501,8 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
             break
         if improved and prev_best_theta is not None:
             change = max(abs(theta[n] - prev_best_theta[n]) / max(abs(prev_best_theta[n]), 1e-300) for n in names)
-            if change < tol:
+            if change < tol and (not by_trend or fits):  # with a trend: small steps where it still misfits
+                # are the trend's least-squares point on a plateau, not a minimum
                 reason, converged = f"relative parameter change {change:.2g} < tol {tol:g}", True
                 break
         if improved:

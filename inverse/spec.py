@@ -121,7 +121,8 @@ OPTIMIZER_TABLE = {
                       "optimiser's coordinates (for log s00, 1.0 is a factor e)"),
     "max_iter": Field("integer >= 0", 20, "the most updates; pdjax calibrate --max-iter overrides it"),
     "tol": Field("number >= 0", 1e-3, "stop when an improving step changes every parameter by less than this, "
-                 "relative to its value"),
+                 "relative to its value (where a trend ranks the points: only once the trend fits within the "
+                 "sigmas' 95 % range)"),
     "loss_tol": Field("number >= 0", 0.0, "stop when the loss drops below this"),
     "jacobian_every": Field("integer >= 0", _by_residuals("jacobian_every"), "differentiate every k-th iteration (0: "
                             "only at the start); in between, the steps follow a trend fitted over the points seen"),

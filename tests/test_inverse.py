@@ -146,6 +146,23 @@ def test_search_after_a_first_fit_keeps_it_as_a_basin(fwd, truth):
     assert all(np.linalg.norm(unit(b["start"]) - unit(first.params)) > SEPARATION for b in basins[1:])
 
 
+@pytest.mark.parametrize("scale", [(1.0, 1.0), (1.3, 0.7)], ids=["fits: tol stops", "misfits: tol does not"])
+def test_tol_stops_a_trend_ranked_fit_only_where_the_trend_fits(fwd, truth, scale):
+    """With a trend ranking the points, an improving step shorter than tol ends the fit only where the
+    trend's chi^2 is inside its 95 % range: the radii of 300 and 320 m/s scaled by 1.3 and 0.7 fit no
+    s00, and small steps there are a plateau of the trend, not a minimum."""
+    radii, _ = truth
+    targets = [inverse.Target({"speed": v, "alpha": ALPHA}, perforation_radius=r * f)
+               for v, r, f in zip(SPEEDS, radii, scale)]
+    res = inverse.calibrate(fwd, targets, {"s00": S00 * 1.02}, max_iter=4, tol=10.0, jacobian_every=0,
+                            roughness=0.1, rank="trend", uncertainty="linear")
+    if scale == (1.0, 1.0):
+        assert res.converged and res.reason.startswith("relative parameter change"), res.reason
+    else:
+        assert not res.converged and res.reason == "iteration limit (4)", res.reason
+        assert 2 * res.settings["trend_loss"] > 3.84  # the trend misfits: chi^2 above its 95 % range
+
+
 def test_calibration_recovers_self_consistent_targets(fwd, truth):
     """Targets from the same smooth model at a known s00: from 15 % off, Levenberg-Marquardt recovers it
     to 0.5 % in a few iterations, and its uncertainty estimate is of the size of the error.  (Two
