@@ -118,11 +118,11 @@ def survey(objective: Objective, start: Mapping[str, float], box: Mapping[str, t
 
 
 def starts(sv: Survey, max_basins: int = MAX_BASINS, separation: float = SEPARATION,
-           avoid: Sequence[np.ndarray] = ()) -> list[int]:
+           exclude: Sequence[int] = ()) -> list[int]:
     """Indices of the points to fit from: the best, then, best first, each point farther than
     ``separation`` (unit coordinates) from every one picked, while its loss is at most twice the best's
     plus the 95 % chi^2 range of the parameters (what a basin's floor could still come down to).
-    ``avoid``: unit coordinates of basins fitted already (a point near one of them is not picked)."""
+    ``exclude``: points fitted from already (the start, after a first fit from it)."""
     from scipy.stats import chi2
 
     order = [int(i) for i in np.argsort(sv.losses) if np.isfinite(sv.losses[i])]
@@ -134,8 +134,7 @@ def starts(sv: Survey, max_basins: int = MAX_BASINS, separation: float = SEPARAT
     for i in order:
         if sv.losses[i] > cut or len(picks) == max_basins:
             break
-        taken = [sv.unit[j] for j in picks] + [np.asarray(u) for u in avoid]
-        if all(np.linalg.norm(sv.unit[i] - u) > separation for u in taken):
+        if i not in exclude and all(np.linalg.norm(sv.unit[i] - sv.unit[j]) > separation for j in picks):
             picks.append(i)
     return picks
 
@@ -197,16 +196,18 @@ def search(forward, targets, init: Mapping[str, float], optimizer=None, *, bound
     (`spanning_covariance`; the best basin's own is kept in ``settings["basin_covariance"]``).
 
     first: a fit from ``init`` made before through ``objective`` (`survey = "auto"`: the local fit whose
-    loss `misfit` questions); it is basin 1, it counts towards ``max_basins``, and no survey point
-    near its answer is fitted again."""
+    loss `misfit` questions); it is basin 1, it counts towards ``max_basins``, and the start is not fitted
+    from again.  A survey point near its answer still is: from the corner s00 x 0.7, alpha 0.45 of
+    examples/twin.toml the first fit stops at alpha 0.43, while a fit from the survey's best point
+    nearby (alpha 0.41) reaches the truth (docs/calibration.md)."""
     names = sorted(init)
     bnd = transforms.bounds_for(names, bounds)
     obj = objective or Objective(forward, targets, names, bnd, jacobian, reference, impact_points)
     if options.get("size_contact", True) and objective is None:
         obj.resize(init)
     sv = survey(obj, init, box, points)
-    avoid = [] if first is None else [survey_points(names, sv.box, first.params, 0)[1][0]]
-    picks = starts(sv, max_basins - len(avoid), avoid=avoid)
+    done = [] if first is None else [0]  # point 0 is the start
+    picks = starts(sv, max_basins - len(done), exclude=done)
     if log is not None:
         log(sv.describe() + f"; {len(picks)} {'more ' if first else ''}basin{'s' if len(picks) != 1 else ''} to fit")
     basins, results = [], []
@@ -216,8 +217,8 @@ def search(forward, targets, init: Mapping[str, float], optimizer=None, *, bound
         basins.append(_basin(first, init, float(sv.losses[0])))
     for k, i in enumerate(picks):
         start = sv.points[i]
-        if log is not None and len(picks) + len(avoid) > 1:
-            log(f"basin {k + 1 + len(avoid)} of {len(picks) + len(avoid)}: from "
+        if log is not None and len(picks) + len(done) > 1:
+            log(f"basin {k + 1 + len(done)} of {len(picks) + len(done)}: from "
                 + ", ".join(f"{n} {start[n]:.5g}" for n in names) + f" (survey loss {sv.losses[i]:.4g})")
         res = calibrate(forward, targets, start, optimizer, bounds=bounds, jacobian=jacobian, reference=reference,
                         impact_points=impact_points, callback=callback, objective=obj, **options)

@@ -127,8 +127,7 @@ def test_search_surveys_then_fits_each_basin(fwd, truth):
 
 def test_search_after_a_first_fit_keeps_it_as_a_basin(fwd, truth):
     """`inverse.search(first=...)` (survey = "auto" after a misfit): the first fit is basin 1 with the
-    start as its start, it counts towards max_basins, and no basin is fitted again from near its answer."""
-    from inverse.survey import SEPARATION, survey_points
+    start as its start, it counts towards max_basins, and no other basin starts from the start."""
 
     radii, _ = truth
     targets = [inverse.Target({"speed": v}, perforation_radius=r) for v, r in zip(SPEEDS, radii)]
@@ -136,14 +135,10 @@ def test_search_after_a_first_fit_keeps_it_as_a_basin(fwd, truth):
     obj = inverse.Objective(fwd, targets, names, transforms.bounds_for(names, None))
     first = inverse.calibrate(fwd, targets, init, max_iter=2, objective=obj)
     res = inverse.search(fwd, targets, init, points=6, max_iter=2, objective=obj, first=first, max_basins=2)
-    basins, box = res.settings["basins"], res.settings["survey"]["box"]
+    basins = res.settings["basins"]
     assert basins[0]["params"] == first.params and basins[0]["start"] == init and 1 <= len(basins) <= 2
+    assert all(b["start"] != init and b["start"] in res.settings["survey"]["points"] for b in basins[1:])
     assert res.loss == min(b["loss"] for b in basins) and obj.scatter_fixed
-
-    def unit(p):
-        return survey_points(names, box, p, 0)[1][0]
-
-    assert all(np.linalg.norm(unit(b["start"]) - unit(first.params)) > SEPARATION for b in basins[1:])
 
 
 @pytest.mark.parametrize("scale", [(1.0, 1.0), (1.3, 0.7)], ids=["fits: tol stops", "misfits: tol does not"])

@@ -42,6 +42,8 @@ def test_starts_take_the_best_of_each_basin_near_the_best_loss():
     # the second point lies in the first's basin; the third is another basin within 2 x 1 + 3.0; the fourth is too high
     assert starts(_survey(losses, unit)) == [0, 2]
     assert starts(_survey(losses, unit), max_basins=1) == [0]
+    # after a first fit from the start (point 0): its neighbour in the same basin is a start of its own
+    assert starts(_survey(losses, unit), max_basins=2, exclude=[0]) == [1, 2]
     with pytest.raises(ValueError, match="every survey point blew up"):
         starts(_survey([math.inf] * 5, unit))
 
