@@ -52,19 +52,20 @@ from pdjax.smooth_metrics import Temperatures  # noqa: E402
 
 pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
 
-S00, ALPHA = 0.00627, 0.25
 SPEEDS = (200.0, 240.0, 280.0, 300.0, 320.0, 360.0, 400.0)
 SETS = {"3 speeds": (200.0, 300.0, 400.0), "6 speeds": (200.0, 240.0, 280.0, 320.0, 360.0, 400.0)}
-SIDE = ((S00 * 0.95, ALPHA), (S00 * 1.05, ALPHA), (S00, ALPHA - 0.04), (S00, ALPHA + 0.04))
+MEMBERS_TRUTH, MEMBERS_SIDE = 16, 4
+KS = (1, 4, 8, 16)
 
 
 def set_point(s00: float, alpha: float) -> None:
-    """Measure the floor at (s00, alpha) instead of the twin's truth (--point)."""
+    """Where the floor is measured (S00, ALPHA; --point), and its four side points (SIDE)."""
     global S00, ALPHA, SIDE
     S00, ALPHA = s00, alpha
     SIDE = ((S00 * 0.95, ALPHA), (S00 * 1.05, ALPHA), (S00, ALPHA - 0.04), (S00, ALPHA + 0.04))
-MEMBERS_TRUTH, MEMBERS_SIDE = 16, 4
-KS = (1, 4, 8, 16)
+
+
+set_point(0.00627, 0.25)  # the twin's truth
 
 
 def key(s00, alpha, speed) -> str:
