@@ -373,31 +373,17 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     the trend's residuals at the point (`local_trends`: one fit centred on each point), not by the loss
     computed there, so a lucky point (a jump of the radius in its favour) does not hold the fit; each
     new point revises the ranking.  The steps aim from the best-ranked point at the trend's
-    least-squares point, and the fit stops as converged once that point lies within 0.2 sigma of the
-    best one (the Mahalanobis length of the trend's Gauss-Newton step in (J^T J)^-1, not inflated by
-    chi^2), the trend's chi^2 there is inside its 95 % range and at least 2n + 1 points (n parameters)
-    lie within 3 x roughness of it, so that sharp runs, not the smooth Jacobian's prior, set the trend.
-    The result is the best-ranked point, its covariance the trend's there, its ``loss`` the loss
+    least-squares point, and the fit converges once that point is reached where the trend fits
+    (`_stop_reason`).  The result is the best-ranked point, its covariance the trend's there, its ``loss`` the loss
     computed there and ``settings["trend_loss"]`` the trend's.  ``rank="loss"`` (``"auto"`` with the
     scene's own impact point) ranks by the loss computed, as for a target measured at the very impact
     point the model runs (a centred LAMMPS run): the model then repeats the target's own lattice
     realisation, its jumps are not noise, and an exact zero of the loss is the answer.
     roughness = 0 keeps the last derivative unchanged between derivative runs and ranks by the loss.
 
-    uncertainty: "linear" (the Gauss-Newton covariance above), "probe" (that covariance, then checked
-    against the loss along its long axis by `inverse.uncertainty.probe_long_axis`: 2 or more extra
-    residual-only runs, each as dear as an iteration, and the axis widened to where the loss has risen
-    by 2), "map" (that covariance widened to what the loss mapped around the estimate says, by
-    `inverse.uncertainty.posterior_map`: rings of 8 directions at 2, 4, 8, 16 sigmas, one batched call
-    of every impact point a ring, each direction's sigma read where its loss has risen by 4.5; it finds
-    valleys the probes miss, and other points that fit as well) or "auto" (default: "map" where a trend
-    is fitted, i.e. on a rough loss such as the sharp model's, where the linearised covariance covered
-    14-16 of 20 twins' truths and the map 18-20; benchmarks/twin_coverage.py; else "linear").
-    ``settings["uncertainty"]`` records the probes or the map.  With an
-    impact-point ensemble, the covariance is first widened wherever the members' own noise says the
-    fit knows less (`inverse.uncertainty.ensemble_covariance`: the rows' noise with its correlations,
-    measured from the members at the points within 3 x roughness of the best, or at the best alone),
-    ``settings["uncertainty"]["ensemble"]`` its sigmas.
+    uncertainty: "linear" (the Gauss-Newton covariance above), "probe" (checked along its long axis),
+    "map" (widened to the loss mapped around the estimate) or "auto" (default: "map" where a trend is
+    fitted, else "linear"); `_uncertainty` says how each works, ``settings["uncertainty"]`` what it found.
 
     objective: an `Objective` of the same parameters and bounds built before (by `inverse.search` for
     its survey and each basin's fit), whose compiled programs are then reused."""
@@ -405,147 +391,215 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     names = sorted(init)
     bnd = transforms.bounds_for(names, bounds)
     z = transforms.to_unconstrained(init, bnd)
-    optimizer = levenberg_marquardt() if optimizer is None else optimizer
-    opt = optax.with_extra_args_support(optimizer)
+    opt = optax.with_extra_args_support(levenberg_marquardt() if optimizer is None else optimizer)
     t_start = time.perf_counter()
     obj = _objective_for(objective, forward, targets, names, bnd, jacobian, reference, impact_points)
     if size_contact:
         obj.resize(init)
-    state = opt.init(z)
-    update = jax.jit(opt.update)
     runaway = 100.0 * (_wave_speed(forward) + max(_speeds(forward, targets)))
-    history: list[Iteration] = []
-    best = None  # (loss, z, J, r, pred, r_model): J and r_model are the Jacobian and residuals the steps use there
-    points: list[tuple] = []  # (z flat, r, z, pred, members, loss) of every finite evaluation
-    trend_loss = math.nan
     fitted = jacobian_every != 1 and roughness > 0
     by_trend = fitted and (rank == "trend" or (rank == "auto" and obj.k > 1))
-    prior = None
-    compiled: set[bool] = set()
-    reason, converged = f"iteration limit ({max_iter})", False
-    prev_best_theta = None
-    best_members = None
-    for it in range(max_iter + 1):
-        t0 = time.perf_counter()
-        theta = {n: float(v) for n, v in transforms.to_physical(z, bnd).items()}
-        fresh = best is None or (jacobian_every > 0 and it % jacobian_every == 0)
-        ev = obj.evaluate(z, jacobian=fresh)
-        if size_contact and bool(ev.overflow):
-            obj.resize(theta, again=True)
-            ev = obj.evaluate(z, jacobian=fresh)
-        notes = [] if fresh in compiled else ["wall time includes compilation"]
-        compiled.add(fresh)
-        if it == 0 and obj.k > 1 and bool(ev.finite) and not obj.scatter_fixed:
-            # the model's own scatter at the start point weights every later residual: one loss throughout
-            before = obj.sigmas
-            obj.set_model_scatter(ev.members)
-            scale = before / obj.sigmas
-            ev = ev._replace(residuals=ev.residuals * scale,
-                             jacobian=None if ev.jacobian is None else ev.jacobian * scale[:, None])
-        r, pred, vmax = np.asarray(ev.residuals), np.asarray(ev.predictions), float(ev.top_speed)
-        zflat = np.asarray(ravel_pytree(z)[0])
-        J = np.asarray(ev.jacobian) if fresh else prior
-        finite = bool(ev.finite) and np.all(np.isfinite(r)) and np.all(np.isfinite(J))
-        finite = finite and vmax < runaway  # an instability that breaks every bond ends finite but absurd
-        if bool(ev.overflow):
-            raise CalibrationError(f"iteration {it}: the contact list overflowed at {theta}; "
-                                   "call calibrate(..., size_contact=True)")
-        if not finite:
-            if best is None:
-                raise CalibrationError(f"the simulation blew up at the starting point {theta} (NaN/inf, or nodes "
-                                       f"at {vmax:.3g} m/s, over {runaway:.3g} = 100 x (wave speed + indenter "
-                                       "speed)): reduce run.dt or the indenter stiffness, or start elsewhere")
-            loss = math.inf
-            notes.append(f"run blew up (node speed {vmax:.3g} m/s): step rejected")
-            r, J = np.zeros_like(r), best[2]
-        else:
-            loss = 0.5 * float(r @ r)
-            points.append((zflat, r, dict(z), pred, np.asarray(ev.members), loss))
-            prior = J  # only a finite run's derivative becomes the trend's prior
-        if by_trend:  # rank every point seen by the trend through its neighbours, the derivative run as prior
-            C, Js = local_trends(np.stack([q[0] for q in points]), np.stack([q[1] for q in points]), prior, roughness)
-            tl = 0.5 * np.sum(C ** 2, axis=1)
-            b = int(np.argmin(tl))
-            improved = finite and b == len(points) - 1
-            zb, rb, z_b, pb, mb, lb = points[b]
-            best, best_members, trend_loss = (lb, z_b, Js[b], rb, pb, C[b]), mb, float(tl[b])
-            if finite:
-                J = Js[-1]
-            near = np.sum(np.sum((np.stack([q[0] for q in points]) - zb) ** 2, axis=1) < (3.0 * roughness) ** 2)
-            remaining, fits = _step_sigmas(best[2], best[5]), _fits_the_sigmas(best[5], len(names))
-            notes.append(f"trend loss {tl[-1]:.4g} here, best {trend_loss:.4g} at point {b} of {len(points)} "
-                         f"({int(near)} within 3 x roughness), its least-squares point {remaining:.2g} sigma away")
-        else:
-            improved = best is None or loss < best[0]
-            if improved:
-                best = (loss, dict(z), J, r, pred, r)
-                best_members = np.asarray(ev.members)
-        if fitted and not by_trend:  # the trend through every point seen near the best one, for the steps
-            zb = np.asarray(ravel_pytree(best[1])[0])
-            dz = np.stack([q[0] - zb for q in points])
-            w = np.exp(-0.5 * np.sum(dz ** 2, axis=1) / (3.0 * roughness) ** 2)
-            c, J = fit_trend(dz, np.stack([q[1] for q in points]), w, prior, roughness ** 2)
-            best = (best[0], best[1], J, best[3], best[4], c)
-            notes.append(f"trend through {int(np.sum(w > 0.01))} of {len(points)} points")
-        g = J.T @ r
-        h = Iteration(iteration=it, params=theta, loss=loss, grad_norm=float(np.linalg.norm(g)),
-                      predictions=[float(p) for p in pred], improved=bool(improved),
-                      wall_s=time.perf_counter() - t0, note="; ".join(notes),
-                      jacobian="automatic differentiation" if fresh else "fitted",
-                      best_params={n: float(v) for n, v in transforms.to_physical(best[1], bnd).items()})
-        history.append(h)
-        if callback is not None:
-            callback(h)
-        if loss <= loss_tol:
-            reason, converged = f"loss {loss:.3g} <= loss_tol {loss_tol:g}", True
-            break
-        if improved and prev_best_theta is not None:
-            change = max(abs(theta[n] - prev_best_theta[n]) / max(abs(prev_best_theta[n]), 1e-300) for n in names)
-            if change < tol and (not by_trend or fits):  # with a trend: small steps where it still misfits
-                # are the trend's least-squares point on a plateau, not a minimum
-                reason, converged = f"relative parameter change {change:.2g} < tol {tol:g}", True
-                break
-        if improved:
-            prev_best_theta = theta
-        if by_trend:  # the trend's least-squares point reached, it fits as well as the sigmas allow, and
-            # sharp points around the best one, not the smooth prior, set the trend (and the covariance)
-            if remaining < 0.2 and fits and near >= 2 * len(names) + 1:
-                reason, converged = (f"the trend's least-squares point is {remaining:.2g} sigma from the best point "
-                                     f"(< 0.2), its chi^2 is within the sigmas' 95 % range, and {int(near)} points "
-                                     f"within 3 x roughness support it (>= {2 * len(names) + 1})"), True
-                break
-        if it == max_iter:
-            break
-        grads = obj._unravel(jnp.asarray(g))
-        rr = best[5] if improved else r  # with a fitted trend: its value at the (new) best point
-        extra = {"best_params": best[1]} if by_trend else {}
-        upd, state = update(grads, state, z, value=jnp.asarray(tl[-1] if by_trend and finite else loss),
-                            jacobian=jnp.asarray(J), residuals=jnp.asarray(rr),
-                            best_jacobian=jnp.asarray(best[2]), best_residuals=jnp.asarray(best[5]), **extra)
-        z = optax.apply_updates(z, upd)
-    loss, zb, J, r, pred, rm = best
+    walk = _walk(obj, opt, z, bnd, names, max_iter=max_iter, tol=tol, loss_tol=loss_tol,
+          jacobian_every=jacobian_every, roughness=roughness, fitted=fitted, by_trend=by_trend,
+          size_contact=size_contact, runaway=runaway, callback=callback)
+    best, prior = walk.best, walk.prior
+    loss, zb, _, _, pred, _ = best
     theta = {n: float(v) for n, v in transforms.to_physical(zb, bnd).items()}
     rule = uncertainty if uncertainty != "auto" else "map" if fitted else "linear"  # fitted: a rough loss
-    cov, probed = _uncertainty(obj, points, best, by_trend, roughness, rule, bnd, names, size_contact,
+    cov, probed = _uncertainty(obj, walk.points, best, by_trend, roughness, rule, bnd, names, size_contact,
                                callback, theta)
-    settings = {"steps": obj.forward.steps,
-                "residual_steps": (obj.forward if obj.reference is None else obj.reference).steps,
-                "damage": obj.forward.config.damage,
-                "residuals": "smooth" if reference is None else reference.config.damage,
-                "gradient": obj.forward.config.damage_gradient, "jacobian": jacobian,
-                "jacobian_every": jacobian_every, "roughness": roughness,
-                "rank": "trend" if by_trend else "loss", "trend_loss": trend_loss,
-                "jacobian_prior": None if prior is None else np.asarray(prior).tolist(),
-                "uncertainty": probed,
-                "covariance_jacobian": "fitted trend" if fitted else "automatic differentiation",
-                "width": float(obj.forward.params.damage_width),
-                "bounds": {n: list(b) for n, b in bnd.items()},
-                "impact_points": _ensemble_settings(obj, best_members)}
+    settings = dict(_settings(obj, reference, jacobian, jacobian_every, roughness, bnd), uncertainty=probed,
+                    rank="trend" if by_trend else "loss", trend_loss=walk.trend_loss,
+                    jacobian_prior=None if prior is None else np.asarray(prior).tolist(),
+                    covariance_jacobian="fitted trend" if fitted else "automatic differentiation",
+                    impact_points=_ensemble_settings(obj, walk.members))
     return Result(names=names, params=theta, stderr=_stderr(cov, names), covariance=cov, loss=loss,
                   predictions=[float(p) for p in pred],
                   rows=[(i, m, v, float(sg)) for (i, m, v, _), sg in zip(obj.rows, obj.sigmas)],
-                  history=history, converged=converged,
-                  reason=reason, wall_s=time.perf_counter() - t_start, targets=list(targets), settings=settings)
+                  history=walk.history, converged=walk.converged,
+                  reason=walk.reason, wall_s=time.perf_counter() - t_start, targets=list(targets), settings=settings)
+
+
+@dataclass
+class _Walk:
+    """A local fit's walk so far (`_walk`)."""
+    reason: str  # why it stopped
+    converged: bool = False
+    best: tuple | None = None  # (loss, z, J, r, pred, r_model): J and r_model the Jacobian and residuals the steps use
+    points: list = field(default_factory=list)  # (z flat, r, z, pred, members, loss) of every finite evaluation
+    prior: np.ndarray | None = None  # the last finite derivative run's Jacobian: the trend's prior
+    history: list = field(default_factory=list)  # an Iteration per evaluation
+    trend_loss: float = math.nan  # the trend's loss at the best point (trend ranking)
+    members: np.ndarray | None = None  # the best point's ensemble members
+
+
+def _walk(obj: Objective, opt, z, bnd, names, *, max_iter, tol, loss_tol, jacobian_every, roughness, fitted,
+          by_trend, size_contact, runaway, callback) -> _Walk:
+    """The iterations of `calibrate`: evaluate, rank the points, report, stop or step."""
+    walk = _Walk(reason=f"iteration limit ({max_iter})")
+    state, update = opt.init(z), jax.jit(opt.update)
+    compiled: set[bool] = set()
+    prev_best_theta = None
+    for it in range(max_iter + 1):
+        t0 = time.perf_counter()
+        theta = {n: float(v) for n, v in transforms.to_physical(z, bnd).items()}
+        fresh = walk.best is None or (jacobian_every > 0 and it % jacobian_every == 0)
+        ev = _evaluate(obj, z, theta, it, fresh, size_contact)
+        notes = [] if fresh in compiled else ["wall time includes compilation"]
+        compiled.add(fresh)
+        r, J, loss, finite = _take(walk, ev, z, fresh, runaway, theta, notes)
+        ranked = None
+        if by_trend:  # rank every point seen by the trend through its neighbours, the derivative run as prior
+            ranked = _rank_by_trend(walk.points, walk.prior, roughness, finite, len(names))
+            improved, walk.best, walk.members, walk.trend_loss = (ranked.improved, ranked.best, ranked.members,
+                                                                  ranked.trend_loss)
+            J = ranked.newest_jacobian if finite else J
+            notes.append(ranked.note)
+        else:
+            improved = walk.best is None or loss < walk.best[0]
+            if improved:
+                walk.best, walk.members = (loss, dict(z), J, r, np.asarray(ev.predictions), r), np.asarray(ev.members)
+        if fitted and not by_trend:  # the trend through every point seen near the best one, for the steps
+            walk.best, note = _trend_at_best(walk.best, walk.points, walk.prior, roughness)
+            J = walk.best[2]
+            notes.append(note)
+        best, g = walk.best, J.T @ r
+        h = Iteration(iteration=it, params=theta, loss=loss, grad_norm=float(np.linalg.norm(g)),
+                      predictions=[float(p) for p in np.asarray(ev.predictions)], improved=bool(improved),
+                      wall_s=time.perf_counter() - t0, note="; ".join(notes),
+                      jacobian="automatic differentiation" if fresh else "fitted",
+                      best_params={n: float(v) for n, v in transforms.to_physical(best[1], bnd).items()})
+        walk.history.append(h)
+        if callback is not None:
+            callback(h)
+        change = None
+        if improved and prev_best_theta is not None:
+            change = max(abs(theta[n] - prev_best_theta[n]) / max(abs(prev_best_theta[n]), 1e-300) for n in names)
+        stop = _stop_reason(loss, loss_tol, change, tol, ranked, len(names))
+        if stop is not None:
+            walk.reason, walk.converged = stop, True
+            return walk
+        if improved:
+            prev_best_theta = theta
+        if it == max_iter:
+            return walk
+        rr = best[5] if improved else r  # with a fitted trend: its value at the (new) best point
+        extra = {"best_params": best[1]} if by_trend else {}
+        upd, state = update(obj._unravel(jnp.asarray(g)), state, z,
+                            value=jnp.asarray(ranked.value if by_trend and finite else loss),
+                            jacobian=jnp.asarray(J), residuals=jnp.asarray(rr),
+                            best_jacobian=jnp.asarray(best[2]), best_residuals=jnp.asarray(best[5]), **extra)
+        z = optax.apply_updates(z, upd)
+
+
+def _take(walk: _Walk, ev: Evaluation, z, fresh: bool, runaway: float, theta, notes: list) -> tuple:
+    """(residuals, Jacobian, loss, finite) of one evaluation; a finite one joins ``walk.points`` and its
+    derivative becomes the prior.  A run that blew up (NaN, inf, or nodes faster than ``runaway``) is
+    rejected, or stops the fit where it is the first."""
+    r, vmax = np.asarray(ev.residuals), float(ev.top_speed)
+    J = np.asarray(ev.jacobian) if fresh else walk.prior
+    finite = bool(ev.finite) and np.all(np.isfinite(r)) and np.all(np.isfinite(J))
+    finite = finite and vmax < runaway  # an instability that breaks every bond ends finite but absurd
+    if not finite:
+        if walk.best is None:
+            raise CalibrationError(f"the simulation blew up at the starting point {theta} (NaN/inf, or nodes "
+                                   f"at {vmax:.3g} m/s, over {runaway:.3g} = 100 x (wave speed + indenter "
+                                   "speed)): reduce run.dt or the indenter stiffness, or start elsewhere")
+        notes.append(f"run blew up (node speed {vmax:.3g} m/s): step rejected")
+        return np.zeros_like(r), walk.best[2], math.inf, False
+    loss = 0.5 * float(r @ r)
+    walk.points.append((np.asarray(ravel_pytree(z)[0]), r, dict(z), np.asarray(ev.predictions),
+                        np.asarray(ev.members), loss))
+    walk.prior = J  # only a finite run's derivative becomes the trend's prior
+    return r, J, loss, True
+
+
+def _evaluate(obj: Objective, z, theta, it: int, fresh: bool, size_contact: bool) -> Evaluation:
+    """One evaluation at ``z`` (with the Jacobian if ``fresh``): run again with a resized contact list
+    where it overflowed; at the first one with an ensemble, the model's own scatter at the start sets
+    the sigmas that weight every later residual (one loss throughout), and this one is rescaled to them."""
+    ev = obj.evaluate(z, jacobian=fresh)
+    if size_contact and bool(ev.overflow):
+        obj.resize(theta, again=True)
+        ev = obj.evaluate(z, jacobian=fresh)
+    if bool(ev.overflow):
+        raise CalibrationError(f"iteration {it}: the contact list overflowed at {theta}; "
+                               "call calibrate(..., size_contact=True)")
+    if it == 0 and obj.k > 1 and bool(ev.finite) and not obj.scatter_fixed:
+        before = obj.sigmas
+        obj.set_model_scatter(ev.members)
+        scale = before / obj.sigmas
+        ev = ev._replace(residuals=ev.residuals * scale,
+                         jacobian=None if ev.jacobian is None else ev.jacobian * scale[:, None])
+    return ev
+
+
+class _Ranked(NamedTuple):
+    """The points ranked by their local trends (`_rank_by_trend`)."""
+    improved: bool  # the newest point is the best-ranked
+    best: tuple  # (loss, z, J, r, pred, c): its loss computed, the trend's slope J and residuals c there
+    members: np.ndarray  # the best point's ensemble members
+    trend_loss: float  # the trend's loss at the best point
+    value: float  # the trend's loss at the newest point
+    newest_jacobian: np.ndarray  # the trend's slope at the newest point
+    near: int  # points within 3 x roughness of the best
+    remaining: float  # the trend's least-squares point, in sigmas from the best (`_step_sigmas`)
+    fits: bool  # the trend's chi^2 at the best point is inside its 95 % range
+    note: str
+
+
+def _rank_by_trend(points, prior, roughness: float, finite: bool, n: int) -> _Ranked:
+    """Every point seen ranked by the trend's loss there (`local_trends`, the derivative run as prior)."""
+    Z = np.stack([q[0] for q in points])
+    C, Js = local_trends(Z, np.stack([q[1] for q in points]), prior, roughness)
+    tl = 0.5 * np.sum(C ** 2, axis=1)
+    b = int(np.argmin(tl))
+    zb, rb, z_b, pb, mb, lb = points[b]
+    near = int(np.sum(np.sum((Z - zb) ** 2, axis=1) < (3.0 * roughness) ** 2))
+    remaining, fits = _step_sigmas(Js[b], C[b]), _fits_the_sigmas(C[b], n)
+    note = (f"trend loss {tl[-1]:.4g} here, best {float(tl[b]):.4g} at point {b} of {len(points)} ({near} within "
+            f"3 x roughness), its least-squares point {remaining:.2g} sigma away")
+    return _Ranked(finite and b == len(points) - 1, (lb, z_b, Js[b], rb, pb, C[b]), mb, float(tl[b]),
+                   float(tl[-1]), Js[-1], near, remaining, fits, note)
+
+
+def _trend_at_best(best: tuple, points, prior, roughness: float) -> tuple[tuple, str]:
+    """``best`` with the trend through every point seen near it (`fit_trend`) as its slope and residuals."""
+    zb = np.asarray(ravel_pytree(best[1])[0])
+    dz = np.stack([q[0] - zb for q in points])
+    w = np.exp(-0.5 * np.sum(dz ** 2, axis=1) / (3.0 * roughness) ** 2)
+    c, J = fit_trend(dz, np.stack([q[1] for q in points]), w, prior, roughness ** 2)
+    return (best[0], best[1], J, best[3], best[4], c), f"trend through {int(np.sum(w > 0.01))} of {len(points)} points"
+
+
+def _stop_reason(loss: float, loss_tol: float, change: float | None, tol: float, ranked: _Ranked | None,
+                 n: int) -> str | None:
+    """Why the fit has converged, or None: the loss under ``loss_tol``; an improving step under ``tol``
+    (``change``, relative; with a trend ranking the points only where the trend fits the sigmas: small
+    steps where it still misfits are its least-squares point on a plateau, not a minimum); or the
+    trend's least-squares point reached where it fits, with sharp points around the best one, not the
+    smooth prior, setting the trend (and the covariance)."""
+    if loss <= loss_tol:
+        return f"loss {loss:.3g} <= loss_tol {loss_tol:g}"
+    if change is not None and change < tol and (ranked is None or ranked.fits):
+        return f"relative parameter change {change:.2g} < tol {tol:g}"
+    if ranked is not None and ranked.remaining < 0.2 and ranked.fits and ranked.near >= 2 * n + 1:
+        return (f"the trend's least-squares point is {ranked.remaining:.2g} sigma from the best point (< 0.2), its "
+                f"chi^2 is within the sigmas' 95 % range, and {ranked.near} points within 3 x roughness support it "
+                f"(>= {2 * n + 1})")
+    return None
+
+
+def _settings(obj: Objective, reference, jacobian: str, jacobian_every: int, roughness: float, bnd) -> dict:
+    """The models and options of a fit, for its history file."""
+    return {"steps": obj.forward.steps,
+            "residual_steps": (obj.forward if obj.reference is None else obj.reference).steps,
+            "damage": obj.forward.config.damage,
+            "residuals": "smooth" if reference is None else reference.config.damage,
+            "gradient": obj.forward.config.damage_gradient, "jacobian": jacobian,
+            "jacobian_every": jacobian_every, "roughness": roughness,
+            "width": float(obj.forward.params.damage_width),
+            "bounds": {n: list(b) for n, b in bnd.items()}}
 
 
 def _check_arguments(init, max_iter, tol, loss_tol, jacobian_every, rank, uncertainty, roughness) -> None:
@@ -587,7 +641,22 @@ def _uncertainty(obj, points, best, by_trend, roughness, uncertainty, bnd, names
                  theta) -> tuple[np.ndarray, dict]:
     """The reported covariance at the best point and how it was found: the linearised one (the trend's
     with a trend), widened by the members' correlated noise, then mapped or probed as ``uncertainty``
-    ("linear", "probe" or "map") says."""
+    ("linear", "probe" or "map") says.
+
+    ``uncertainty``: "linear" (the Gauss-Newton covariance above), "probe" (that covariance, then checked
+    against the loss along its long axis by `inverse.uncertainty.probe_long_axis`: 2 or more extra
+    residual-only runs, each as dear as an iteration, and the axis widened to where the loss has risen
+    by 2), "map" (that covariance widened to what the loss mapped around the estimate says, by
+    `inverse.uncertainty.posterior_map`: rings of 8 directions at 2, 4, 8, 16 sigmas, one batched call
+    of every impact point a ring, each direction's sigma read where its loss has risen by 4.5; it finds
+    valleys the probes miss, and other points that fit as well) or "auto" (default: "map" where a trend
+    is fitted, i.e. on a rough loss such as the sharp model's, where the linearised covariance covered
+    14-16 of 20 twins' truths and the map 18-20; benchmarks/twin_coverage.py; else "linear").
+    ``settings["uncertainty"]`` records the probes or the map.  With an
+    impact-point ensemble, the covariance is first widened wherever the members' own noise says the
+    fit knows less (`inverse.uncertainty.ensemble_covariance`: the rows' noise with its correlations,
+    measured from the members at the points within 3 x roughness of the best, or at the best alone),
+    ``settings["uncertainty"]["ensemble"]`` its sigmas."""
     loss, zb, J, r, _, rm = best
     cov = _covariance(J, rm if by_trend else r, zb, bnd, names)
     linear = _stderr(cov, names)

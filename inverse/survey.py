@@ -202,7 +202,8 @@ def search(forward, targets, init: Mapping[str, float], optimizer=None, *, bound
     nearby (alpha 0.41) reaches the truth (docs/calibration.md)."""
     names = sorted(init)
     bnd = transforms.bounds_for(names, bounds)
-    obj = objective or Objective(forward, targets, names, bnd, jacobian, reference, impact_points)
+    obj = objective if objective is not None else Objective(forward, targets, names, bnd, jacobian, reference,
+                                                            impact_points)
     if options.get("size_contact", True) and objective is None:
         obj.resize(init)
     sv = survey(obj, init, box, points)
