@@ -63,6 +63,9 @@ def _calibration(path, overrides, max_iter, history, plot, quiet, write: bool) -
     from pdjax.scene import SceneError
 
     try:
+        if max_iter is not None and not (isinstance(max_iter, int) and max_iter >= 0):
+            raise SpecError(f"--max-iter = {max_iter!r}: must be an integer >= 0 (the most updates; 0: evaluate the "
+                            "start only)")
         spec = load_spec(path, overrides)
         if write:  # before the fit: a finished fit that cannot be written is lost
             check_outputs(spec, history, plot)

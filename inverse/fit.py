@@ -165,13 +165,23 @@ def _local_then_global(spec: Spec, models: Models, targets: Sequence[Target], op
 
 def check_outputs(spec: Spec, history: str | Path | None = None, plot: str | Path | None = None) -> tuple[Path, Path]:
     """(history, plot): the paths `save` will write (default the file's ``[output]``), checked before a
-    fit so that a finished fit is not lost to a path that cannot be written, nor overwrites the file
-    itself (`pdjax.paths.PathError` names the field)."""
+    fit so that a finished fit is not lost to a path that cannot be written or of the wrong kind (JSON
+    into a .h5 name), nor overwrites a file the calibration reads: the file itself or its scene file
+    (`pdjax.paths.PathError` names the field)."""
+    from inverse.spec import check_output_name
     from pdjax.paths import output_file
 
-    h_what = "--history" if history else "output.history"
-    h = output_file(history or spec.history, h_what, inputs=[spec.path])
-    p = output_file(plot or spec.plot, "--plot" if plot else "output.plot", inputs=[spec.path], others=[(h_what, h)])
+    inputs = list(spec.inputs) or [spec.path]
+    h_what = "output.history" if history is None else "--history"
+    p_what = "output.plot" if plot is None else "--plot"
+    h_path, p_path = spec.history if history is None else history, spec.plot if plot is None else plot
+    for path, what, key in ((h_path, h_what, "history"), (p_path, p_what, "plot")):
+        if str(path).strip() and Path(path).is_dir():  # first: output_file's example is a run's .h5 name
+            check_output_name(path, what, key)
+    h = output_file(h_path, h_what, inputs=inputs)
+    p = output_file(p_path, p_what, inputs=inputs, others=[(h_what, h)])
+    check_output_name(h, h_what, "history")
+    check_output_name(p, p_what, "plot")
     return h, p
 
 

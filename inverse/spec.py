@@ -40,6 +40,16 @@ JACOBIANS = ("forward", "reverse")
 RESIDUALS = ("sharp", "smooth")
 DEFAULT_IMPACT_POINTS = 4  # benchmarks/ensemble_floor.py: precision per CPU-second (docs/calibration.md)
 MAX_IMPACT_POINTS = 64
+# The global stage runs its points in one batched call (each a run of every target): a typo such as
+# 10**9 would only find out from the memory it cannot allocate.  The default is 24 (inverse.survey).
+MAX_SURVEY = 1024
+# The values a parameter can take at all, as pdjax.scene checks the same fields: (lowest, highest,
+# lowest allowed itself); the highest never is.  Bounds may touch these ends: the fit stays strictly
+# between its bounds (inverse.transforms).  Parameters not named here take any finite value.
+PHYSICAL = {"micromodulus": (0.0, math.inf, False), "density": (0.0, math.inf, False), "s00": (0.0, math.inf, False),
+            "alpha": (0.0, 1.0, True), "dt": (0.0, math.inf, False), "indenter_stiffness": (0.0, math.inf, False),
+            "indenter_radius": (0.0, math.inf, False), "damage_width": (0.0, 1.0, False),
+            "speed": (0.0, math.inf, False)}
 # optimiser defaults per residual model (the optimizer table overrides each)
 SHARP_DEFAULTS = {"jacobian_every": 0, "roughness": 0.1, "min_step": 0.1}
 SMOOTH_DEFAULTS = {"jacobian_every": 1, "roughness": 0.02, "min_step": 0.0}
@@ -67,6 +77,16 @@ def _by_residuals(key: str) -> Derived:
     return Derived(f"`{SHARP_DEFAULTS[key]!r}` (`{SMOOTH_DEFAULTS[key]!r}` with residuals = \"smooth\")")
 
 
+def _range_text(name: str) -> str:
+    """The values parameter ``name`` may take (`PHYSICAL`), as the type column reads."""
+    if name not in PHYSICAL:
+        return "finite number"
+    lo, hi, closed = PHYSICAL[name]
+    if hi == math.inf:
+        return f"number {'>=' if closed else '>'} {lo:g}"
+    return f"number, {lo:g} {'<=' if closed else '<'} x < {hi:g}"
+
+
 def _bound_default(side: int) -> Derived:
     rest = (-math.inf, math.inf)[side]
     return Derived(", ".join(f"{n}: `{b[side]!r}`" for n, b in DEFAULT_BOUNDS.items()) + f", others: `{rest!r}`")
@@ -77,14 +97,15 @@ TOP_TABLE = {
                    "TOML file, relative to this file"),
     "set": Field("list of strings", [], "scene overrides 'key=value', as with pdjax run --set; those of pdjax "
                  "calibrate --set come after them"),
-    "steps": Field("integer > 0", Derived("`inverse.spec.default_steps`"), "horizon of the smooth model (its Jacobian; "
-                   "with residuals = \"smooth\" its residuals too); default the scene's run.steps, or, when the "
-                   "targets vary a sphere's speed, hole_steps at the slowest of them; at least the last of any "
-                   "history_steps"),
-    "residual_steps": Field('`"end"`, `"settled"` or an integer > 0', "end", "horizon of the sharp model (the "
-                            "residuals): end: the scene's run.steps, the state a measured hole is in; settled: until "
-                            "the radius holds for 100 steps, capped there (docs/calibration.md before using it); a "
-                            "number: that many steps; only with residuals = \"sharp\""),
+    "steps": Field("integer, 1 to the scene's run.max_steps", Derived("`inverse.spec.default_steps`"), "horizon of "
+                   "the smooth model (its Jacobian; with residuals = \"smooth\" its residuals too); default the "
+                   "scene's run.steps, or, when the targets vary a sphere's speed, hole_steps at the slowest of them; "
+                   "at least the last of any history_steps; the default too must not exceed run.max_steps"),
+    "residual_steps": Field('`"end"`, `"settled"` or an integer, 1 to the scene\'s run.max_steps', "end",
+                            "horizon of the sharp model (the residuals): end: the scene's run.steps, the state a "
+                            "measured hole is in; settled: until the radius holds for 100 steps, capped there "
+                            "(docs/calibration.md before using it); a number: that many steps; only with residuals = "
+                            "\"sharp\""),
     "gradient": Field(_one_of(GRADIENTS), "frozen", "the smooth model's derivative: frozen (breaking at a frozen "
                       "stretch, bounded over long runs) or full (exact; docs/differentiable.md)"),
     "jacobian": Field(_one_of(JACOBIANS), "forward", "how the Jacobian is computed: forward (jax.jacfwd) or reverse "
@@ -96,40 +117,44 @@ TOP_TABLE = {
                            "the model's radius: the mean over this many sphere centres at sub-lattice offsets "
                            "(pdjax.impact_points; needs a sphere indenter), or scene: the scene's own centre only (to "
                            "match radii of runs centred on a lattice column)"),
-    "survey": Field('`"auto"` or an integer >= 0', "auto", "the global stage (inverse.survey): the residual model "
-                    "at the start and this many Halton points over a box around it (alpha 0-0.5, a scale parameter a "
-                    "factor 2 either way), in one batched call, each target at its first impact point; then a local "
-                    "fit from the best point of each basin whose loss comes near the best (at most 3), and the result "
-                    "names every basin that fits within the noise; 0: one local fit from the start; auto: one local "
-                    "fit from the start, then the global stage of 24 points only if that fit's loss is above the 95 % "
-                    "range of chi^2 (a false basin), the first fit one of its basins"),
+    "survey": Field(f'`"auto"` or an integer 0 to {MAX_SURVEY}', "auto", "the global stage (inverse.survey): the "
+                    "residual model at the start and this many Halton points over a box around it (alpha 0-0.5, a "
+                    "scale parameter a factor 2 either way), in one batched call, each target at its first impact "
+                    "point; then a local fit from the best point of each basin whose loss comes near the best (at most "
+                    "3), and the result names every basin that fits within the noise; 0: one local fit from the start; "
+                    "auto: one local fit from the start, then the global stage of 24 points only if that fit's loss is "
+                    "above the 95 % range of chi^2 (a false basin), the first fit one of its basins; other than 0, at "
+                    "most 8 calibrated parameters (the Halton bases)"),
 }
 PARAMETER_TABLE = {
     "init": Field("number", REQUIRED, "starting value, strictly inside the bounds; NAME = X is short for "
                   "NAME = { init = X }"),
-    "lower": Field("number", _bound_default(0), "lower bound (inverse.transforms.DEFAULT_BOUNDS when neither bound is "
-                   "given, or the other one is); an upper bound needs a finite lower one"),
-    "upper": Field("number > lower", _bound_default(1), "upper bound (inverse.transforms.DEFAULT_BOUNDS when neither "
-                   "bound is given, or the other one is)"),
+    "lower": Field("number, within the parameter's range", _bound_default(0), "lower bound (inverse.transforms."
+                   "DEFAULT_BOUNDS when neither bound is given, or the other one is); an upper bound needs a finite "
+                   "lower one; both lie within the values the parameter can take (its type as a [[target]] field: "
+                   "s00 >= 0, 0 <= alpha <= 1, ...), which the fit, strictly between them, then never leaves"),
+    "upper": Field("number > lower, within the parameter's range", _bound_default(1), "upper bound (inverse."
+                   "transforms.DEFAULT_BOUNDS when neither bound is given, or the other one is)"),
 }
 OPTIMIZER_TABLE = {
     "method": Field(_one_of(METHODS), "levenberg-marquardt", "the optimiser: damped Gauss-Newton steps "
                     "(inverse.optimizers.levenberg_marquardt), or optax's adam or sgd with learning_rate"),
-    "learning_rate": Field("number > 0", 0.05, "adam, sgd: the step size (optimiser coordinates)"),
-    "damping": Field("number >= 0", 1e-3, "levenberg-marquardt: the damping lambda at the start"),
-    "max_step": Field("number > 0", 0.5, "levenberg-marquardt: the trust radius at the start and its ceiling, in the "
-                      "optimiser's coordinates (for log s00, 1.0 is a factor e)"),
+    "learning_rate": Field("finite number > 0", 0.05, "adam, sgd: the step size (optimiser coordinates)"),
+    "damping": Field("finite number >= 0", 1e-3, "levenberg-marquardt: the damping lambda at the start"),
+    "max_step": Field("finite number > 0", 0.5, "levenberg-marquardt: the trust radius at the start and its ceiling, "
+                      "in the optimiser's coordinates (for log s00, 1.0 is a factor e)"),
     "max_iter": Field("integer >= 0", 20, "the most updates; pdjax calibrate --max-iter overrides it"),
-    "tol": Field("number >= 0", 1e-3, "stop when an improving step changes every parameter by less than this, "
+    "tol": Field("finite number >= 0", 1e-3, "stop when an improving step changes every parameter by less than this, "
                  "relative to its value (where a trend ranks the points: only once the trend fits within the "
-                 "sigmas' 95 % range)"),
-    "loss_tol": Field("number >= 0", 0.0, "stop when the loss drops below this"),
+                 "sigmas' 95 % range, or after 3 such steps in a row, a stalled walk)"),
+    "loss_tol": Field("finite number >= 0", 0.0, "stop when the loss drops below this"),
     "jacobian_every": Field("integer >= 0", _by_residuals("jacobian_every"), "differentiate every k-th iteration (0: "
                             "only at the start); in between, the steps follow a trend fitted over the points seen"),
-    "roughness": Field("number >= 0", _by_residuals("roughness"), "scale (optimiser coordinates) below which the "
-                       "objective is rough: the trend is fitted over points about 3 x roughness apart (0: no trend)"),
-    "min_step": Field("number >= 0", _by_residuals("min_step"), "levenberg-marquardt: the floor of the trust radius, "
-                      "at most max_step (its default is set for levenberg-marquardt only)"),
+    "roughness": Field("finite number >= 0", _by_residuals("roughness"), "scale (optimiser coordinates) below which "
+                       "the objective is rough: the trend is fitted over points about 3 x roughness apart (0: no "
+                       "trend)"),
+    "min_step": Field("finite number >= 0", _by_residuals("min_step"), "levenberg-marquardt: the floor of the trust "
+                      "radius, at most max_step (its default is set for levenberg-marquardt only)"),
     "rank": Field(_one_of(RANKS), "auto", "which point is best: trend (the lowest loss of the fitted trend) or loss "
                   "(the lowest loss computed); auto: trend with an impact-point ensemble and a trend fitted (unless "
                   "jacobian_every = 1 or roughness = 0), else loss"),
@@ -137,17 +162,20 @@ OPTIMIZER_TABLE = {
                          "that, checked against the loss along its long axis (2 or more extra runs); map: widened to "
                          "the posterior of the loss mapped in rings of 8 points around the estimate (8 to 32 extra "
                          "runs of every impact point, one batched call a ring); auto: map where a trend is fitted (a "
-                         "rough loss: sharp residuals, unless jacobian_every = 1 or roughness = 0), else linear"),
+                         "rough loss: sharp residuals, unless jacobian_every = 1 or roughness = 0), else linear; a "
+                         "fit outside the chi^2 test's 95 % range reads its map in units of chi^2 / (m - n), and a "
+                         "basin the global stage does not report is not mapped"),
 }
 OUTPUT_TABLE = {
-    "history": Field("string (a path)", Derived("`<file stem>-history.json`"), "the fit's history (JSON); pdjax "
-                     "calibrate --history overrides it"),
-    "plot": Field("string (a path)", Derived("`<file stem>.png`"), "loss and parameters against iteration (PNG); pdjax "
-                  "calibrate --plot overrides it"),
+    "history": Field("string (a path)", Derived("`<file stem>-history.json`"), "the fit's history (JSON: a name "
+                     "ending in .json); pdjax calibrate --history overrides it; not a file the calibration reads"),
+    "plot": Field("string (a path)", Derived("`<file stem>.png`"), "loss and parameters against iteration (an image: a "
+                  "name ending in .png, .pdf, .svg or .jpg); pdjax calibrate --plot overrides it; not a file the "
+                  "calibration reads"),
 }
 TRUTH_TABLE = {
-    "NAME": Field("number", None, "the known value of parameter NAME (twin experiments): the summary gives the fit's "
-                  "error and the plot draws it"),
+    "NAME": Field("number, within the parameter's range", None, "the known value of calibrated parameter NAME (twin "
+                  "experiments): the summary gives the fit's error and the plot draws it"),
 }
 PARAMETER_TEXT = {  # what each parameter of pdjax.forward.PARAMETERS is, as a [[target]] field
     "micromodulus": "PMB micromodulus c (N/m^6)",
@@ -196,7 +224,8 @@ TARGET_TABLE = {
     "history_steps": Field("list of increasing integers > 0", None, "the time steps (of the scene's dt) of "
                            "absorbed_energy_history, one per value; needs absorbed_energy_history"),
     "label": Field("string", "", "the target's name in the output (default its parameters)"),
-    **{name: Field("number", None, f"this experiment's {PARAMETER_TEXT.get(name, name)}") for name in PARAMETERS},
+    **{name: Field(_range_text(name), None, f"this experiment's {PARAMETER_TEXT.get(name, name)}; not a calibrated "
+                   "parameter") for name in PARAMETERS},
 }
 FIELDS: dict[str, dict[str, Field]] = {"": TOP_TABLE, "parameters": PARAMETER_TABLE, "optimizer": OPTIMIZER_TABLE,
                                        "output": OUTPUT_TABLE, "truth": TRUTH_TABLE, "target": TARGET_TABLE}
@@ -210,7 +239,7 @@ SECTION_NOTES = {
                  "(inverse.spec.SHARP_DEFAULTS, SMOOTH_DEFAULTS; docs/calibration.md, \"Defaults\"). damping, "
                  "max_step and min_step act with levenberg-marquardt only, learning_rate with adam and sgd only.",
     "output": "Optional: where pdjax calibrate writes (paths relative to the working directory).",
-    "truth": "Optional: `NAME = value` for any parameter, the known values (twin experiments).",
+    "truth": "Optional: `NAME = value` for any calibrated parameter, the known values (twin experiments).",
     "target": "One table per experiment (required, at least one): the parameters that differ between experiments "
               "(any of pdjax.forward.PARAMETERS; the rest are the scene's or the calibrated values) and at least one "
               "measured metric: " + ", ".join(METRICS) + ". Residuals are (predicted - measured) / sigma; an "
@@ -247,6 +276,7 @@ class Spec:
     residual_steps: int | str = "end"
     impact_points: int | str = "scene"
     survey: int | str = "auto"
+    inputs: tuple[Path, ...] = ()  # the files the calibration reads (the file itself, its scene file): never outputs
 
     def make_optimizer(self) -> optax.GradientTransformation:
         o, d = self.optimizer, OPTIMIZER_TABLE
@@ -258,12 +288,39 @@ class Spec:
         return optax.adam(lr) if o["method"] == "adam" else optax.sgd(lr)
 
 
-def _num(where: str, v, positive: bool = False) -> float:
+def _num(where: str, v, positive: bool = False, finite: bool = False) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or math.isnan(float(v)):
         raise SpecError(f"{where} = {v!r}: must be a number")
+    if finite and not math.isfinite(v):
+        raise SpecError(f"{where} = {v!r}: must be a finite number" + (" > 0" if positive else ""))
     if positive and not v > 0:
         raise SpecError(f"{where} = {v!r}: must be > 0")
     return float(v)
+
+
+def _physical(where: str, name: str, v) -> float:
+    """``v`` as a value of parameter ``name``: finite and within `PHYSICAL`."""
+    x = _num(where, v, finite=True)
+    if name in PHYSICAL:
+        lo, hi, closed = PHYSICAL[name]
+        if not ((lo <= x if closed else lo < x) and x < hi):
+            raise SpecError(f"{where} = {v!r}: {name} must be a {_range_text(name)}")
+    return x
+
+
+def _check_bounds(where: str, name: str, lo: float, hi: float) -> None:
+    """Bounds within the parameter's range (the fit stays strictly between them, so they may touch its
+    ends), finite below where finite above (inverse.transforms)."""
+    plo, phi, _ = PHYSICAL.get(name, (-math.inf, math.inf, False))
+    allowed = f"{name} is a {_range_text(name)}, so its bounds lie in [{plo:g}, {phi:g}]"
+    if lo == -math.inf and hi < math.inf:
+        raise SpecError(f"{where}: upper = {hi!r} with no lower bound: an upper bound needs a finite lower one (the "
+                        f"fit maps the interval between them; {allowed})")
+    for side, b in (("lower", lo), ("upper", hi)):  # lower = upper = an end: lower < upper below refuses it
+        if not plo <= b <= phi:
+            raise SpecError(f"{where}.{side} = {b!r}: outside the values {name} can take ({allowed})")
+    if not lo < hi:
+        raise SpecError(f"{where}: lower = {lo!r}, upper = {hi!r}: need lower < upper")
 
 
 def _table(where: str, name: str, v, example: str) -> dict:
@@ -286,32 +343,39 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
     unknown = sorted(set(raw) - TOP)
     if unknown:
         raise SpecError(f"{where}: unknown field '{unknown[0]}'; allowed: {', '.join(sorted(TOP))}")
-    scene = _scene(raw, path, overrides)
+    scene, scene_file = _scene(raw, path, overrides)
     top = _model_options(raw, where, scene)
     init, bounds = _parameters(raw, where)
+    _check_survey(where, top["survey"], init)
     opt = _optimizer(raw, where, top["residuals"])
-    targets = _targets(raw, where)
+    targets = _targets(raw, where, init)
     _check_horizons(where, targets, scene, top)
     history, plot = _output(raw, path)
-    truth = _truth(raw, where)
+    truth = _truth(raw, where, init)
+    inputs = (path,) + ((scene_file,) if scene_file is not None else ())
     return Spec(path=path, scene=scene, init=init, bounds=bounds, targets=targets, optimizer=opt, history=history,
-                plot=plot, truth=truth, **top)
+                plot=plot, truth=truth, inputs=inputs, **top)
 
 
-def _truth(raw: dict, where: str) -> dict[str, float]:
-    """[truth]: known values of calibratable parameters (twin experiments)."""
+def _truth(raw: dict, where: str, init: dict[str, float]) -> dict[str, float]:
+    """[truth]: known values of the calibrated parameters (twin experiments); the summary and the plot
+    compare each with its fitted value, so a truth of a parameter not fitted would be dropped unseen."""
     table = _table(where, "truth", raw.get("truth", {}), "[truth] with s00 = 0.00627")
     bad = sorted(set(table) - set(PARAMETERS))
     if bad:
         raise SpecError(f"{where}: truth.{bad[0]}: not a parameter pdjax can calibrate; allowed: {', '.join(PARAMETERS)}")
-    return {k: _num(f"{where}: truth.{k}", v) for k, v in table.items()}
+    unfitted = sorted(set(table) - set(init))
+    if unfitted:
+        raise SpecError(f"{where}: truth.{unfitted[0]}: not calibrated ([parameters] has {', '.join(sorted(init))}): a "
+                        "truth is compared with the fitted value; calibrate it or leave it out")
+    return {k: _physical(f"{where}: truth.{k}", k, v) for k, v in table.items()}
 
 
 def _read(path: Path) -> dict:
     from pdjax.paths import PathError, read_text
 
     try:
-        return tomllib.loads(read_text(path, "calibration file"))
+        return tomllib.loads(read_text(path, "calibration file").removeprefix("\ufeff"))  # a BOM: tomllib refuses it
     except PathError as e:
         raise SpecError(str(e)) from None
     except OSError as e:
@@ -320,7 +384,8 @@ def _read(path: Path) -> dict:
         raise SpecError(f"{path}: not valid TOML: {e}") from None
 
 
-def _scene(raw: dict, path: Path, overrides: list[str] | None) -> Scene:
+def _scene(raw: dict, path: Path, overrides: list[str] | None) -> tuple[Scene, Path | None]:
+    """The scene, and its file if it is one (an input the outputs must not overwrite)."""
     where = path.name
     scene_src = raw.get("scene", TOP_TABLE["scene"].default)
     if not isinstance(scene_src, str):
@@ -331,9 +396,10 @@ def _scene(raw: dict, path: Path, overrides: list[str] | None) -> Scene:
     if not (isinstance(sets, list) and all(isinstance(s, str) for s in sets)):
         raise SpecError(f"{where}: set = {sets!r}: must be a list of 'key=value' strings")
     try:
-        return load_scene(scene_src, list(sets) + list(overrides or []))
+        scene = load_scene(scene_src, list(sets) + list(overrides or []))
     except SceneError as e:
         raise SpecError(f"{where}: scene: {e}") from None
+    return scene, (Path(scene_src) if Path(scene_src).is_file() else None)
 
 
 def _model_options(raw: dict, where: str, scene: Scene) -> dict:
@@ -369,9 +435,11 @@ def _model_options(raw: dict, where: str, scene: Scene) -> dict:
         raise SpecError(f"{where}: impact_points = {impact_points!r}: needs a sphere indenter, and scene "
                         f"{scene.name} has none; use impact_points = 'scene'")
     survey = raw.get("survey", d["survey"])
-    if not (survey == "auto" or (isinstance(survey, int) and not isinstance(survey, bool) and survey >= 0)):
+    if not (survey == "auto" or (isinstance(survey, int) and not isinstance(survey, bool)
+                                 and 0 <= survey <= MAX_SURVEY)):
         raise SpecError(f"{where}: survey = {survey!r}: must be 'auto' (the global stage only where the local fit "
-                        "misfits) or an integer >= 0 (points of the global stage before the local fits; 0: none)")
+                        f"misfits) or an integer 0 to {MAX_SURVEY} (points of the global stage, in one batched call, "
+                        "before the local fits; 0: none)")
     return dict(steps=steps, gradient=gradient, jacobian=jacobian, residuals=residuals,
                 residual_steps=residual_steps, impact_points=impact_points, survey=survey)
 
@@ -400,8 +468,7 @@ def _parameters(raw: dict, where: str) -> tuple[dict[str, float], dict[str, tupl
         if "lower" in p or "upper" in p:
             lo = _num(f"{where}: parameters.{name}.lower", p.get("lower", lo))
             hi = _num(f"{where}: parameters.{name}.upper", p.get("upper", hi))
-            if not lo < hi:
-                raise SpecError(f"{where}: parameters.{name}: lower = {lo!r}, upper = {hi!r}: need lower < upper")
+            _check_bounds(f"{where}: parameters.{name}", name, lo, hi)
             bounds[name] = (lo, hi)
         if not lo < init[name] < hi:
             raise SpecError(f"{where}: parameters.{name}.init = {init[name]!r}: must lie strictly inside its bounds "
@@ -436,7 +503,7 @@ def _optimizer(raw: dict, where: str, residuals: str) -> dict[str, Any]:
                         f"{', '.join(UNCERTAINTIES)}")
     for k in ("learning_rate", "damping", "max_step", "min_step", "tol", "loss_tol", "roughness"):
         if k in opt:
-            opt[k] = _num(f"{where}: optimizer.{k}", opt[k], positive=k in ("learning_rate", "max_step"))
+            opt[k] = _num(f"{where}: optimizer.{k}", opt[k], positive=k in ("learning_rate", "max_step"), finite=True)
             if opt[k] < 0:
                 raise SpecError(f"{where}: optimizer.{k} = {opt[k]!r}: must be >= 0")
     top = opt.get("max_step", OPTIMIZER_TABLE["max_step"].default)
@@ -446,7 +513,8 @@ def _optimizer(raw: dict, where: str, residuals: str) -> dict[str, Any]:
     return opt
 
 
-def _targets(raw: dict, where: str) -> list[Target]:
+def _targets(raw: dict, where: str, init: dict[str, float]) -> list[Target]:
+    """[[target]] rows as Targets: their fields checked, their parameters within range and not calibrated."""
     rows = raw.get("target")
     if not isinstance(rows, list) or not rows:
         raise SpecError(f"{where}: no [[target]] tables: give one per measurement (its parameters, e.g. speed, "
@@ -459,7 +527,8 @@ def _targets(raw: dict, where: str) -> list[Target]:
         if bad:
             raise SpecError(f"{tw}: unknown field '{bad[0]}'; allowed: {', '.join(sorted(TARGET_FIELDS))} and the "
                             f"parameters {', '.join(PARAMETERS)}")
-        ov = {k: _num(f"{tw}: {k}", v) for k, v in t.items() if k in PARAMETERS}
+        _check_target_parameters(tw, t, init)
+        ov = {k: _physical(f"{tw}: {k}", k, v) for k, v in t.items() if k in PARAMETERS}
         try:
             targets.append(Target(overrides=ov, **{k: v for k, v in t.items() if k in TARGET_FIELDS}))
         except (KeyError, ValueError) as e:
@@ -467,9 +536,36 @@ def _targets(raw: dict, where: str) -> list[Target]:
     return targets
 
 
+def _check_target_parameters(tw: str, t: dict, init: dict[str, float]) -> None:
+    """A parameter is calibrated or set per target, not both; speed and indenter_velocity set the same thing."""
+    both = sorted(set(t) & set(init))
+    if both:
+        raise SpecError(f"{tw}: {both[0]} = {t[both[0]]!r}: {both[0]} is calibrated ([parameters]), so a target cannot "
+                        "set it; a parameter is either calibrated or set per target, not both")
+    if "label" in t and not isinstance(t["label"], str):
+        raise SpecError(f"{tw}: label = {t['label']!r}: must be a string")
+    given = {"speed", "indenter_velocity"} & (set(t) | set(init))
+    if len(given) == 2:
+        raise SpecError(f"{tw}: speed and indenter_velocity both given (calibrated or set here): they set the same "
+                        "velocity; give one")
+
+
+def _check_survey(where: str, survey, init: dict[str, float]) -> None:
+    """The global stage draws one Halton base per calibrated parameter (inverse.survey)."""
+    from inverse.survey import PRIMES
+
+    if survey != 0 and len(init) > len(PRIMES):
+        raise SpecError(f"{where}: survey = {survey!r} with {len(init)} calibrated parameters: the global stage "
+                        f"surveys at most {len(PRIMES)}; set survey = 0 (one local fit) or calibrate fewer")
+
+
 def _check_horizons(where: str, targets: list[Target], scene: Scene, top: dict) -> None:
     """A model that stops earlier than the last step of an energy history has no value for its last window."""
     last = last_history_step(targets)
+    if last > scene.run.max_steps:  # before the horizons' own checks, which would ask for steps >= last
+        raise SpecError(f"{where}: history_steps reach step {last}: more than run.max_steps = {scene.run.max_steps} "
+                        f"of scene {scene.name}; give steps of the scene's dt ({scene.run.dt:g} s) up to it, or raise "
+                        "the guard (--set run.max_steps=N)")
     steps, residual_steps = top["steps"], top["residual_steps"]
     limits = [("steps", steps)] if steps is not None else []
     if top["residuals"] == "sharp":
@@ -480,6 +576,23 @@ def _check_horizons(where: str, targets: list[Target], scene: Scene, top: dict) 
             raise SpecError(f"{where}: {name} = {n}: an energy history reaches step {last} (history_steps), and the "
                             f"model must run that far; set {name} >= {last}"
                             + (" (--set run.steps=N)" if name == "run.steps" else ""))
+    _check_step_limit(where, targets, scene, top)
+
+
+def _check_step_limit(where: str, targets: list[Target], scene: Scene, top: dict) -> None:
+    """The horizons obey the scene's step guard, run.max_steps, as pdjax run does (a typo such as 1e12 would
+    otherwise run for years): steps, its default (hole_steps at the slowest speed) and residual_steps."""
+    cap = scene.run.max_steps
+    horizons = [("steps", top["steps"])] if top["steps"] is not None else \
+        [("steps (its default: the scene's run.steps, or hole_steps at the slowest target speed)",
+          default_steps(scene, targets))]
+    if isinstance(top["residual_steps"], int):
+        horizons.append(("residual_steps", top["residual_steps"]))
+    for name, n in horizons:
+        if n > cap:
+            raise SpecError(f"{where}: {name} = {n}: more than run.max_steps = {cap} of scene {scene.name} "
+                            f"({n * scene.run.dt:.3g} s of simulated time); give at most {cap}, or raise the guard "
+                            "(--set run.max_steps=N) to run this long")
 
 
 def _output(raw: dict, path: Path) -> tuple[Path, Path]:
@@ -491,6 +604,28 @@ def _output(raw: dict, path: Path) -> tuple[Path, Path]:
         if key in out and not (isinstance(out[key], str) and out[key].strip()):
             raise SpecError(f"{path.name}: output.{key} = {out[key]!r}: must be a file name (a non-empty string)")
     return Path(out.get("history", f"{path.stem}-history.json")), Path(out.get("plot", f"{path.stem}.png"))
+
+
+# what each output is written as: the history is JSON whatever its name, the plot the image its suffix names
+OUTPUT_SUFFIXES = {"history": (".json",), "plot": (".png", ".pdf", ".svg", ".jpg", ".jpeg")}
+_OUTPUT_KIND = {"history": "the fit's history, written as JSON",
+                "plot": "the plot, an image of the type its suffix names"}
+
+
+def check_output_name(path: str | Path, what: str, key: str) -> None:
+    """``path`` names a file (not a folder) of the kind output ``key`` ("history" or "plot") writes, so that a
+    finished fit is not written to a folder, nor as JSON into a file named .h5; `pdjax.paths.PathError`
+    names the option ``what``, the path and a name that would do."""
+    from pdjax.paths import PathError
+
+    p, allowed = Path(path), OUTPUT_SUFFIXES[key]
+    example = {"history": "fit-history.json", "plot": "fit.png"}[key]
+    if p.is_dir():
+        raise PathError(f"{what}: {str(p)!r} is a directory; give a file name inside it, e.g. {str(p / example)!r}")
+    if p.suffix.lower() not in allowed:
+        fix = str(p.with_suffix(allowed[0])) if p.name not in ("", ".", "..") else example
+        raise PathError(f"{what}: {str(p)!r}: {_OUTPUT_KIND[key]}, needs a name ending in {' or '.join(allowed)}, e.g. "
+                        f"{fix!r}")
 
 
 def default_steps(scene: Scene, targets: list[Target]) -> int:

@@ -43,11 +43,12 @@ def input_file(path: str | Path, what: str) -> Path:
 
 
 def read_text(path: str | Path, what: str) -> str:
-    """The contents of text file ``path``, which must be UTF-8."""
+    """The contents of text file ``path``, which must be UTF-8; a leading byte-order mark (which some
+    editors on Windows write, and tomllib refuses) is dropped."""
     p = input_file(path, what)
     data = p.read_bytes()
     try:
-        return data.decode("utf-8")
+        return data.decode("utf-8").removeprefix("\ufeff")
     except UnicodeDecodeError as e:
         line = data[:e.start].count(b"\n") + 1
         raise PathError(f"{what}: {str(p)!r} is not UTF-8 text (byte {data[e.start]:#04x} on line {line}); "
@@ -84,3 +85,20 @@ def output_file(path: str | Path, what: str, *, inputs: Iterable[str | Path] = (
         if other is not None and (_key(Path(other)) == _key(p) or _same(Path(other), p)):
             raise PathError(f"{what} and {option} are the same file {str(p)!r}; give each its own path")
     return p
+
+
+def script_inputs(script: str | Path, deck) -> list[Path]:
+    """The files a LAMMPS script reads: itself and each file it ``include``s, found as
+    `pdjax.lammps` finds them (an absolute path; else the script's folder, then the working folder),
+    so that no output is written over one of them.  ``deck`` is the script's parsed `LammpsDeck`."""
+    p = Path(script)
+    found = [p]
+    for cmd in deck.commands:
+        if cmd.name != "include" or not cmd.args:
+            continue
+        word = Path(cmd.args[0])
+        candidates = [word] if word.is_absolute() else [p.parent / word, Path.cwd() / word]
+        hit = next((c for c in candidates if c.is_file()), None)
+        if hit is not None:
+            found.append(hit)
+    return found

@@ -15,6 +15,38 @@ speed = {speed}
 perforation_radius = 1e-3
 """
 GOOD_PARAMS = "s00 = { init = 0.006 }"
+# calibration files with one bad setting each: name -> (top-level lines, [parameters] and the tables after
+# it, lines of the [[target]])
+BAD_CALS = {
+    "steps-huge": ("steps = 1000000000000", GOOD_PARAMS, ""),
+    "residual-steps-huge": ("residual_steps = 1000000000000", GOOD_PARAMS, ""),
+    "survey-huge": ("survey = 1000000000", GOOD_PARAMS, ""),
+    "survey-negative": ("survey = -1", GOOD_PARAMS, ""),
+    "impact-points-zero": ("impact_points = 0", GOOD_PARAMS, ""),
+    "s00-lower-negative": ("", "s00 = { init = 0.006, lower = -1.0, upper = 1.0 }", ""),
+    "s00-upper-negative": ("", "s00 = { init = -0.5, lower = 0.0, upper = -0.1 }", ""),
+    "alpha-upper-above-one": ("", "alpha = { init = 0.5, lower = 0.0, upper = 2.0 }", ""),
+    "alpha-lower-negative": ("", "alpha = { init = 0.2, lower = -0.5, upper = 0.9 }", ""),
+    "upper-without-lower": ("", "indenter_center = { init = 0.0, upper = 1.0 }", ""),
+    "truth-not-calibrated": ("", GOOD_PARAMS + "\n[truth]\nalpha = 0.25", ""),
+    "truth-negative": ("", GOOD_PARAMS + "\n[truth]\ns00 = -0.006", ""),
+    "tol-inf": ("", GOOD_PARAMS + "\n[optimizer]\ntol = inf", ""),
+    "loss-tol-nan": ("", GOOD_PARAMS + "\n[optimizer]\nloss_tol = nan", ""),
+    "roughness-inf": ("", GOOD_PARAMS + "\n[optimizer]\nroughness = inf", ""),
+    "learning-rate-inf": ("", GOOD_PARAMS + "\n[optimizer]\nmethod = 'adam'\nlearning_rate = inf", ""),
+    "damping-negative": ("", GOOD_PARAMS + "\n[optimizer]\ndamping = -1.0", ""),
+    "jacobian-every-negative": ("", GOOD_PARAMS + "\n[optimizer]\njacobian_every = -1", ""),
+    "max-iter-negative": ("", GOOD_PARAMS + "\n[optimizer]\nmax_iter = -5", ""),
+    "radius-sigma-inf": ("", GOOD_PARAMS, "radius_sigma = inf"),
+    "radius-sigma-negative": ("", GOOD_PARAMS, "radius_sigma = -1e-4"),
+    "target-sets-calibrated": ("", GOOD_PARAMS, "s00 = 0.005"),
+    "target-density-negative": ("", GOOD_PARAMS, "density = -5.0"),
+    "target-speed-inf": ("", GOOD_PARAMS, "speed = inf"),
+    "target-crawls": ("", GOOD_PARAMS, "speed = 1e-6"),  # hole_steps, the default horizon: ~1e11 steps
+    "target-label-number": ("", GOOD_PARAMS, "label = 3"),
+    "history-steps-huge": ("", GOOD_PARAMS, "absorbed_energy_history = [0.1, 0.2]\nhistory_steps = [10, 100000000000]"),
+    "speed-and-velocity": ("", GOOD_PARAMS, "indenter_velocity = -300.0"),
+}
 
 
 @pytest.fixture
@@ -43,7 +75,22 @@ def files(tmp_path, monkeypatch):
     (tmp_path / "cal-negative-speed.toml").write_text(CAL.format(params=GOOD_PARAMS, speed=-200.0))
     (tmp_path / "cal-notargets.toml").write_text(CAL.split("[[target]]")[0].format(params=GOOD_PARAMS))
     (tmp_path / "cal-field.toml").write_text("colour = 'red'\n" + CAL.format(params=GOOD_PARAMS, speed=300.0))
+    for name, (top, params, target) in BAD_CALS.items():
+        text = top + "\n" + CAL.format(params=params, speed=300.0) + target + "\n"
+        if target.startswith("speed"):  # the target's own speed instead of the template's
+            text = text.replace("speed = 300.0\n", "")
+        (tmp_path / f"cal-{name}.toml").write_text(text)
+    (tmp_path / "cal-own-scene.toml").write_text('scene = "scene.toml"\nset = ["run.steps=20"]\n[parameters]\n'
+                                                 f"{GOOD_PARAMS}\n[[target]]\nperforation_radius = 1e-3\n")
+    _lammps_files(tmp_path)
     return tmp_path
+
+
+def _lammps_files(tmp_path):
+    """LAMMPS scripts that are not text: binary bytes, Latin-1, and a script that includes the binary one."""
+    (tmp_path / "binary.in").write_bytes(bytes(range(256)) * 4)
+    (tmp_path / "latin1.in").write_bytes("units si\n# d\xe9j\xe0\n".encode("latin-1"))
+    (tmp_path / "includes-binary.in").write_text("units si\ninclude binary.in\n")
 
 
 def _started_run(path):
@@ -170,6 +217,78 @@ CASES = [
     ("plot and history the same", ["calibrate", "cal.toml", "--history", "h.json", "--plot", "h.json"],
      ["--plot", "--history", "same file"]),
     ("plot into a folder", ["calibrate", "cal.toml", "--plot", "sub"], ["--plot", "directory"]),
+    # --- calibration settings out of range: refused by the checks, before any model is built ---
+    ("calibration steps beyond run.max_steps", ["calibrate", "cal-steps-huge.toml"],
+     ["steps = 1000000000000", "run.max_steps = 10000000"]),
+    ("residual_steps beyond run.max_steps", ["calibrate", "cal-residual-steps-huge.toml"],
+     ["residual_steps = 1000000000000", "run.max_steps"]),
+    ("default horizon beyond run.max_steps", ["calibrate", "cal-target-crawls.toml"],
+     ["steps (its default", "hole_steps", "run.max_steps"]),
+    ("survey of a billion points", ["calibrate", "cal-survey-huge.toml"], ["survey = 1000000000", "0 to 1024"]),
+    ("survey negative", ["calibrate", "cal-survey-negative.toml"], ["survey = -1", "0 to 1024"]),
+    ("impact_points zero", ["calibrate", "cal-impact-points-zero.toml"], ["impact_points = 0", "1 to 64"]),
+    ("s00 lower bound negative", ["calibrate", "cal-s00-lower-negative.toml"],
+     ["parameters.s00.lower = -1.0", "[0, inf]"]),
+    ("s00 upper bound negative", ["calibrate", "cal-s00-upper-negative.toml"],
+     ["parameters.s00.upper = -0.1", "[0, inf]"]),
+    ("alpha upper bound above one", ["calibrate", "cal-alpha-upper-above-one.toml"],
+     ["parameters.alpha.upper = 2.0", "[0, 1]"]),
+    ("alpha lower bound negative", ["calibrate", "cal-alpha-lower-negative.toml"],
+     ["parameters.alpha.lower = -0.5", "[0, 1]"]),
+    ("upper bound without a lower one", ["calibrate", "cal-upper-without-lower.toml"],
+     ["parameters.indenter_center", "upper = 1.0", "finite lower"]),
+    ("truth of a parameter not calibrated", ["calibrate", "cal-truth-not-calibrated.toml"],
+     ["truth.alpha", "not calibrated", "s00"]),
+    ("truth outside the parameter's range", ["calibrate", "cal-truth-negative.toml"], ["truth.s00 = -0.006", "> 0"]),
+    ("tolerance infinite", ["calibrate", "cal-tol-inf.toml"], ["optimizer.tol = inf", "finite"]),
+    ("loss tolerance NaN", ["calibrate", "cal-loss-tol-nan.toml"], ["optimizer.loss_tol = nan", "number"]),
+    ("roughness infinite", ["calibrate", "cal-roughness-inf.toml"], ["optimizer.roughness = inf", "finite"]),
+    ("learning rate infinite", ["calibrate", "cal-learning-rate-inf.toml"],
+     ["optimizer.learning_rate = inf", "finite number > 0"]),
+    ("damping negative", ["calibrate", "cal-damping-negative.toml"], ["optimizer.damping = -1.0", ">= 0"]),
+    ("jacobian_every negative", ["calibrate", "cal-jacobian-every-negative.toml"],
+     ["optimizer.jacobian_every = -1", ">= 0"]),
+    ("max_iter negative in the file", ["calibrate", "cal-max-iter-negative.toml"], ["optimizer.max_iter = -5", ">= 0"]),
+    ("--max-iter negative", ["calibrate", "cal.toml", "--max-iter", "-1"], ["--max-iter = -1", ">= 0"]),
+    ("radius sigma infinite", ["calibrate", "cal-radius-sigma-inf.toml"], ["radius_sigma = inf", "finite"]),
+    ("radius sigma negative", ["calibrate", "cal-radius-sigma-negative.toml"], ["radius_sigma = -0.0001", "> 0"]),
+    ("target sets a calibrated parameter", ["calibrate", "cal-target-sets-calibrated.toml"],
+     ["target 1", "s00 = 0.005", "calibrated", "not both"]),
+    ("target density negative", ["calibrate", "cal-target-density-negative.toml"], ["density = -5.0", "> 0"]),
+    ("target speed infinite", ["calibrate", "cal-target-speed-inf.toml"], ["speed = inf", "finite"]),
+    ("target label a number", ["calibrate", "cal-target-label-number.toml"], ["label = 3", "string"]),
+    ("energy history beyond run.max_steps", ["calibrate", "cal-history-steps-huge.toml"],
+     ["history_steps reach step 100000000000", "run.max_steps"]),
+    ("target with speed and velocity", ["calibrate", "cal-speed-and-velocity.toml"],
+     ["speed and indenter_velocity", "give one"]),
+    # --- where a calibration writes ---
+    ("history over the calibration's scene file", ["calibrate", "cal-own-scene.toml", "--history", "scene.toml"],
+     ["--history", "scene.toml", "input"]),
+    ("plot over the calibration's scene file", ["calibrate", "cal-own-scene.toml", "--plot", "scene.toml"],
+     ["--plot", "scene.toml", "input"]),
+    ("history named .h5", ["calibrate", "cal.toml", "--history", "fit.h5"],
+     ["--history", "'fit.h5'", "JSON", "fit.json"]),
+    ("history into a folder", ["calibrate", "cal.toml", "--history", "sub"],
+     ["--history", "directory", "sub/fit-history.json"]),
+    ("plot named .h5", ["calibrate", "cal.toml", "--plot", "p.h5"], ["--plot", "'p.h5'", ".png", "p.png"]),
+    # --- several processes (refused before JAX is asked to join) ---
+    ("coordinator port out of range", ["calibrate", "cal.toml", "--coordinator", "localhost:99999",
+                                       "--num-processes", "2", "--process-id", "0"],
+     ["coordinator = 'localhost:99999'", "1 to 65535"]),
+    ("coordinator port not a number", ["calibrate", "cal.toml", "--coordinator", "localhost:http",
+                                       "--num-processes", "2", "--process-id", "0"],
+     ["coordinator = 'localhost:http'", "1 to 65535"]),
+    ("coordinator without a host", ["calibrate", "cal.toml", "--coordinator", ":12355",
+                                    "--num-processes", "2", "--process-id", "0"],
+     ["coordinator = ':12355'", "host:port"]),
+    ("no processes", ["calibrate", "cal.toml", "--coordinator", "localhost:12355", "--num-processes", "0",
+                      "--process-id", "0"], ["num_processes = 0", ">= 1"]),
+    ("process id negative", ["calibrate", "cal.toml", "--coordinator", "localhost:12355", "--num-processes", "2",
+                             "--process-id", "-1"], ["process_id = -1", "0..1"]),
+    # --- LAMMPS scripts that are not text ---
+    ("LAMMPS script of binary bytes", ["run", "binary.in"], ["binary.in", "not a text file"]),
+    ("LAMMPS script not UTF-8", ["run", "latin1.in"], ["latin1.in", "UTF-8", "line 2"]),
+    ("LAMMPS include of a binary file", ["run", "includes-binary.in"], ["include binary.in", "not a text file"]),
 ]
 
 
@@ -191,3 +310,83 @@ def test_bad_input_stops_with_a_message(files, capsys, argv, words):
 
 def test_there_are_enough_cases():
     assert len(CASES) >= 60 and len({c[0] for c in CASES}) == len(CASES)
+
+
+def _one_error(capsys) -> str:
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("pdjax: error: ") and "Traceback" not in err, err
+    return lines[0]
+
+
+@pytest.mark.parametrize("env, words", [
+    ({"PDJAX_COORDINATOR": "localhost:12355", "PDJAX_NUM_PROCESSES": "two", "PDJAX_PROCESS_ID": "0"},
+     ["PDJAX_NUM_PROCESSES = 'two'", "integer >= 1"]),
+    ({"PDJAX_COORDINATOR": "localhost:12355", "PDJAX_NUM_PROCESSES": "2", "PDJAX_PROCESS_ID": "2"},
+     ["PDJAX_PROCESS_ID = 2", "0..1"]),
+    ({"PDJAX_DISTRIBUTED_TIMEOUT": "0"}, ["PDJAX_DISTRIBUTED_TIMEOUT = 0", "integer >= 1"]),
+])
+def test_distributed_settings_from_the_environment_are_checked(files, capsys, monkeypatch, env, words):
+    for k, v in env.items():
+        monkeypatch.setenv(k, v)
+    assert main(["calibrate", "cal.toml", "--distributed"]) == 2
+    line = _one_error(capsys)
+    assert all(w in line for w in words), line
+
+
+def test_a_coordinator_that_never_answers_stops_in_time(files, capsys, monkeypatch):
+    """Process 1 waits for process 0's port at most PDJAX_DISTRIBUTED_TIMEOUT seconds, then names the
+    address and what to check (JAX itself would abort the process, or wait on), before JAX is asked."""
+    import socket
+    import time
+
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("localhost", 0))
+        port = s.getsockname()[1]
+    monkeypatch.setenv("PDJAX_DISTRIBUTED_TIMEOUT", "1")
+    t0 = time.monotonic()
+    rc = main(["calibrate", "cal.toml", "--coordinator", f"localhost:{port}", "--num-processes", "2",
+               "--process-id", "1"])
+    assert rc == 2 and time.monotonic() - t0 < 10
+    line = _one_error(capsys)
+    for w in (f"coordinator localhost:{port}", "within 1 s", "process 0", "PDJAX_DISTRIBUTED_TIMEOUT"):
+        assert w in line, line
+
+
+def test_a_byte_order_mark_is_read_past(tmp_path):
+    """Files saved by Windows editors start with a UTF-8 byte-order mark: a LAMMPS script and a calibration
+    file read as without it (tomllib and the LAMMPS reader would take it for text)."""
+    from pathlib import Path
+
+    from inverse.spec import load_spec
+    from pdjax.lammps import is_lammps_script, parse_lammps_script
+
+    src = Path(__file__).parent / "data" / "lammps_corpus" / "in.ramp_loop"
+    (tmp_path / "bom-script").write_bytes(b"\xef\xbb\xbf" + src.read_bytes())
+    assert is_lammps_script(tmp_path / "bom-script")  # no .in suffix: told by its first command
+    with_bom, plain = parse_lammps_script(tmp_path / "bom-script"), parse_lammps_script(src)
+    assert [c.source for c in with_bom.commands] == [c.source for c in plain.commands]
+    (tmp_path / "cal.toml").write_bytes(b"\xef\xbb\xbf" + CAL.format(params=GOOD_PARAMS, speed=300.0).encode())
+    assert load_spec(tmp_path / "cal.toml").init == {"s00": 0.006}
+    from pdjax.scene import load_scene
+
+    scene = Path(_builtin("paper-table1")).read_text()
+    (tmp_path / "scene.toml").write_bytes(b"\xef\xbb\xbf" + scene.encode())  # a scene file too (pdjax.paths.read_text)
+    assert load_scene(str(tmp_path / "scene.toml")).to_toml() == load_scene(str(_builtin("paper-table1"))).to_toml()
+
+
+def test_a_long_finite_loop_reads_and_an_endless_one_stops(monkeypatch):
+    """A loop through next may run past the endless-loop window (it moves on), up to the total cap, whose
+    message says why it is there; a loop with no next stops after the window.  Caps made small here."""
+    from pdjax.lammps import LammpsInputError, parse_lammps_text
+    from pdjax.lammps import reader
+
+    monkeypatch.setattr(reader, "_MAX_WITHOUT_NEXT", 50)
+    monkeypatch.setattr(reader, "_MAX_COMMANDS", 1000)
+    loop = "variable i loop {n}\nlabel top\nprint 'pass ${{i}}'\nnext i\njump SELF top\n"
+    deck = parse_lammps_text(loop.format(n=100))  # 300 commands: six windows' worth
+    assert len(deck.printed) == 100
+    with pytest.raises(LammpsInputError, match="more than 1000 commands executed.*fewer and longer"):
+        parse_lammps_text(loop.format(n=400))
+    with pytest.raises(LammpsInputError, match="50 commands executed with no next among them: an endless"):
+        parse_lammps_text("label top\nprint 'again'\njump SELF top\n")

@@ -38,10 +38,12 @@ from pdjax.lammps.deck import (
 from pdjax.lammps.errors import LammpsInputError, _FormulaError
 from pdjax.lammps.formula import EvalContext
 from pdjax.lammps.script import (
+    BOM,
     _logical_lines,
     _split_words,
     _strip_comment,
     _substitute,
+    read_script,
 )
 from pdjax.lattice import AXES
 
@@ -61,7 +63,12 @@ _INT = re.compile(r"[+-]?\d+")
 _NAME = re.compile(r"[A-Za-z0-9_]+")
 
 
-_MAX_COMMANDS = 200_000  # a label/jump loop that executes more commands is taken for an endless one
+# A loop is executed pass by pass, as LAMMPS reads it, and every command executed is kept (the deck's
+# record, about 1 kB and 50 us each): a loop of 100 000 passes of five commands (2.5 M steps of run 25)
+# reads in about 30 s and 0.5 GB.  Past _MAX_COMMANDS in all reading would take many minutes and gigabytes,
+# so it stops; _MAX_WITHOUT_NEXT commands with no next in between can only be a loop that never ends.
+_MAX_COMMANDS = 1_000_000
+_MAX_WITHOUT_NEXT = 200_000
 _MAX_INCLUDE_DEPTH = 32
 
 # Commands read and not acted on, with the notice that says why (pdjax has no such output or setting).
@@ -108,6 +115,7 @@ class _Reader:
         self.names: list[str] = []  # the same files as the script names them
         self.step = 0  # LAMMPS's timestep number: the run commands read so far advance it
         self.order = 0
+        self.since_next = 0  # commands executed since the last next: a loop without one never ends
         self.jump: tuple[str | None, Command] | None = None  # a jump SELF [label] to do after this command
         self.skip_jump = False  # a next found an exhausted variable: LAMMPS skips the next jump
         self.noticed: set[tuple[str, int, str]] = set()
@@ -272,9 +280,8 @@ class _Reader:
         if not words:
             return
         self.order += 1
-        if self.order > _MAX_COMMANDS:
-            raise self.error(f"more than {_MAX_COMMANDS} commands executed: an endless label/jump loop? (a loop "
-                             "ends when next finds its variable exhausted and the jump after it is skipped)")
+        self.since_next += 1
+        self._check_loop_budget()
         cmd = Command(line, words[0], tuple(words[1:]), source, self.file, self.order)
         self.cmd = cmd
         handler = self.handlers.get(cmd.name)
@@ -287,6 +294,19 @@ class _Reader:
         except _FormulaError as e:
             raise self.error(str(e)) from None
         self.cmd = cmd
+
+    def _check_loop_budget(self) -> None:
+        """Stop a loop that never ends, and one too long to read (`_MAX_COMMANDS`), saying which and why."""
+        if self.since_next > _MAX_WITHOUT_NEXT:
+            raise self.error(f"{_MAX_WITHOUT_NEXT} commands executed with no next among them: an endless label/jump "
+                             "loop (a loop ends when next finds its variable exhausted and the jump after it is "
+                             "skipped)")
+        if self.order > _MAX_COMMANDS:
+            raise self.error(f"more than {_MAX_COMMANDS} commands executed: pdjax executes a loop pass by pass as "
+                             "LAMMPS does and keeps every command executed, so it stops there (reading more would "
+                             "take many minutes and gigabytes); make the loop's passes fewer and longer (run 2500 "
+                             "done 1000 times instead of run 25 done 100000 times: the same steps, with fewer "
+                             "LAMMPS set-ups, run.setup_at)")
 
     # commands that change neither the physics nor pdjax's output ------------------------------------
     def _ignored(self, cmd: Command) -> None:
@@ -311,9 +331,9 @@ class _Reader:
             raise self.error(f"include {word}: no such file (looked for {where}; pdjax reads include files "
                              "relative to the script's folder, then the working folder)")
         try:
-            text = found.read_text()
-        except (OSError, UnicodeDecodeError) as e:
-            raise self.error(f"include {word}: cannot read {found}: {e}") from None
+            text = read_script(found, word)
+        except LammpsInputError as e:
+            raise self.error(f"include {word}: {e}") from None
         self._read_file(text, word, str(found.resolve()))
 
     def _c_label(self, cmd: Command) -> None:
@@ -338,6 +358,7 @@ class _Reader:
 
     def _c_next(self, cmd: Command) -> None:
         self.nargs(cmd, 1, usage="next VARIABLE [VARIABLE ...]")
+        self.since_next = 0  # a loop through next moves on: it ends once its variables are exhausted
         exhausted = [not self.deck.variables.next(name) for name in cmd.args]
         if any(exhausted):
             for name in cmd.args:
@@ -973,7 +994,7 @@ IGNORED_COMMANDS: tuple[str, ...] = tuple(sorted(_IGNORED))
 def parse_lammps_text(text: str, source: str = "<script>", folder: str | Path | None = None) -> LammpsDeck:
     """Read a LAMMPS input script given as text; ``source`` names it in error messages; ``include FILE``
     reads FILE relative to ``folder`` (default: the working folder)."""
-    return _Reader(source, Path(folder) if folder is not None else None).read(text)
+    return _Reader(source, Path(folder) if folder is not None else None).read(text.removeprefix(BOM))
 
 
 def parse_lammps_script(path: str | Path) -> LammpsDeck:
@@ -981,4 +1002,4 @@ def parse_lammps_script(path: str | Path) -> LammpsDeck:
     p = Path(path)
     if not p.is_file():
         raise LammpsInputError(f"LAMMPS script {str(p)!r} does not exist")
-    return _Reader(p.name, p.parent, str(p.resolve())).read(p.read_text())
+    return _Reader(p.name, p.parent, str(p.resolve())).read(read_script(p))

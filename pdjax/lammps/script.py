@@ -9,12 +9,39 @@ from __future__ import annotations
 from collections.abc import Iterator
 from pathlib import Path
 
-from pdjax.lammps.errors import _FormulaError
+from pdjax.lammps.errors import LammpsInputError, _FormulaError
 from pdjax.lammps.formula import EvalContext, Variables, _c_format
 
 # ==================================================================================================
-# reading the script: lines, comments, substitution, words
+# reading the script: the file's text, lines, comments, substitution, words
 # ==================================================================================================
+
+BOM = "\ufeff"  # Windows editors start UTF-8 files with it; LAMMPS would take it for part of the first command
+
+
+def script_text(data: bytes, name: str) -> str:
+    """The text of a script file's bytes: UTF-8 without a leading byte-order mark; a file that is not
+    text (NUL bytes: a binary, a dump, a restart file) or not UTF-8 raises LammpsInputError naming it."""
+    if b"\0" in data:
+        raise LammpsInputError(f"LAMMPS script {name!r} is not a text file (it holds NUL bytes: a binary, restart or "
+                               "compressed file?); give the input script")
+    try:
+        return data.decode("utf-8").removeprefix(BOM)
+    except UnicodeDecodeError as e:
+        line = data[:e.start].count(b"\n") + 1
+        raise LammpsInputError(f"LAMMPS script {name!r} is not UTF-8 text (byte {data[e.start]:#04x} on line {line}); "
+                               "save it as UTF-8 (or, if it is no input script, give the script)") from None
+
+
+def read_script(path: str | Path, name: str | None = None) -> str:
+    """`script_text` of the file at ``path`` (``name``: as the messages call it, default the path)."""
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as e:
+        raise LammpsInputError(f"LAMMPS script {name or str(p)!r}: cannot read it ({e.strerror or e})") from None
+    return script_text(data, name or str(p))
+
 
 def _logical_lines(text: str) -> Iterator[tuple[int, str]]:
     """(first line number, text) of each command line: '&' continuations joined, open \"\"\" quotes too."""
@@ -159,7 +186,8 @@ def is_lammps_script(source: str | Path) -> bool:
     if not p.is_file():
         return False
     try:
-        head = p.read_text(errors="replace")[:8192]
+        with p.open("rb") as f:
+            head = f.read(8192).decode("utf-8", errors="replace").removeprefix(BOM)
     except OSError:
         return False
     for _, raw in _logical_lines(head):
