@@ -23,14 +23,18 @@ def _cmd_scenes(args) -> int:
 
 
 def _cmd_run(args) -> int:
+    from contextlib import ExitStack
+
     from pdjax.lammps import is_lammps_script, parse_lammps_script, scene_from_deck
-    from pdjax.paths import PathError, output_file
+    from pdjax.output.lock import writing
+    from pdjax.paths import PathError, output_file, script_inputs
     from pdjax.scene import SceneError, load_scene
 
     if args.resume is not None:
         return _cmd_resume(args)
     if args.scene is None:
         args.scene = "plate-impact"
+    deck = None
     try:
         if is_lammps_script(args.scene):  # a LAMMPS input script (*.in, in.*, or starting with LAMMPS commands)
             deck = parse_lammps_script(args.scene)
@@ -52,47 +56,68 @@ def _cmd_run(args) -> int:
         return 0
     out = args.output or scene.output.path or f"{scene.name}.h5"
     dump = args.dump or scene.output.dump
+    held = ExitStack()  # the output's lock (pdjax.output.lock), for the whole run
     try:  # before any work: a run that cannot write its output, or would write over its input, never starts
-        inputs = [args.scene] if Path(args.scene).is_file() else []
+        # every file the scene is read from: a LAMMPS script's include files as well as the script
+        inputs = (script_inputs(args.scene, deck) if deck is not None
+                  else [args.scene] if Path(args.scene).is_file() else [])
         out_opt = "-o/--output" if args.output else "output.path" if scene.output.path else "output (<name>.h5)"
         output_file(out, out_opt, inputs=inputs)
         if dump:
             output_file(dump, "--dump" if args.dump else "output.dump", inputs=inputs, others=[(out_opt, out)])
+        held.enter_context(writing(out, out_opt))
+        held.enter_context(writing(dump, "--dump"))
     except PathError as e:
+        held.close()
         print(f"pdjax: error: {e}", file=sys.stderr)
         return 2
-    return _run_scene(args, scene, out, dump)
+    with held:
+        return _run_scene(args, scene, out, dump)
 
 
 def _cmd_resume(args) -> int:
+    from contextlib import ExitStack
+
+    from pdjax.output.lock import writing
     from pdjax.paths import PathError, output_file
     from pdjax.scene import SceneError
-    from pdjax.simulation import resume_scene
+    from pdjax.simulation import dump_error, resume_dump, resume_scene
 
     for given, name in ((args.scene, "scene argument"), (args.output, "-o/--output"), (args.print_scene, "--print-scene")):
         if given:
             print(f"pdjax: error: --resume continues the scene stored in {args.resume} and writes to it, so it takes "
                   f"no {name}", file=sys.stderr)
             return 2
+    held = ExitStack()
     try:
+        if Path(args.resume).is_file():  # locked before its resume state is read: a second resume is refused at once
+            held.enter_context(writing(args.resume, "--resume"))
         scene, ck = resume_scene(args.resume, args.set)
-        dump = args.dump or scene.output.dump or (ck.dump if ck is not None else None)
+        dump = resume_dump(args.resume, ck, args.dump, scene.output.dump)
         output_file(args.resume, "--resume")
         if dump:
-            output_file(dump, "--dump" if args.dump else "output.dump", others=[("--resume", args.resume)])
+            output_file(dump, "--dump" if args.dump else "the run's dump", others=[("--resume", args.resume)])
+            held.enter_context(writing(dump, "--dump"))
+            why = dump_error(dump, args.resume, ck)  # now, not after compiling
+            if why is not None:
+                raise PathError(why)
     except (SceneError, PathError) as e:
+        held.close()
         print(f"pdjax: error: {e}", file=sys.stderr)
         return 2
-    if ck is not None and ck.step >= scene.run.steps:
-        print(f"{args.resume} is already at step {ck.step}, its run.steps: nothing to do (--set run.steps=N runs it longer)")
-        return 0
-    where = f"step {ck.step} (frame {ck.frames - 1})" if ck is not None else "the start (it has no frame yet)"
-    print(f"resuming {args.resume} from {where} to step {scene.run.steps}")
-    return _run_scene(args, scene, args.resume, dump, ck)
+    with held:
+        if ck is not None and ck.step >= scene.run.steps:
+            print(f"{args.resume} is already at step {ck.step}, its run.steps: nothing to do (--set run.steps=N runs it longer)")
+            return 0
+        where = f"step {ck.step} (frame {ck.frames - 1})" if ck is not None else "the start (it has no frame yet)"
+        print(f"resuming {args.resume} from {where} to step {scene.run.steps}")
+        return _run_scene(args, scene, args.resume, dump, ck)
 
 
 def _run_scene(args, scene, out, dump, ck=None) -> int:
     import pdjax
+    from pdjax.metrics import nonfinite
+    from pdjax.paths import PathError
     from pdjax.scene import SceneError
     from pdjax.simulation import check_devices
     from pdjax.stability import UnstableRunError
@@ -135,9 +160,15 @@ def _run_scene(args, scene, out, dump, ck=None) -> int:
     except UnstableRunError as e:
         print(f"pdjax: run stopped: {e}", file=sys.stderr)
         return 3
-    except SceneError as e:  # pdjax.sanity, once the stability limits are known
+    except (SceneError, PathError) as e:  # pdjax.sanity, once the stability limits are known; a dump that cannot go on
         print(f"pdjax: error: {e}", file=sys.stderr)
         return 2
+    bad = nonfinite(positions=np.asarray(res.state.u, float)[:, :sim.n_nodes].T)
+    if bad is not None:  # output.stability_check = false let it run on: no numbers to report
+        print(f"pdjax: run stopped: at step {res.steps} the {bad} are NaN or infinite: the run went unstable, and its "
+              f"metrics mean nothing (frames in {out}); rerun with a smaller run.dt and output.stability_check = true",
+              file=sys.stderr)
+        return 3
     o, m = res.observables, res.metrics
     listed = (f"{res.contact_builds} contact-list builds, {res.reallocations} reallocations" if c.contact_kernel == "jax"
               else "contact pairs searched at every step")
@@ -155,10 +186,11 @@ def _run_scene(args, scene, out, dump, ck=None) -> int:
     return 0
 
 
-def _file_error(path: str, e: Exception) -> int:
-    """An output file that cannot be read: its name once (read_frame's messages already hold it), exit 2."""
+def _file_error(path: str, e: Exception, code: int = 2) -> int:
+    """An output file that cannot be read (exit 2), or a frame without numbers (`pdjax.metrics.NonFinite`,
+    exit 3, as a run that went unstable): its name once (read_frame's messages already hold it)."""
     print(f"pdjax: error: {e if str(path) in str(e) else f'{path}: {e}'}", file=sys.stderr)
-    return 2
+    return code
 
 
 def _cmd_metrics(args) -> int:
@@ -167,9 +199,11 @@ def _cmd_metrics(args) -> int:
 
     try:
         fr = read_frame(args.file, args.frame)
+        m = {"step": fr["step"], "time": fr["time"], **metrics.of_frame(fr)}
+    except metrics.NonFinite as e:
+        return _file_error(args.file, e, 3)
     except (OSError, ValueError, KeyError) as e:
         return _file_error(args.file, e)
-    m = {"step": fr["step"], "time": fr["time"], **metrics.of_frame(fr)}
     if args.json:
         print(json.dumps(m))
     else:
@@ -199,21 +233,44 @@ def _cmd_plot(args) -> int:
     import matplotlib
 
     matplotlib.use("Agg")
-    from pdjax import plot
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    from pdjax import metrics, plot
+    from pdjax.output.h5md import read_frame
     from pdjax.paths import PathError, output_file
 
-    k = args.frame if args.frame >= 0 else "last"
-    out = Path(args.output) if args.output else Path(args.file).with_name(f"{Path(args.file).stem}-frame{k}.png")
+    def checked(out: Path, option: str) -> Path:
+        """``out`` with the .png savefig gives a name without a suffix; PathError before any work."""
+        out = out if out.suffix else out.with_name(out.name + ".png")
+        output_file(out, option, inputs=[args.file])
+        formats = FigureCanvasBase.get_supported_filetypes()
+        if out.suffix[1:].lower() not in formats:
+            allowed = ", ".join("." + k for k in sorted(formats))
+            raise PathError(f"{option}: {str(out)!r}: {out.suffix!r} is not a picture format matplotlib writes; "
+                            f"end the name with one of {allowed} (e.g. .png, .pdf, .svg)")
+        return out
+
     try:
-        output_file(out, "-o/--output" if args.output else "the picture (<file stem>-frame<K>.png)", inputs=[args.file])
+        out = checked(Path(args.output), "-o/--output") if args.output else None
+        fr = read_frame(args.file, args.frame)  # -1 the last, -2 the one before ... as Python indexes
+        if out is None:
+            k = "last" if args.frame == -1 else fr["index"]
+            out = checked(Path(args.file).with_name(f"{Path(args.file).stem}-frame{k}.png"),
+                          "the picture (<file stem>-frame<K>.png)")
+        fig = plot.frame_figure(args.file, fr["index"])  # the frame read, even if the run appends more meanwhile
     except PathError as e:
         print(f"pdjax: error: {e}", file=sys.stderr)
         return 2
-    try:
-        fig = plot.frame_figure(args.file, args.frame)
+    except metrics.NonFinite as e:
+        return _file_error(args.file, e, 3)
     except (OSError, ValueError, KeyError) as e:
         return _file_error(args.file, e)
-    fig.savefig(out, dpi=120)
+    try:
+        fig.savefig(out, dpi=120)
+    except OSError as e:  # a place output_file cannot foresee (/proc, a full disk)
+        print(f"pdjax: error: {'-o/--output' if args.output else 'the picture'}: {str(out)!r} cannot be written "
+              f"({e.strerror or e}); choose another place", file=sys.stderr)
+        return 2
     print(f"wrote {out}")
     return 0
 

@@ -85,8 +85,31 @@ def compute(x0, x, damage, spacing: float, thickness: float, axis: int = 1) -> d
     }
 
 
+class NonFinite(ValueError):
+    """A frame whose positions or damage are not all finite: its metrics would be numbers that mean
+    nothing (all-NaN positions leave every column open, a "perforation" of the whole plate)."""
+
+
+def nonfinite(**quantities) -> str | None:
+    """What is not finite among ``quantities`` (name=[N, ...] array per node), e.g. "positions of 12 of
+    2400 nodes", or None when every value is finite."""
+    bad = []
+    for name, a in quantities.items():
+        a = np.asarray(a, float)
+        wrong = ~np.isfinite(a.reshape(len(a), -1)).all(axis=1)
+        if wrong.any():
+            bad.append(f"{name} of {int(wrong.sum())} of {len(a)} nodes")
+    return " and ".join(bad) or None
+
+
 def of_frame(frame: dict) -> dict[str, float]:
-    """`compute` for a frame as `pdjax.output.h5md.read_frame` returns it (its stored spacing, thickness, axis)."""
+    """`compute` for a frame as `pdjax.output.h5md.read_frame` returns it (its stored spacing, thickness,
+    axis); `NonFinite` when its positions or damage hold NaN or infinity."""
+    why = nonfinite(positions=frame["position"], damage=frame["damage"])
+    if why is not None:
+        raise NonFinite(f"the frame at step {frame['step']} has non-finite (NaN or infinite) {why}: the run went "
+                        "unstable by then, and this frame has no metrics; read an earlier frame (--frame K), or "
+                        "rerun with a smaller run.dt and output.stability_check = true")
     par = frame["parameters"]
     return compute(frame["reference_position"], frame["position"], frame["damage"], float(par["spacing"]),
                    float(par["thickness"]), int(par["axis"]))

@@ -126,9 +126,10 @@ def view3d(frame: dict, ax=None, *, cmap: str = "viridis", depth: float | None =
 def series(path: str | Path, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(step, time, value) of observable ``name`` in an output file; a vector observable (the indenter
     force) as its component along the impact axis.  Works on a run in progress."""
-    from pdjax.output.h5md import open_file
+    from pdjax.output.h5md import open_file, particles_group
 
     with open_file(path) as f:
+        particles_group(f, path)  # a ValueError for an HDF5 file pdjax did not write
         if name not in f["observables"]:
             raise ValueError(f"{path}: no observable {name!r}; it has {', '.join(sorted(f['observables']))}")
         g = f[f"observables/{name}"]
@@ -169,18 +170,19 @@ def sweep(x, ys: dict[str, Any], ax=None, *, xlabel: str = "", ylabel: str = "",
 
 
 def frame_figure(path: str | Path, frame: int = -1):
-    """The damage map and the cross-section of one frame side by side, titled with its metrics."""
+    """The damage map and the cross-section of one frame side by side, titled with its metrics
+    (`pdjax.metrics.NonFinite` for a frame whose positions or damage are not finite)."""
     import matplotlib.pyplot as plt
 
     from pdjax import metrics
     from pdjax.output.h5md import read_frame
 
     fr = read_frame(path, frame)
-    m = metrics.of_frame(fr)
+    m = metrics.of_frame(fr)  # first: nothing is drawn of a frame without numbers
     fig, (left, right) = plt.subplots(1, 2, figsize=(11.0, 4.8))
     damage_map(fr, left)
     side_view(fr, right)
-    fig.suptitle(f"{Path(path).name}, frame {fr['frames'] + frame if frame < 0 else frame} (of 0-{fr['frames'] - 1}): "
+    fig.suptitle(f"{Path(path).name}, frame {fr['index']} (of 0-{fr['frames'] - 1}): "
                  f"perforation radius {1e3 * m['perforation_radius']:.3f} mm, ejected "
                  f"{100 * m['ejected_fraction']:.2f} %, mean damage {m['mean_damage']:.3f}", fontsize=10)
     fig.tight_layout()

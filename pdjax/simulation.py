@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -190,137 +191,272 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
     Raises UnstableRunError (after closing the output, which stays readable) when the run blows up,
     `pdjax.interrupt.Interrupted` (a KeyboardInterrupt) on Ctrl-C, with the output complete up to its
     last frame and resumable,
-    `pdjax.paths.PathError` before any work when ``output`` or ``dump`` cannot be written, and
+    `pdjax.paths.PathError` before any work when ``output`` or ``dump`` cannot be written, is being
+    written by another process (`pdjax.output.lock.OutputBusy`) or, resuming, when the run's own dump
+    no longer ends where the resume state says (`dump_error`), and
     SceneError when the stability limits come out NaN or zero (`pdjax.sanity`).
     """
+    from pdjax.output.lock import writing
     from pdjax.paths import output_file
 
     if output is not None:  # PathError (a ValueError) now, not after compiling
         output_file(output, "output")
     if dump is not None:
         output_file(dump, "dump", others=[("output", output)])
-    scene, config, p = sim.scene, sim.config, sim.params
-    steps, every = scene.run.steps, scene.run.output_every
-    dt = scene.run.dt
+    locks = ExitStack()  # one writer at a time (OutputBusy, a PathError); the caller may hold them already
+    try:
+        locks.enter_context(writing(output, "output"))
+        locks.enter_context(writing(dump, "dump"))
+    except BaseException:
+        locks.close()
+        raise
+    with locks:
+        return _run(sim, output, dump, progress, check_stability, limits, log, on_frame, resume)
+
+
+def _run(sim: Simulation, output, dump, progress, check_stability, limits, log, on_frame, resume) -> RunResult:
+    """`run`, its files checked and locked."""
+    scene, config = sim.scene, sim.config
     say = log or (lambda _msg: None)
     check = scene.output.stability_check if check_stability is None else check_stability
-    lim = None
-    if limits and config.bonds:
-        lim = step_limits(sim.model, p, config.indenter)
-        sanity.limits_errors(lim, scene)
-        say(lim.report(dt, sim.model.spacing))
-        for w in lim.warnings(dt, sim.model.spacing):
-            say("WARNING: " + w)
-    if scene.output.warnings:
-        for w in sanity.warnings(scene, sim.reference_positions, np.unique(node_types(scene, sim.reference_positions))):
-            say("WARNING: " + w)
+    lim = _announce(sim, limits, say)
     t_start = time.perf_counter()
-    writer = dump_fh = bar = state = None
+    frames = bar = state = None
     try:  # from before the file exists: a Ctrl-C at any point after leaves a readable file and one line
-        with interrupt.deferred():  # the file is made whole (scene and attributes) or not at all
-            if output is not None and resume is not None:
-                writer = H5MDWriter.continued(output, resume.step, resume.frames, {"scene_toml": scene.to_toml()})  # run.steps may grow
-            elif output is not None:
-                writer = H5MDWriter(output, reference_position=sim.reference_positions, clamped=sim.clamped, scene_toml=scene.to_toml(),
-                                    attrs={"spacing": sim.model.spacing, "thickness": scene.thickness,
-                                           "axis": scene.impact_axis, "dtype": config.dtype, "dt": dt,
-                                           "nodes": sim.n_nodes, "bond_ends": sim.n_bond_ends})
-        if dump is not None:
-            if resume is not None and resume.dump is not None and os.path.isfile(dump) and \
-                    os.path.samefile(dump, resume.dump) and os.path.getsize(dump) >= resume.dump_bytes:
-                dump_fh = open(dump, "r+")
-                dump_fh.truncate(resume.dump_bytes)  # the frames after the resumed one go
-                dump_fh.seek(resume.dump_bytes)
-            else:
-                dump_fh = open(dump, "w")
-        runner = Runner(sim.model, config, p, sim.initial_velocities, n_nodes=sim.n_nodes, log=say)
-        devices = config.parallel.nodes.devices if config.parallel.nodes is not None else 1
-        e0 = 0.0
-
-        def emit(state, obs):
-            parts, scalars = _frame(sim, state, obs)
-            step = int(state.step)
-            with interrupt.deferred():  # a frame is written whole, its resume state included
-                if dump_fh is not None:
-                    dump_io.write_state(dump_fh, sim, state, parts)  # the scene's columns, when the dump is due
-                if writer is not None:
-                    keep = Checkpoint(step=step, frames=writer.n_frames + 1, state=state,
-                                      grown=grown_fields(runner.config), e0=e0, reallocations=runner.reallocations,
-                                      switched_at=runner.switched_at, devices=devices,
-                                      dump_bytes=dump_fh.tell() if dump_fh is not None else None,
-                                      dump=os.path.abspath(dump) if dump is not None else None)
-                    writer.append(step, float(step) * dt, parts, scalars, checkpoint=keep)
-            if on_frame is not None:
-                on_frame(step, float(step) * dt, scalars)
-            return parts
-
-        setups = scene.run.setup_at  # LAMMPS's set-up again: after the frame of that step (or before step 0's)
-        if resume is None:
-            state = runner.start()
-            if 0 in setups:
-                state = runner.setup_again(state)
-            obs = runner.observe(state)
-            e0 = float(obs["total_energy"])
-            parts = emit(state, obs)
-        else:
-            state = runner.restore(resume.state, resume.grown, resume.reallocations, resume.switched_at)
-            obs = runner.observe(state)
-            e0 = resume.e0
-            parts = _frame(sim, state, obs)[0]
-        floor = energy_floor(sim.model, p)
-        guard = GuardContext(dt=dt, limits=lim, spacing=sim.model.spacing,
-                             speed=float(np.linalg.norm(np.asarray(p.indenter_velocity))) if config.indenter else 0.0,
-                             radius=float(p.indenter_radius), stiffness=float(p.indenter_stiffness) if config.indenter else 0.0,
-                             density=float(np.max(np.asarray(p.density))), thickness=scene.thickness)
-        deepest = 0.0
-        done = int(state.step)
+        frames = _Frames(sim, output, dump, resume, on_frame)
+        runner = Runner(sim.model, config, sim.params, sim.initial_velocities, n_nodes=sim.n_nodes, log=say)
+        frames.runner = runner
+        state, obs, parts = _start(runner, resume, frames, sim)
         if progress:
             from tqdm.auto import tqdm
 
-            bar = tqdm(total=steps, initial=done, unit="step", desc=scene.name, dynamic_ncols=True)
-        while done < steps:
-            if done in setups and done > 0:
-                state = runner.setup_again(state)
-            n = min([every, steps - done] + [k - done for k in setups if k > done])
-            state = runner.advance(state, n)
-            done += n
-            obs = runner.observe(state)
-            parts = emit(state, obs)
-            deepest = max(deepest, float(obs["indenter_penetration"]))
-            if check:
-                check_energy(obs, e0, int(state.step), dt, lim.sharp if lim else None, floor=floor,
-                             indenter_dt=lim.indenter_dt if lim else None, context=guard, deepest=deepest)
-            if bar is not None:
-                bar.set_postfix(ke=f"{float(obs['kinetic_energy']):.3g}J", broken=int(obs["broken_bonds"]), refresh=False)
-                bar.update(n)
+            bar = tqdm(total=scene.run.steps, initial=int(state.step), unit="step", desc=scene.name,
+                       dynamic_ncols=True)
+        state, obs, parts = _loop(runner, (state, obs, parts), frames, check, lim, bar, sim)
     except UnstableRunError as e:
+        writer = frames.writer if frames is not None else None
         if writer is not None:
             writer.set_attr("stopped", str(e))
             raise UnstableRunError(f"{e}\n(output up to step {int(state.step)} is in {writer.path})") from None
         raise
     except KeyboardInterrupt:
         step = int(state.step) if state is not None else 0
+        writer = frames.writer if frames is not None else None
         with interrupt.absorbed():  # a second press must not cut the closing short
-            if writer is not None:
-                writer.close()
-            if dump_fh is not None:
-                dump_fh.close()
+            if frames is not None:
+                frames.close()
         raise interrupt.Interrupted(step, writer.n_frames if writer else 0,
                                     str(writer.path) if writer else None) from None
     finally:
         if bar is not None:
             bar.close()
-        if writer is not None:
-            writer.close()
-        if dump_fh is not None:
-            dump_fh.close()
+        if frames is not None:
+            frames.close()
     wall = time.perf_counter() - t_start
     m = frame_metrics(sim, parts["position"], parts["damage"])
     builds = int(state.contact.builds) if state.contact is not None else 0
-    return RunResult(path=Path(output) if output is not None else None, steps=steps, wall_s=wall,
+    return RunResult(path=Path(output) if output is not None else None, steps=scene.run.steps, wall_s=wall,
                      compile_s=runner.compile_s, step_s=runner.step_s,
                      observables={k: np.asarray(v) for k, v in obs.items()}, metrics=m, limits=lim, state=state,
                      contact_builds=builds, reallocations=runner.reallocations, first_step_at=runner.first_step_at)
+
+
+def _announce(sim: Simulation, limits: bool, say) -> StepLimits | None:
+    """The stability limits (checked: `pdjax.sanity`) and the scene's warnings, said before the run."""
+    scene, lim = sim.scene, None
+    if limits and sim.config.bonds:
+        lim = step_limits(sim.model, sim.params, sim.config.indenter)
+        sanity.limits_errors(lim, scene)
+        say(lim.report(scene.run.dt, sim.model.spacing))
+        for w in lim.warnings(scene.run.dt, sim.model.spacing):
+            say("WARNING: " + w)
+    if scene.output.warnings:
+        for w in sanity.warnings(scene, sim.reference_positions, np.unique(node_types(scene, sim.reference_positions))):
+            say("WARNING: " + w)
+    return lim
+
+
+class _Frames:
+    """Where a run's frames go: the output file (its writer, with the resume state of every frame) and
+    the text dump; ``emit`` writes one frame whole, ``close`` closes both."""
+
+    def __init__(self, sim: Simulation, output, dump, resume: Checkpoint | None, on_frame):
+        self.sim, self.output, self.dump, self.on_frame = sim, output, dump, on_frame
+        self.writer = self.dump_fh = self.runner = None
+        self.last = None  # the dump's last frame as `dump_io.frame_record` gives it, for the checkpoint
+        self.e0 = 0.0
+        nodes = sim.config.parallel.nodes
+        self.devices = nodes.devices if nodes is not None else 1
+        if dump is not None:  # before the output is rewritten: a dump that cannot go on stops the resume here
+            self.dump_fh, self.last = open_dump(dump, output, resume)
+        try:
+            with interrupt.deferred():  # the file is made whole (scene and attributes) or not at all
+                self.writer = _writer(sim, output, dump, resume) if output is not None else None
+        except BaseException:
+            self.close()
+            raise
+
+    def emit(self, state, obs) -> dict:
+        parts, scalars = _frame(self.sim, state, obs)
+        step, t = int(state.step), float(state.step) * self.sim.scene.run.dt
+        with interrupt.deferred():  # a frame is written whole, its resume state included
+            if self.dump_fh is not None:
+                at = self.dump_fh.tell()
+                dump_io.write_state(self.dump_fh, self.sim, state, parts)  # the scene's columns, when the dump is due
+                if self.dump_fh.tell() != at:
+                    self.last = dump_io.frame_record(self.dump, at, self.dump_fh.tell())
+            if self.writer is not None:
+                r = self.runner
+                keep = Checkpoint(step=step, frames=self.writer.n_frames + 1, state=state,
+                                  grown=grown_fields(r.config), e0=self.e0, reallocations=r.reallocations,
+                                  switched_at=r.switched_at, devices=self.devices,
+                                  dump_bytes=self.dump_fh.tell() if self.dump_fh is not None else None,
+                                  dump=_relative(self.dump, self.output), dump_last=self.last)
+                self.writer.append(step, t, parts, scalars, checkpoint=keep)
+        if self.on_frame is not None:
+            self.on_frame(step, t, scalars)
+        return parts
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+        if self.dump_fh is not None:
+            self.dump_fh.close()
+
+
+def _start(runner: Runner, resume: Checkpoint | None, frames: _Frames, sim: Simulation):
+    """(state, observables, frame parts) at the first step: a new run's (its frame written, LAMMPS's
+    set-up again first where run.setup_at has step 0) or the resumed one's."""
+    if resume is None:
+        state = runner.start()
+        if 0 in sim.scene.run.setup_at:
+            state = runner.setup_again(state)
+        obs = runner.observe(state)
+        frames.e0 = float(obs["total_energy"])
+        return state, obs, frames.emit(state, obs)
+    state = runner.restore(resume.state, resume.grown, resume.reallocations, resume.switched_at)
+    obs = runner.observe(state)
+    frames.e0 = resume.e0
+    return state, obs, _frame(sim, state, obs)[0]
+
+
+def _loop(runner: Runner, first: tuple, frames: _Frames, check: bool, lim, bar, sim: Simulation):
+    """From ``first`` (state, observables, frame parts: `_start`'s) the steps to run.steps, a frame every
+    output_every (and at each set-up step), the energy guard after each: (state, observables, frame
+    parts) at the end."""
+    state, obs, parts = first
+    scene, p = sim.scene, sim.params
+    steps, every, dt, setups = scene.run.steps, scene.run.output_every, scene.run.dt, scene.run.setup_at
+    floor = energy_floor(sim.model, p)
+    ind = sim.config.indenter
+    guard = GuardContext(dt=dt, limits=lim, spacing=sim.model.spacing,
+                         speed=float(np.linalg.norm(np.asarray(p.indenter_velocity))) if ind else 0.0,
+                         radius=float(p.indenter_radius), stiffness=float(p.indenter_stiffness) if ind else 0.0,
+                         density=float(np.max(np.asarray(p.density))), thickness=scene.thickness)
+    deepest, done = 0.0, int(state.step)
+    while done < steps:
+        if done in setups and done > 0:  # LAMMPS's set-up again: after the frame of that step
+            state = runner.setup_again(state)
+        n = min([every, steps - done] + [k - done for k in setups if k > done])
+        state = runner.advance(state, n)
+        done += n
+        obs = runner.observe(state)
+        parts = frames.emit(state, obs)
+        deepest = max(deepest, float(obs["indenter_penetration"]))
+        if check:
+            check_energy(obs, frames.e0, int(state.step), dt, lim.sharp if lim else None, floor=floor,
+                         indenter_dt=lim.indenter_dt if lim else None, context=guard, deepest=deepest)
+        if bar is not None:
+            bar.set_postfix(ke=f"{float(obs['kinetic_energy']):.3g}J", broken=int(obs["broken_bonds"]), refresh=False)
+            bar.update(n)
+    return state, obs, parts
+
+
+def _writer(sim: Simulation, output: str | Path, dump: str | Path | None, resume: Checkpoint | None) -> H5MDWriter:
+    """The output file's writer: a new file, or the resumed one cut back to ``resume``'s frame.  Both
+    name the dump, so that a file with no frame yet resumes it too."""
+    scene = sim.scene
+    named = {"scene_toml": scene.to_toml(), "dump": _relative(dump, output) or ""}
+    if resume is not None:  # its scene may have grown run.steps
+        return H5MDWriter.continued(output, resume.step, resume.frames, named)
+    return H5MDWriter(output, reference_position=sim.reference_positions, clamped=sim.clamped,
+                      scene_toml=named["scene_toml"],
+                      attrs={"spacing": sim.model.spacing, "thickness": scene.thickness, "axis": scene.impact_axis,
+                             "dtype": sim.config.dtype, "dt": scene.run.dt, "nodes": sim.n_nodes,
+                             "bond_ends": sim.n_bond_ends, "dump": named["dump"]})
+
+
+def _relative(dump: str | Path | None, output: str | Path) -> str | None:
+    """``dump`` relative to the output file's folder, as a checkpoint keeps it: a copied output (with
+    its dump beside it) continues its own copy, not the original's."""
+    if dump is None:
+        return None
+    return os.path.relpath(os.path.abspath(dump), os.path.dirname(os.path.abspath(output)))
+
+
+def recorded_dump(output: str | Path, ck: Checkpoint | None) -> str | None:
+    """The text dump the run saved in ``ck`` wrote, as a path (files from before pdjax kept it relative
+    hold it absolute)."""
+    if ck is None or ck.dump is None:
+        return None
+    return os.path.join(os.path.dirname(os.path.abspath(output)), ck.dump)  # an absolute ck.dump stays itself
+
+
+def _stored_dump(output: str | Path) -> str | None:
+    """The dump the run of ``output`` was started with (its parameter ``dump``), for a file with no frame."""
+    from pdjax.output.h5md import open_file
+
+    try:
+        with open_file(output) as f:
+            rel = str(f["parameters/pdjax"].attrs.get("dump", ""))
+    except (OSError, ValueError, KeyError):
+        return None
+    return os.path.join(os.path.dirname(os.path.abspath(output)), rel) if rel else None
+
+
+def resume_dump(output: str | Path, ck: Checkpoint | None, given: str | Path | None = None,
+                scene_dump: str | None = None) -> str | None:
+    """The text dump a resumed run writes: ``given`` (--dump), else the run's own (made anew when the
+    run stopped before its first frame), else the scene's."""
+    if given:
+        return str(given)
+    return (recorded_dump(output, ck) if ck is not None else _stored_dump(output)) or scene_dump
+
+
+def _is_own_dump(dump: str | Path, output: str | Path | None, ck: Checkpoint | None) -> bool:
+    own = recorded_dump(output, ck) if output is not None else None
+    if own is None:
+        return False
+    return os.path.abspath(own) == os.path.abspath(dump) or (
+        os.path.exists(own) and os.path.exists(dump) and os.path.samefile(own, dump))
+
+
+def dump_error(dump: str | Path, output: str | Path, ck: Checkpoint | None) -> str | None:
+    """Why resuming ``output`` cannot go on writing its own text dump ``dump`` (it is missing, or
+    another run has written it since the checkpoint), or None (also for any other dump: made anew)."""
+    if not _is_own_dump(dump, output, ck):
+        return None
+    why = dump_io.mismatch(dump, ck.dump_bytes, ck.dump_last)
+    if why is None:
+        return None
+    return (f"{dump}: the text dump of {output} {why}, so the resumed run cannot append to it; give --dump NEW.dump to "
+            f"write the frames after step {ck.step} to a new file")
+
+
+def open_dump(dump: str | Path, output: str | Path | None, ck: Checkpoint | None):
+    """(file, its last frame's record): a resumed run's own dump cut back to the resumed frame, after
+    checking that it still ends as that frame left it (PathError if not); any other dump made anew."""
+    from pdjax.paths import PathError
+
+    if output is None or not _is_own_dump(dump, output, ck):
+        return open(dump, "w"), None
+    why = dump_error(dump, output, ck)
+    if why is not None:
+        raise PathError(why)
+    fh = open(dump, "r+")
+    fh.truncate(ck.dump_bytes)  # the frames after the resumed one go
+    fh.seek(ck.dump_bytes)
+    return fh, ck.dump_last
 
 
 RESUME_KEYS = ("run.steps", "run.max_steps", "output.stability_check", "output.warnings")
@@ -366,8 +502,15 @@ def resume(path: str | Path, overrides: list[str] | dict | None = None, *, devic
     `pdjax.devices.pick` takes) must be what the run was split over; the text dump goes on in the
     run's own (or to ``dump``); ``kwargs`` go to `run`.  A file with no frame yet (stopped during
     compilation) runs its scene from the start."""
-    scene, ck = resume_scene(path, overrides)
-    dump = dump or scene.output.dump or (ck.dump if ck is not None else None)
+    from pdjax.output.lock import writing
+
+    # held from before the resume state is read to the end: a second resume of the file is refused at once
+    with writing(path if Path(path).is_file() else None, "--resume"):
+        scene, ck = resume_scene(path, overrides)
+        return _resume(path, scene, ck, devices, resume_dump(path, ck, dump, scene.output.dump), kwargs)
+
+
+def _resume(path, scene: Scene, ck, devices, dump, kwargs) -> RunResult:
     sim = setup(scene)
     if devices is not None and devices not in (1, "1"):
         from pdjax.devices import pick

@@ -13,6 +13,7 @@ Trees are stored by field name, not pickled: a file from someone else cannot run
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 from dataclasses import dataclass
 from typing import Any
@@ -34,8 +35,9 @@ FORMAT = 2  # the stored layout (2: the bonds' breakage as one field of State); 
 @dataclass
 class Checkpoint:
     """The state at ``step`` (the ``frames``-th frame's), the run core's grown configuration fields,
-    the energy at step 0 (the guard's reference), its counters, and the text dump (its path, and its
-    length then)."""
+    the energy at step 0 (the guard's reference), its counters, and the text dump: its path (relative
+    to the output file's folder), its length then and its last frame then, [offset, step, CRC-32 of
+    its bytes] (`pdjax.output.dump.mismatch` checks that the dump still ends so before appending)."""
 
     step: int
     frames: int
@@ -47,6 +49,7 @@ class Checkpoint:
     devices: int = 1
     dump_bytes: int | None = None
     dump: str | None = None
+    dump_last: list[int] | None = None
 
     def config(self, base: Config) -> Config:
         """``base`` (the scene's configuration) with the capacities this run had grown to."""
@@ -82,7 +85,7 @@ def pack(c: Checkpoint) -> tuple[np.ndarray, np.ndarray]:
     meta = {"format": FORMAT, "step": c.step, "frames": c.frames, "tree": tree,
             "offsets": [int(x) for x in np.concatenate([[0], np.cumsum(sizes)])], "grown": c.grown, "e0": c.e0,
             "reallocations": c.reallocations, "switched_at": c.switched_at, "devices": c.devices,
-            "dump_bytes": c.dump_bytes, "dump": c.dump}
+            "dump_bytes": c.dump_bytes, "dump": c.dump, "dump_last": c.dump_last}
     blob = np.frombuffer(b"".join(np.ascontiguousarray(a).tobytes() for a in arrays), np.uint8)
     return blob, np.frombuffer(json.dumps(meta).encode(), np.uint8)
 
@@ -98,7 +101,17 @@ def unpack(blob: np.ndarray, meta_bytes: np.ndarray) -> Checkpoint:
     state = _decode(meta["tree"], blob, meta["offsets"])
     return Checkpoint(step=meta["step"], frames=meta["frames"], state=state, grown=meta["grown"], e0=meta["e0"],
                       reallocations=meta["reallocations"], switched_at=meta["switched_at"],
-                      devices=meta["devices"], dump_bytes=meta["dump_bytes"], dump=meta["dump"])
+                      devices=meta["devices"], dump_bytes=meta["dump_bytes"], dump=meta["dump"],
+                      dump_last=meta.get("dump_last"))  # absent from files written before it was kept
+
+
+def digest(blob: np.ndarray, meta: np.ndarray) -> np.ndarray:
+    """SHA-256 of a packed state and its description (32 bytes, uint8), stored beside them: a state
+    damaged on disk is refused, not resumed into a wrong run."""
+    h = hashlib.sha256(len(blob).to_bytes(8, "little"))  # the boundary, so bytes cannot move between the two
+    h.update(np.ascontiguousarray(blob, np.uint8).tobytes())
+    h.update(np.ascontiguousarray(meta, np.uint8).tobytes())
+    return np.frombuffer(h.digest(), np.uint8)
 
 
 def grown_fields(config: Config) -> dict[str, int]:

@@ -10,12 +10,14 @@ and indenter, zero on clamped nodes) and ``c_NAME``, the damage, written under t
 
 from __future__ import annotations
 
+import os
 import re
+import zlib
 from typing import Any, Sequence, TextIO
 
 import numpy as np
 
-__all__ = ["COLUMNS", "DEFAULT_COLUMNS", "settings_error", "write_frame", "write_state"]
+__all__ = ["COLUMNS", "DEFAULT_COLUMNS", "frame_record", "mismatch", "settings_error", "write_frame", "write_state"]
 
 #: The column names a dump may hold besides ``c_NAME`` (the damage).
 COLUMNS = ("id", "type", "mass", "x", "y", "z", "xu", "yu", "zu", "vx", "vy", "vz", "fx", "fy", "fz")
@@ -105,3 +107,38 @@ def write_state(fh: TextIO, sim, state, parts: dict) -> None:
         types = node_types(sim.scene, sim.reference_positions)
     write_frame(fh, step, parts["position"], parts["damage"], columns=names, fmt=out.dump_format,
                 v=parts["velocity"], f=f, types=types, mass=sim.scene.material.density)
+
+
+_FRAME_START = b"ITEM: TIMESTEP\n"
+
+
+def frame_record(path: str | os.PathLike, start: int, end: int) -> list[int]:
+    """[start, step, CRC-32 of its bytes] of the dump frame ``path`` holds between byte offsets ``start``
+    and ``end`` (step -1 when those bytes do not start a frame): what a checkpoint keeps of its dump."""
+    with open(path, "rb") as fh:
+        fh.seek(start)
+        data = fh.read(end - start)
+    head = data.split(b"\n", 2)
+    step = int(head[1]) if data.startswith(_FRAME_START) and len(head) > 2 and head[1].isdigit() else -1
+    return [start, step, zlib.crc32(data)]
+
+
+def mismatch(path: str | os.PathLike, size: int | None, last: list[int] | None) -> str | None:
+    """Why the dump ``path`` does not end as a checkpoint found it (``size`` bytes, its last frame
+    ``last`` as `frame_record` gives it; None for a checkpoint written before pdjax kept it), so that
+    cutting it back to ``size`` and appending would splice another run's frames into it; None if it does."""
+    if not os.path.isfile(path):
+        return "does not exist"
+    have = os.path.getsize(path)
+    size = size or 0
+    if have < size:
+        return f"holds {have} bytes, fewer than the {size} it had at that frame"
+    if last is not None and frame_record(path, last[0], size)[2] != last[2]:
+        return f"does not end with the frame at step {last[1]} that this run wrote (another run has written it since)"
+    with open(path, "rb") as fh:  # what follows is this run's later frames (cut off now), or part of one
+        fh.seek(size)
+        after = fh.read(len(_FRAME_START))
+    if after and not _FRAME_START.startswith(after):
+        return (f"goes on after byte {size} with something other than a frame of this run (another run has "
+                "written it since)")
+    return None
