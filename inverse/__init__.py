@@ -15,7 +15,7 @@ The same from Python objects:
     res = inverse.calibrate(fwd, targets, {"s00": 0.0044, "alpha": 0.175})
 """
 
-from inverse.calibrate import CalibrationError, Evaluation, Iteration, Objective, Result, calibrate
+from inverse.calibrate import CalibrationError, Evaluation, Iteration, Objective, Result, calibrate, map_uncertainty
 from inverse.fit import Models, SettlingWarning, build_models, check_outputs, describe, fit, save, settle
 from inverse.optimizers import fit_trend, levenberg_marquardt
 from inverse.report import history_figure, plot_history, summary
@@ -26,6 +26,6 @@ from inverse.transforms import DEFAULT_BOUNDS, to_physical, to_unconstrained
 
 __all__ = ["load_spec", "Spec", "SpecError", "fit", "build_models", "Models", "settle", "describe", "save",
            "check_outputs", "SettlingWarning", "search", "survey", "Survey",
-           "Target", "Objective", "Evaluation", "calibrate", "Result", "Iteration", "CalibrationError",
-           "levenberg_marquardt", "fit_trend",
+           "Target", "Objective", "Evaluation", "calibrate", "map_uncertainty", "Result", "Iteration",
+           "CalibrationError", "levenberg_marquardt", "fit_trend",
            "summary", "plot_history", "history_figure", "DEFAULT_BOUNDS", "to_physical", "to_unconstrained"]

@@ -27,7 +27,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
@@ -42,7 +42,8 @@ from inverse.optimizers import fit_trend, levenberg_marquardt, local_trends
 from inverse.targets import METRICS, SERIES, SIGMA_FIELD, Target, check_consistent, history_bounds, \
     last_history_step, sigmas
 from inverse.targets import thetas as target_thetas
-from inverse.uncertainty import UNCERTAINTIES, ensemble_covariance, posterior_map, probe_long_axis, wider
+from inverse.uncertainty import UNCERTAINTIES, ensemble_covariance, misfit_scale, posterior_map, probe_long_axis, \
+    wider
 from pdjax.forward import PARAMETERS, Forward
 
 
@@ -133,6 +134,11 @@ class Evaluation(NamedTuple):
     top_speed: jnp.ndarray
 
 
+PRIOR_METRICS = ("perforation_radius",)  # with sharp residuals, the metrics whose smooth slope steers a fitted trend:
+# the radius's follows the sharp one's sign (docs/differentiable.md); the ejected fraction's is 12-140x too steep with
+# the other sign at 300-400 m/s (docs/calibration.md, "With a second observable"), and the others are unmeasured
+
+
 class Objective:
     """Weighted residuals of all targets and their Jacobian, in one compiled call.
 
@@ -176,6 +182,8 @@ class Objective:
         self.k = 1 if self.centers is None else len(self.centers)
         self.resolution = np.asarray([s for *_, s in self.rows])  # the measurement sigmas, given or default
         self.given = np.asarray([getattr(self.targets[i], SIGMA_FIELD[m]) is not None for i, m, _, _ in self.rows])
+        # rows whose smooth slope may be the trend's prior: all for smooth residuals, else PRIOR_METRICS
+        self.prior_rows = np.asarray([reference is None or m in PRIOR_METRICS for _, m, _, _ in self.rows])
         self.sigma = self.resolution.copy()
         self.model_sigma = np.zeros(len(self.rows))
         self.scatter_fixed = False  # True: a fit keeps the sigmas set before (`inverse.search`'s later basins)
@@ -344,13 +352,14 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
               jacobian_every: int = 1, roughness: float = 0.02, rank: str = "auto",
               callback: Callable[[Iteration], None] | None = None, size_contact: bool = True,
               reference: Forward | None = None, impact_points: int | str = "scene",
-              uncertainty: str = "auto", objective: Objective | None = None) -> Result:
+              uncertainty: str = "auto", objective: Objective | None = None, map_below: float = math.inf) -> Result:
     """Fit the parameters named in ``init`` (starting there) to ``targets``.
 
     optimizer: an optax transformation (default `levenberg_marquardt()`); bounds: {name: (lower,
     upper)} (defaults: s00 > 0, 0 < alpha < 1); stops after ``max_iter`` updates, when an improving
     step changes every parameter by less than ``tol`` relative to its value (with a fitted trend ranking
-    the points, only where the trend's chi^2 is inside its 95 % range), or when the loss drops below
+    the points, only where the trend's chi^2 is inside its 95 % range, or after STALL such steps in a
+    row: a stalled walk), or when the loss drops below
     ``loss_tol``; ``callback(iteration)`` is called after every evaluation (progress output);
     size_contact: size the forward's contact list for the targets at ``init`` first (and again
     whenever it overflows); reference: a forward (e.g. the sharp model) whose predictions define the
@@ -386,7 +395,11 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     fitted, else "linear"); `_uncertainty` says how each works, ``settings["uncertainty"]`` what it found.
 
     objective: an `Objective` of the same parameters and bounds built before (by `inverse.search` for
-    its survey and each basin's fit), whose compiled programs are then reused."""
+    its survey and each basin's fit), whose compiled programs are then reused.
+
+    map_below: map only a fit whose loss ends at or below it; above it the linearised covariance is kept
+    and ``settings["uncertainty"]["deferred"]`` says so, for `map_uncertainty` to map later (`inverse.search`
+    maps only the basins it reports; a first fit that misfits is mapped only if the global stage keeps it)."""
     _check_arguments(init, max_iter, tol, loss_tol, jacobian_every, rank, uncertainty, roughness)
     names = sorted(init)
     bnd = transforms.bounds_for(names, bounds)
@@ -406,8 +419,11 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     loss, zb, _, _, pred, _ = best
     theta = {n: float(v) for n, v in transforms.to_physical(zb, bnd).items()}
     rule = uncertainty if uncertainty != "auto" else "map" if fitted else "linear"  # fitted: a rough loss
-    cov, probed = _uncertainty(obj, walk.points, best, by_trend, roughness, rule, bnd, names, size_contact,
-                               callback, theta)
+    deferred = rule == "map" and not loss <= map_below
+    cov, probed = _uncertainty(obj, walk.points, best, by_trend, roughness, "linear" if deferred else rule, bnd,
+                               names, size_contact, callback, theta)
+    if deferred:
+        probed["deferred"] = f"map: loss {loss:.4g} above map_below {map_below:.4g}"
     settings = dict(_settings(obj, reference, jacobian, jacobian_every, roughness, bnd), uncertainty=probed,
                     rank="trend" if by_trend else "loss", trend_loss=walk.trend_loss,
                     jacobian_prior=None if prior is None else np.asarray(prior).tolist(),
@@ -418,6 +434,24 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
                   rows=[(i, m, v, float(sg)) for (i, m, v, _), sg in zip(obj.rows, obj.sigmas)],
                   history=walk.history, converged=walk.converged,
                   reason=walk.reason, wall_s=time.perf_counter() - t_start, targets=list(targets), settings=settings)
+
+
+def map_uncertainty(result: Result, objective: Objective, callback: Callable[[Iteration], None] | None = None) -> Result:
+    """``result`` (a fit through ``objective`` whose map `calibrate` deferred, ``map_below``) with its
+    covariance mapped as ``uncertainty = "map"`` would have at its end: the same point, loss and
+    linearised covariance, so the same map.  Any other result is returned as it is."""
+    unc = result.settings.get("uncertainty", {})
+    if "deferred" not in unc:
+        return result
+    names = result.names
+    bnd = transforms.bounds_for(names, {n: tuple(b) for n, b in result.settings["bounds"].items()})
+    zb = transforms.to_unconstrained(result.params, bnd)
+    mapped = _map(objective, zb, np.asarray(result.covariance), result.loss, bnd, names, callback, result.params)
+    cov = mapped.pop("covariance")
+    kept = {k: unc[k] for k in ("linear_stderr", "ensemble") if k in unc}
+    settings = dict(result.settings, uncertainty=dict(mapped, **kept))
+    return replace(result, covariance=cov, stderr=_stderr(cov, names), settings=settings,
+                   wall_s=result.wall_s + mapped["wall_s"])
 
 
 @dataclass
@@ -439,7 +473,7 @@ def _walk(obj: Objective, opt, z, bnd, names, *, max_iter, tol, loss_tol, jacobi
     walk = _Walk(reason=f"iteration limit ({max_iter})")
     state, update = opt.init(z), jax.jit(opt.update)
     compiled: set[bool] = set()
-    prev_best_theta = None
+    prev_best_theta, small = None, 0  # small: improving steps in a row under tol
     for it in range(max_iter + 1):
         t0 = time.perf_counter()
         theta = {n: float(v) for n, v in transforms.to_physical(z, bnd).items()}
@@ -447,7 +481,7 @@ def _walk(obj: Objective, opt, z, bnd, names, *, max_iter, tol, loss_tol, jacobi
         ev = _evaluate(obj, z, theta, it, fresh, size_contact)
         notes = [] if fresh in compiled else ["wall time includes compilation"]
         compiled.add(fresh)
-        r, J, loss, finite = _take(walk, ev, z, fresh, runaway, theta, notes)
+        r, J, loss, finite = _take(walk, ev, z, fresh, runaway, theta, notes, obj.prior_rows if fitted else None)
         ranked = None
         if by_trend:  # rank every point seen by the trend through its neighbours, the derivative run as prior
             ranked = _rank_by_trend(walk.points, walk.prior, roughness, finite, len(names))
@@ -475,9 +509,10 @@ def _walk(obj: Objective, opt, z, bnd, names, *, max_iter, tol, loss_tol, jacobi
         change = None
         if improved and prev_best_theta is not None:
             change = max(abs(theta[n] - prev_best_theta[n]) / max(abs(prev_best_theta[n]), 1e-300) for n in names)
-        stop = _stop_reason(loss, loss_tol, change, tol, ranked, len(names))
+            small = small + 1 if change < tol else 0
+        stop = _stop_reason(loss, loss_tol, change, tol, ranked, len(names), small)
         if stop is not None:
-            walk.reason, walk.converged = stop, True
+            walk.reason, walk.converged = stop, not stop.startswith("stalled")  # stalled at a misfit: not a minimum
             return walk
         if improved:
             prev_best_theta = theta
@@ -492,12 +527,17 @@ def _walk(obj: Objective, opt, z, bnd, names, *, max_iter, tol, loss_tol, jacobi
         z = optax.apply_updates(z, upd)
 
 
-def _take(walk: _Walk, ev: Evaluation, z, fresh: bool, runaway: float, theta, notes: list) -> tuple:
+def _take(walk: _Walk, ev: Evaluation, z, fresh: bool, runaway: float, theta, notes: list,
+          prior_rows: np.ndarray | None = None) -> tuple:
     """(residuals, Jacobian, loss, finite) of one evaluation; a finite one joins ``walk.points`` and its
-    derivative becomes the prior.  A run that blew up (NaN, inf, or nodes faster than ``runaway``) is
-    rejected, or stops the fit where it is the first."""
+    derivative becomes the prior, with the rows not in ``prior_rows`` (`Objective.prior_rows`, given
+    where a trend is fitted) set to 0: the trend then learns their slopes from the points alone.  A run
+    that blew up (NaN, inf, or nodes faster than ``runaway``) is rejected, or stops the fit where it is
+    the first."""
     r, vmax = np.asarray(ev.residuals), float(ev.top_speed)
     J = np.asarray(ev.jacobian) if fresh else walk.prior
+    if fresh and prior_rows is not None:
+        J = J * prior_rows[:, None]
     finite = bool(ev.finite) and np.all(np.isfinite(r)) and np.all(np.isfinite(J))
     finite = finite and vmax < runaway  # an instability that breaks every bond ends finite but absurd
     if not finite:
@@ -572,17 +612,24 @@ def _trend_at_best(best: tuple, points, prior, roughness: float) -> tuple[tuple,
     return (best[0], best[1], J, best[3], best[4], c), f"trend through {int(np.sum(w > 0.01))} of {len(points)} points"
 
 
+STALL = 3  # improving steps in a row under tol that end a fit whose trend misfits
+
+
 def _stop_reason(loss: float, loss_tol: float, change: float | None, tol: float, ranked: _Ranked | None,
-                 n: int) -> str | None:
+                 n: int, small: int = 0) -> str | None:
     """Why the fit has converged, or None: the loss under ``loss_tol``; an improving step under ``tol``
-    (``change``, relative; with a trend ranking the points only where the trend fits the sigmas: small
-    steps where it still misfits are its least-squares point on a plateau, not a minimum); or the
-    trend's least-squares point reached where it fits, with sharp points around the best one, not the
-    smooth prior, setting the trend (and the covariance)."""
+    (``change``, relative; with a trend ranking the points only where the trend fits the sigmas: one
+    small step where it still misfits may be its least-squares point on a plateau, which the next points
+    revise; STALL of them in a row, ``small``, are a stalled walk, whose misfit the global stage of
+    ``survey = "auto"`` then takes up); or the trend's least-squares point reached where it fits, with
+    sharp points around the best one, not the smooth prior, setting the trend (and the covariance)."""
     if loss <= loss_tol:
         return f"loss {loss:.3g} <= loss_tol {loss_tol:g}"
     if change is not None and change < tol and (ranked is None or ranked.fits):
         return f"relative parameter change {change:.2g} < tol {tol:g}"
+    if small >= STALL:
+        return (f"stalled: {small} improving steps in a row each changed every parameter by less than tol {tol:g} "
+                "(relative), where the trend's chi^2 is outside its 95 % range")
     if ranked is not None and ranked.remaining < 0.2 and ranked.fits and ranked.near >= 2 * n + 1:
         return (f"the trend's least-squares point is {ranked.remaining:.2g} sigma from the best point (< 0.2), its "
                 f"chi^2 is within the sigmas' 95 % range, and {ranked.near} points within 3 x roughness support it "
@@ -599,6 +646,7 @@ def _settings(obj: Objective, reference, jacobian: str, jacobian_every: int, rou
             "gradient": obj.forward.config.damage_gradient, "jacobian": jacobian,
             "jacobian_every": jacobian_every, "roughness": roughness,
             "width": float(obj.forward.params.damage_width),
+            "prior_rows": obj.prior_rows.tolist(),
             "bounds": {n: list(b) for n, b in bnd.items()}}
 
 
@@ -753,7 +801,9 @@ def _probe(obj: Objective, zb, cov, best_loss: float, bnd, names, size_contact: 
 def _map(obj: Objective, zb, cov, best_loss: float, bnd, names, callback=None, best_params=None) -> dict:
     """`inverse.uncertainty.posterior_map` of ``cov`` (physical units) at the best point ``zb``: the loss of
     ``obj``'s residual model (every impact point) in rings around it, one batched call a ring, each ring
-    reported to ``callback`` as an `Iteration` with ``jacobian="map"`` and iteration -1."""
+    reported to ``callback`` as an `Iteration` with ``jacobian="map"`` and iteration -1.  A fit the chi^2
+    test rejects reads the loss in units of its misfit (`inverse.uncertainty.misfit_scale`)."""
+    scale = misfit_scale(best_loss, len(obj.rows), len(names))
     d = transforms.jacobian_diag(zb, bnd)
     D = np.array([float(d[k]) for k in names])
     zf = np.array([float(zb[k]) for k in names])
@@ -772,13 +822,13 @@ def _map(obj: Objective, zb, cov, best_loss: float, bnd, names, callback=None, b
         return v
 
     t0 = time.perf_counter()
-    pm = posterior_map(losses, zf, np.asarray(cov) / np.outer(D, D), best_loss)
+    pm = posterior_map(losses, zf, np.asarray(cov) / np.outer(D, D), best_loss, scale=scale)
     phys = [{n: float(x) for n, x in transforms.to_physical(dict(zip(names, map(float, zi))), bnd).items()}
             for _, zi, _ in pm.points]
     base, cov = cov, np.outer(D, D) * pm.cz
     return {"rule": "map", "covariance": cov, "mapped_covariance": np.asarray(base).tolist(),
             "stderr": _stderr(cov, names), "closed": pm.closed,
-            "lowest_rise": pm.lowest_rise,
+            "lowest_rise": pm.lowest_rise, "misfit_scale": scale,
             "points": [{"sigmas": r, "params": th, "rise": rise} for (r, _, rise), th in zip(pm.points, phys)],
             "wall_s": time.perf_counter() - t0}
 

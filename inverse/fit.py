@@ -145,12 +145,13 @@ def _local_then_global(spec: Spec, models: Models, targets: Sequence[Target], op
     the global stage from there, through the same compiled objective, the first fit one of its basins."""
     from inverse import transforms
     from inverse.calibrate import Objective, calibrate
-    from inverse.survey import DEFAULT_POINTS, misfit, search
+    from inverse.survey import DEFAULT_POINTS, misfit, misfit_limit, search
 
     names = sorted(spec.init)
     obj = Objective(models.jacobian, targets, names, transforms.bounds_for(names, options["bounds"]),
                     spec.jacobian, models.residuals, spec.impact_points)
-    first = calibrate(models.jacobian, targets, spec.init, spec.make_optimizer(), objective=obj, **options)
+    first = calibrate(models.jacobian, targets, spec.init, spec.make_optimizer(), objective=obj,
+                      map_below=misfit_limit(len(obj.rows), len(names)), **options)  # a miss: mapped if kept
     why = misfit(first)
     if why is None:
         first.settings["global_stage"] = (f"not needed: the local fit's loss {first.loss:.4g} is within the 95 % range "

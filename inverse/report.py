@@ -142,16 +142,21 @@ def _map_line(unc: dict, names) -> str:
     runs = len(unc["points"]) - 1
     what = ", ".join(f"{n} {lin[n]:.2g} -> {widened[n]:.2g}" for n in names if n in widened)
     line = f"  the loss mapped at {runs} points around the estimate gives the posterior's sigmas ({what})"
+    scale = unc.get("misfit_scale", 1.0)
+    if scale > 1.0:
+        line += (f"; the fit misfits (its chi^2 outside the 95 % range), so the map reads the loss in units of "
+                 f"chi^2 / (m - n) = {scale:.3g} (a quadratic loss's sigmas x {scale ** 0.5:.2f})")
     if not unc["closed"]:
-        line += "; the loss has not risen by 4.5 at the map's edge in some direction, so they are lower bounds"
+        line += (f"; the loss has not risen by {4.5 * scale:.3g} at the map's edge in some direction, so they are "
+                 "lower bounds")
     low = min(q["rise"] for q in unc["points"])
-    within = [q for q in unc["points"] if q["rise"] - low <= REGION_95]
+    within = [q for q in unc["points"] if q["rise"] - low <= REGION_95 * scale]
     ring = sum(q["sigmas"] > 0 for q in within)  # the estimate is the map's point at 0 sigmas
     if len(within) > 1:
         span = ", ".join(f"{n} {min(q['params'][n] for q in within):.4g}-{max(q['params'][n] for q in within):.4g}"
                          for n in names)
         also = "with the estimate, " if ring < len(within) else ""
         verb = "is" if ring == 1 else "are"
-        line += (f"\n  {ring} of the {runs} mapped points {verb} within the 95 % region (loss within {REGION_95:g} "
+        line += (f"\n  {ring} of the {runs} mapped points {verb} within the 95 % region (loss within {REGION_95 * scale:.3g} "
                  f"of the lowest); {also}they span {span}")
     return line

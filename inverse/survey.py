@@ -21,7 +21,7 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 
 from inverse import transforms
-from inverse.calibrate import Objective, Result, calibrate
+from inverse.calibrate import Objective, Result, calibrate, map_uncertainty
 from pdjax.impact_points import halton
 
 DEFAULT_POINTS = 24  # with the start: 25 points, 75 runs of three targets
@@ -139,14 +139,19 @@ def starts(sv: Survey, max_basins: int = MAX_BASINS, separation: float = SEPARAT
     return picks
 
 
-def misfit(result: Result) -> str | None:
-    """Why a local fit's answer may be a false basin, or None: its loss outside the 95 % range of chi^2
-    with m - n degrees of freedom (m residual rows, n parameters; m <= n: above 0.02, an exact fit
-    missed), what `survey = "auto"` runs the global stage for."""
+def misfit_limit(m: int, n: int) -> float:
+    """The largest loss of a fit within the noise: 0.5 x the 95 % quantile of chi^2 with m - n degrees of
+    freedom (m residual rows, n parameters; m <= n: 0.02, an exact fit)."""
     from scipy.stats import chi2
 
+    return 0.5 * float(chi2.ppf(0.95, m - n)) if m > n else 0.02
+
+
+def misfit(result: Result) -> str | None:
+    """Why a local fit's answer may be a false basin, or None: its loss above `misfit_limit` (an exact fit
+    missed where m <= n), what `survey = "auto"` runs the global stage for."""
     m, n = len(result.rows), len(result.names)
-    limit = 0.5 * chi2.ppf(0.95, m - n) if m > n else 0.02
+    limit = misfit_limit(m, n)
     if np.isfinite(result.loss) and result.loss <= limit:
         return None
     within = (f"{limit:.3g}, the 95 % range of chi^2 with {m - n} degree{'s' * (m - n != 1)} of freedom" if m > n else
@@ -193,7 +198,9 @@ def search(forward, targets, init: Mapping[str, float], optimizer=None, *, bound
     ``settings["basins"]`` every basin's fit, and ``settings["within_noise"]`` the basins (indices) that
     fit as well within the noise, best first: more than one means the data admit several answers
     (`inverse.report.summary` lists them), and the reported covariance then spans all of them
-    (`spanning_covariance`; the best basin's own is kept in ``settings["basin_covariance"]``).
+    (`spanning_covariance`; the best basin's own is kept in ``settings["basin_covariance"]``).  With
+    ``uncertainty = "map"`` (or "auto" on a rough loss) only the basins reported, the best and those
+    within the noise, are mapped (`map_uncertainty`); the others keep their linearised sigmas.
 
     first: a fit from ``init`` made before through ``objective`` (`survey = "auto"`: the local fit whose
     loss `misfit` questions); it is basin 1, it counts towards ``max_basins``, and the start is not fitted
@@ -222,13 +229,17 @@ def search(forward, targets, init: Mapping[str, float], optimizer=None, *, bound
             log(f"basin {k + 1 + len(done)} of {len(picks) + len(done)}: from "
                 + ", ".join(f"{n} {start[n]:.5g}" for n in names) + f" (survey loss {sv.losses[i]:.4g})")
         res = calibrate(forward, targets, start, optimizer, bounds=bounds, jacobian=jacobian, reference=reference,
-                        impact_points=impact_points, callback=callback, objective=obj, **options)
+                        impact_points=impact_points, callback=callback, objective=obj,
+                        **dict(options, map_below=-math.inf))  # mapped below, if it is reported
         obj.scatter_fixed = True  # every later basin's loss in the sigmas of the first: comparable losses
         results.append(res)
         basins.append(_basin(res, start, float(sv.losses[i])))
     best = min(range(len(results)), key=lambda j: results[j].loss)
-    res = results[best]
     near = fits_within_noise(basins, len(names))
+    for k in sorted({best, *near}):  # the basins reported get their maps; the others keep linearised sigmas
+        results[k] = map_uncertainty(results[k], obj, callback)
+        basins[k]["stderr"] = dict(results[k].stderr)
+    res = results[best]
     res.settings.update(survey=sv.to_dict(), basins=basins, best_basin=best, within_noise=near,
                         basin_covariance=np.asarray(res.covariance).tolist())
     if len(near) > 1:  # the data do not decide between them: the uncertainty spans every one

@@ -153,8 +153,22 @@ def directions(n: int) -> np.ndarray:
     return grid / np.linalg.norm(grid, axis=1, keepdims=True)
 
 
+def misfit_scale(loss: float, m: int, n: int) -> float:
+    """chi^2 / (m - n) (the Birge ratio, chi^2 = 2 loss) where the chi^2 test rejects the fit, its loss
+    above the 95 % range of chi^2 with m - n degrees of freedom, else 1.  Such residuals are larger than
+    their sigmas allow (sigmas too small, or rows correlated), so a loss rise means that much less; the
+    linearised covariance takes the same ratio (whenever it exceeds 1).  Only a rejected fit: with one
+    degree of freedom the ratio of a good fit is itself noise (above 2 in 16 % of fits)."""
+    from scipy.stats import chi2
+
+    if m <= n or not math.isfinite(loss):
+        return 1.0
+    c = 2.0 * loss
+    return c / (m - n) if c > chi2.ppf(0.95, m - n) else 1.0
+
+
 def posterior_map(losses: Callable[[np.ndarray], np.ndarray], z: np.ndarray, cz: np.ndarray, best_loss: float,
-                  first: float = MAP_FIRST, last: float = MAP_MAX) -> PosteriorMap:
+                  first: float = MAP_FIRST, last: float = MAP_MAX, scale: float = 1.0) -> PosteriorMap:
     """The covariance about the estimate ``z`` [n] of the posterior exp(-loss), the loss mapped in rings
     around it: z + rho B d for the `directions` d, B the square root of ``cz`` [n, n] (the covariance
     to check), rho = first, 2 first, ... up to ``last``.  ``losses`` maps points [P, n] to their losses
@@ -166,7 +180,11 @@ def posterior_map(losses: Callable[[np.ndarray], np.ndarray], z: np.ndarray, cz:
     lower bound); a failed run leaves its direction to the opposite one; each line through the estimate
     takes its farther side.  The precision that fits those sigmas by least squares
     (`precision_from_sigmas`) gives the posterior's covariance, plus the offset of a mapped point lower
-    than the estimate.  The result is ``cz`` widened to it (`wider`), never narrowed."""
+    than the estimate.  The result is ``cz`` widened to it (`wider`), never narrowed.  ``scale`` (>= 1,
+    `misfit_scale`) is the loss's unit: the posterior exp(-loss / scale), each crossing read at a rise of
+    MAP_RISE x scale."""
+    if not (math.isfinite(scale) and scale >= 1.0):
+        raise ValueError(f"posterior_map: scale = {scale!r}: must be a finite number >= 1 (misfit_scale)")
     z, cz = np.asarray(z, float), np.asarray(cz, float)
     n = len(z)
     if not np.all(np.isfinite(cz)) or cz.shape != (n, n) or not math.isfinite(best_loss):
@@ -183,10 +201,10 @@ def posterior_map(losses: Callable[[np.ndarray], np.ndarray], z: np.ndarray, cz:
         v = np.where(np.isfinite(v), v, np.inf)
         low = min(low, float(np.min(v)))
         points += [(rho, zi, vi - best_loss, int(j)) for j, zi, vi in zip(idx, zs, v)]
-        open_[idx] = v - low < MAP_RISE
+        open_[idx] = v - low < MAP_RISE * scale
         rho *= 2.0
     rise = np.array([p[2] for p in points]) + best_loss - low  # over the lowest seen
-    post = _crossing_posterior(points, rise, dirs, B, low < best_loss)
+    post = _crossing_posterior(points, rise / scale, dirs, B, low < best_loss)
     pts = [(r, zi.tolist(), float(ri)) for r, zi, ri, _ in points]
     lowest = float(np.min(rise[1:])) if len(rise) > 1 else math.nan
     return PosteriorMap(cz if post is None else wider(cz, post), pts, not open_.any(), lowest)

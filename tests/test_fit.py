@@ -62,6 +62,9 @@ def _models():
     return inverse.Models(fwd, ref)
 
 
+OBJECTIVE = SimpleNamespace(rows=[()] * 3)  # what the recorder's Objective returns: 3 residual rows
+
+
 @pytest.fixture
 def recorded(monkeypatch):
     """The keyword arguments `inverse.fit` gives `inverse.calibrate`, with a result it returns."""
@@ -73,7 +76,7 @@ def recorded(monkeypatch):
 
     def objective(*args):
         seen["objective_args"] = args
-        return "the objective"
+        return OBJECTIVE
 
     monkeypatch.setattr(sys.modules["inverse.calibrate"], "calibrate", fake)  # the module, not inverse.calibrate
     monkeypatch.setattr(sys.modules["inverse.calibrate"], "Objective", objective)
@@ -97,7 +100,7 @@ def test_every_field_reaches_the_fit(spec, recorded):
     assert res.settings == {"scene": "plate-impact", "file": str(spec.path), "truth": {"s00": 0.005},
                             "residual_rule": 90, "global_stage": "not needed: the local fit's loss 0.5 is within the "
                             "95 % range of chi^2 (survey = \"auto\")"}
-    assert recorded["objective"] == "the objective"
+    assert recorded["objective"] is OBJECTIVE
     assert recorded["objective_args"] == (models.jacobian, recorded["targets"], ["alpha", "s00"],
                                           inverse.transforms.bounds_for(["alpha", "s00"], recorded["bounds"]),
                                           "reverse", models.residuals, 3)
@@ -175,13 +178,14 @@ def test_auto_runs_the_global_stage_only_after_a_misfit(spec, recorded, monkeypa
     res = inverse.fit(spec, models=_models(), log=lines.append)
     assert bool(seen) == survey
     if survey:
-        assert seen["points"] == 24 and seen["objective"] == "the objective" and seen["first"].loss is loss
+        assert seen["points"] == 24 and seen["objective"] is OBJECTIVE and seen["first"].loss is loss
         assert seen["max_iter"] == 7 and seen["impact_points"] == 3
         assert "may sit in a false basin; the global stage follows" in lines[-1]
         assert res.settings["global_stage"].startswith(f"the local fit's loss {loss:.4g} is above 1.92, the 95 % "
                                                        "range of chi^2 with 1 degree of freedom")
     else:
         assert res.settings["global_stage"].startswith("not needed")
+    assert recorded["map_below"] == pytest.approx(0.5 * 3.841, rel=1e-3)  # a first fit that misses maps only if kept
 
 
 def test_a_survey_in_the_file_runs_the_global_stage(spec, monkeypatch):

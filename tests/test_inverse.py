@@ -94,6 +94,15 @@ def test_reference_model_gives_the_residuals(fwd, truth):
     # the sharp radius is a whole number of open columns
     n_open = np.pi * np.asarray(pred_s[:2]) ** 2 / 5e-4**2
     np.testing.assert_allclose(n_open, np.round(n_open), atol=1e-9)
+    # a fitted trend takes the smooth slope as its prior only for the radius rows (PRIOR_METRICS): the
+    # deflections' rows start at 0 and are learned from the sharp points; smooth residuals keep every row
+    radius_rows = [m == "perforation_radius" for _, m, _, _ in with_ref.rows]
+    assert with_ref.prior_rows.tolist() == radius_rows == [True, True, False, False] and obj.prior_rows.all()
+    res = inverse.calibrate(fwd, obj.targets, {"s00": S00, "alpha": ALPHA}, max_iter=0, reference=sharp,
+                            jacobian_every=0, uncertainty="linear", objective=with_ref)
+    prior = np.asarray(res.settings["jacobian_prior"])
+    np.testing.assert_allclose(prior[:2], np.asarray(J_s)[:2], rtol=1e-9)  # the same point, the same derivative
+    assert np.all(prior[2:] == 0.0) and np.any(np.asarray(J_s)[2:] != 0.0)
 
 
 def test_many_points_in_one_call_match_one_by_one(fwd, truth):
@@ -141,11 +150,12 @@ def test_search_after_a_first_fit_keeps_it_as_a_basin(fwd, truth):
     assert res.loss == min(b["loss"] for b in basins) and obj.scatter_fixed
 
 
-@pytest.mark.parametrize("scale", [(1.0, 1.0), (1.3, 0.7)], ids=["fits: tol stops", "misfits: tol does not"])
+@pytest.mark.parametrize("scale", [(1.0, 1.0), (1.3, 0.7)], ids=["fits: tol stops", "misfits: tol stalls"])
 def test_tol_stops_a_trend_ranked_fit_only_where_the_trend_fits(fwd, truth, scale):
     """With a trend ranking the points, an improving step shorter than tol ends the fit only where the
     trend's chi^2 is inside its 95 % range: the radii of 300 and 320 m/s scaled by 1.3 and 0.7 fit no
-    s00, and small steps there are a plateau of the trend, not a minimum."""
+    s00, and one small step there may be a plateau of the trend, not a minimum.  STALL small improving
+    steps in a row end it as stalled, not converged."""
     radii, _ = truth
     targets = [inverse.Target({"speed": v, "alpha": ALPHA}, perforation_radius=r * f)
                for v, r, f in zip(SPEEDS, radii, scale)]
@@ -154,7 +164,8 @@ def test_tol_stops_a_trend_ranked_fit_only_where_the_trend_fits(fwd, truth, scal
     if scale == (1.0, 1.0):
         assert res.converged and res.reason.startswith("relative parameter change"), res.reason
     else:
-        assert not res.converged and res.reason == "iteration limit (4)", res.reason
+        assert not res.converged and res.reason.startswith("stalled: 3 improving steps"), res.reason
+        assert res.iterations >= 3 and all(h.improved for h in res.history[-3:])  # not at the first small step
         assert 2 * res.settings["trend_loss"] > 3.84  # the trend misfits: chi^2 above its 95 % range
 
 
@@ -219,6 +230,29 @@ def test_the_uncertainty_map_confirms_a_smooth_fit(fwd, truth):
     assert all(1.5 < r < 20.0 for r in rise), rise
     assert res.stderr["s00"] == pytest.approx(unc["linear_stderr"]["s00"], rel=1e-9)
     assert "the loss mapped at" in inverse.summary(res)
+
+
+def test_a_deferred_map_is_the_map_the_fit_would_have_made(fwd, truth):
+    """map_below: a fit whose loss ends above it keeps its linearised covariance and says the map is
+    deferred; `inverse.map_uncertainty` then maps it at the same point, from the same covariance and loss,
+    so it gives what uncertainty = "map" gives at the fit's end (the global stage maps only the basins it
+    reports this way)."""
+    radii, _ = truth
+    targets = [inverse.Target({"speed": SPEEDS[0], "alpha": ALPHA}, perforation_radius=radii[0] * 1.01)]
+    obj = inverse.Objective(fwd, targets, ["s00"], transforms.bounds_for(["s00"], None))
+    kw = dict(max_iter=3, tol=1e-4, uncertainty="map", objective=obj)
+    now = inverse.calibrate(fwd, targets, {"s00": S00 * 1.05}, **kw)
+    later = inverse.calibrate(fwd, targets, {"s00": S00 * 1.05}, map_below=-np.inf, **kw)
+    assert later.params == now.params and later.loss == now.loss  # the map changes no iteration
+    unc = later.settings["uncertainty"]
+    assert unc["rule"] == "linear" and unc["deferred"].startswith("map: loss")
+    assert later.stderr["s00"] == pytest.approx(unc["linear_stderr"]["s00"], rel=1e-12)
+    mapped = inverse.map_uncertainty(later, obj)
+    np.testing.assert_allclose(mapped.covariance, now.covariance, rtol=1e-9)
+    assert mapped.settings["uncertainty"]["rule"] == "map" and "deferred" not in mapped.settings["uncertainty"]
+    assert [q["rise"] for q in mapped.settings["uncertainty"]["points"]] == pytest.approx(
+        [q["rise"] for q in now.settings["uncertainty"]["points"]], rel=1e-9, abs=1e-9)
+    assert mapped.wall_s > later.wall_s and inverse.map_uncertainty(mapped, obj) is mapped  # mapped once
 
 
 def test_calibration_with_an_optax_optimizer(fwd, truth):

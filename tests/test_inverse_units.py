@@ -15,7 +15,7 @@ from inverse.report import summary
 from inverse.optimizers import fit_trend, levenberg_marquardt, local_trends
 from inverse.spec import SpecError, default_steps, load_spec, residual_horizon
 from inverse.targets import Target, history_bounds, last_history_step, row_names, sigmas
-from inverse.uncertainty import (MAP_RISE, directions, ensemble_covariance, posterior_map, precision_from_sigmas,
+from inverse.uncertainty import (MAP_RISE, directions, ensemble_covariance, misfit_scale, posterior_map, precision_from_sigmas,
                                  probe_long_axis, wider)
 
 
@@ -436,6 +436,21 @@ def test_the_map_never_narrows_and_leaves_failed_runs_out():
     pm = posterior_map(half, np.zeros(2), cov, 0.3)
     assert np.all(np.linalg.eigvalsh(pm.cz - cov) >= -1e-12)  # still wider than the covariance mapped
     assert all(math.isinf(r) for _, zi, r in pm.points if zi[0] > 1e-9)
+
+
+def test_a_rejected_fit_reads_its_map_in_units_of_its_misfit():
+    """The posterior exp(-loss / scale): a quadratic's sigmas come out sqrt(scale) wider, which takes the
+    next ring where the first no longer reaches the raised crossing; a fit the chi^2 test accepts keeps 1."""
+    cov = np.diag([0.04, 0.01])
+    losses, calls = _batched_quadratic(cov)  # rise 2 at 2 sigma
+    pm = posterior_map(losses, np.zeros(2), cov / 4, 0.3, scale=4.0)
+    np.testing.assert_allclose(pm.cz, 4.0 * cov, rtol=1e-8, atol=1e-15)  # not cov: exp(-loss / 4) is twice as wide
+    assert calls == [8, 8, 8, 8] and pm.closed  # a rise of 18 (scale x 4.5): first reached at 16 of cov / 4's sigmas
+    with pytest.raises(ValueError, match="scale"):
+        posterior_map(losses, np.zeros(2), cov, 0.3, scale=0.5)
+    assert misfit_scale(10.3, 6, 2) == pytest.approx(20.6 / 4)  # twin-ejected: chi^2 20.6 > 9.49 for 4 dof
+    assert misfit_scale(1.889, 3, 2) == 1.0  # the default twin: chi^2 3.78 < 3.84, a good fit's noise
+    assert misfit_scale(1.93, 3, 2) == pytest.approx(3.86) and misfit_scale(5.0, 2, 2) == 1.0  # m <= n: no dof
 
 
 def test_the_map_says_when_the_valley_runs_past_its_last_ring():
