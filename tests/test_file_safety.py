@@ -112,7 +112,7 @@ def test_a_second_writer_of_an_output_is_refused_and_a_killed_one_leaves_no_lock
     lock = Path(os.path.realpath(out) + ".lock")
     p = _popen("run", "--resume", str(out), "--set", "run.steps=100000")
     t0 = time.time()
-    while not (lock.exists() and lock.read_text().strip() == str(p.pid)):
+    while not (lock.exists() and lock.read_text().strip() == f"pdjax-lock {p.pid}"):
         assert p.poll() is None and time.time() - t0 < 60, p.communicate()
         time.sleep(0.01)
     p.send_signal(signal.SIGSTOP)  # holding the lock, going nowhere
@@ -130,6 +130,23 @@ def test_a_second_writer_of_an_output_is_refused_and_a_killed_one_leaves_no_lock
     assert lock.exists()  # what the killed run left ...
     assert main(["run", "--resume", str(out), "--set", "run.steps=30", "--no-progress"]) == 0  # ... does not block
     assert not lock.exists() and read_frame(out)["step"] == 30
+
+
+def test_a_file_where_the_lock_goes_that_pdjax_did_not_write_is_never_touched(scene, tmp_path, capsys):
+    """F.h5.lock holding something else, or a symbolic link there: refused in one line, nothing written
+    (a lock file is made, overwritten and removed by pdjax only when it holds pdjax's mark)."""
+    out, other = tmp_path / "run.h5", tmp_path / "notes.txt"
+    other.write_text("my notes\n")
+    lock = tmp_path / "run.h5.lock"
+    lock.write_text("a file of the user's\n")
+    assert main(["run", str(scene), "-o", str(out), "--no-progress"]) == 2
+    _one_error(capsys.readouterr().err, str(lock), "not a pdjax lock file", "move that file away")
+    assert lock.read_text() == "a file of the user's\n" and not out.exists()
+    lock.unlink()
+    lock.symlink_to(other)
+    assert main(["run", str(scene), "-o", str(out), "--no-progress"]) == 2
+    _one_error(capsys.readouterr().err, "symbolic link", "remove it")
+    assert other.read_text() == "my notes\n" and lock.is_symlink() and not out.exists()
 
 
 def test_two_resumes_of_one_file_started_together_run_once(done, tmp_path):

@@ -63,7 +63,9 @@ def _head(f: h5py.File, reference_position: np.ndarray, clamped: np.ndarray, sce
 
 
 def _tmp(path: Path, why: str) -> Path:
-    return path.with_name(f".{path.name}.{why}")
+    """The temporary file beside ``path``, named with this process's id so as to clash with no file of
+    the user's (a killed run leaves it behind, hidden)."""
+    return path.with_name(f".{path.name}.{why}.{os.getpid()}")
 
 
 def _rewrite(path: Path, edit: Callable[[h5py.File], None]) -> None:
