@@ -359,15 +359,13 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     upper)} (defaults: s00 > 0, 0 < alpha < 1); stops after ``max_iter`` updates, when an improving
     step changes every parameter by less than ``tol`` relative to its value (with a fitted trend ranking
     the points, only where the trend's chi^2 is inside its 95 % range, or after STALL such steps in a
-    row: a stalled walk), or when the loss drops below
-    ``loss_tol``; ``callback(iteration)`` is called after every evaluation (progress output);
+    row: stalled), or when the loss drops below ``loss_tol``; ``callback(iteration)`` after every evaluation;
     size_contact: size the forward's contact list for the targets at ``init`` first (and again
     whenever it overflows); reference: a forward (e.g. the sharp model) whose predictions define the
     residuals, ``forward`` then only giving the Jacobian (see `Objective`); impact_points: "scene" or K,
     the model's prediction being the mean over K impact points at sub-lattice offsets (`Objective`):
     the standard error of that mean, measured at the start from the members' spread, joins each
     row's sigma in quadrature, so it weights the residuals and widens the uncertainty.
-
     jacobian_every: differentiate the forward at the start and at every ``jacobian_every``-th
     iteration after it (1: every iteration, each step from the derivative at its point; 0: only at the
     start).  In between an iteration runs only the residual model (3-5x cheaper), and the steps use a
@@ -389,17 +387,13 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     point the model runs (a centred LAMMPS run): the model then repeats the target's own lattice
     realisation, its jumps are not noise, and an exact zero of the loss is the answer.
     roughness = 0 keeps the last derivative unchanged between derivative runs and ranks by the loss.
-
     uncertainty: "linear" (the Gauss-Newton covariance above), "probe" (checked along its long axis),
     "map" (widened to the loss mapped around the estimate) or "auto" (default: "map" where a trend is
     fitted, else "linear"); `_uncertainty` says how each works, ``settings["uncertainty"]`` what it found.
-
-    objective: an `Objective` of the same parameters and bounds built before (by `inverse.search` for
-    its survey and each basin's fit), whose compiled programs are then reused.
-
-    map_below: map only a fit whose loss ends at or below it; above it the linearised covariance is kept
-    and ``settings["uncertainty"]["deferred"]`` says so, for `map_uncertainty` to map later (`inverse.search`
-    maps only the basins it reports; a first fit that misfits is mapped only if the global stage keeps it)."""
+    objective: an `Objective` of the same parameters and bounds built before (by `inverse.search`), whose
+    compiled programs are then reused.  map_below: map only a fit whose loss ends at or below it, else
+    ``settings["uncertainty"]["deferred"]`` says so, for `map_uncertainty` (`inverse.search` maps only
+    the basins it reports)."""
     _check_arguments(init, max_iter, tol, loss_tol, jacobian_every, rank, uncertainty, roughness)
     names = sorted(init)
     bnd = transforms.bounds_for(names, bounds)
@@ -419,11 +413,8 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     loss, zb, _, _, pred, _ = best
     theta = {n: float(v) for n, v in transforms.to_physical(zb, bnd).items()}
     rule = uncertainty if uncertainty != "auto" else "map" if fitted else "linear"  # fitted: a rough loss
-    deferred = rule == "map" and not loss <= map_below
-    cov, probed = _uncertainty(obj, walk.points, best, by_trend, roughness, "linear" if deferred else rule, bnd,
-                               names, size_contact, callback, theta)
-    if deferred:
-        probed["deferred"] = f"map: loss {loss:.4g} above map_below {map_below:.4g}"
+    cov, probed = _uncertainty(obj, walk.points, best, by_trend, roughness, rule, bnd, names, size_contact,
+                               callback, theta, map_below)
     settings = dict(_settings(obj, reference, jacobian, jacobian_every, roughness, bnd), uncertainty=probed,
                     rank="trend" if by_trend else "loss", trend_loss=walk.trend_loss,
                     jacobian_prior=None if prior is None else np.asarray(prior).tolist(),
@@ -686,7 +677,7 @@ def _objective_for(objective, forward, targets, names, bnd, jacobian, reference,
 
 
 def _uncertainty(obj, points, best, by_trend, roughness, uncertainty, bnd, names, size_contact, callback,
-                 theta) -> tuple[np.ndarray, dict]:
+                 theta, map_below: float = math.inf) -> tuple[np.ndarray, dict]:
     """The reported covariance at the best point and how it was found: the linearised one (the trend's
     with a trend), widened by the members' correlated noise, then mapped or probed as ``uncertainty``
     ("linear", "probe" or "map") says.
@@ -704,8 +695,11 @@ def _uncertainty(obj, points, best, by_trend, roughness, uncertainty, bnd, names
     impact-point ensemble, the covariance is first widened wherever the members' own noise says the
     fit knows less (`inverse.uncertainty.ensemble_covariance`: the rows' noise with its correlations,
     measured from the members at the points within 3 x roughness of the best, or at the best alone),
-    ``settings["uncertainty"]["ensemble"]`` its sigmas."""
+    ``settings["uncertainty"]["ensemble"]`` its sigmas.  A map of a fit whose loss is above ``map_below``
+    waits (``"deferred"``: `map_uncertainty`), the covariance staying the linearised one."""
     loss, zb, J, r, _, rm = best
+    deferred = uncertainty == "map" and not loss <= map_below
+    uncertainty = "linear" if deferred else uncertainty
     cov = _covariance(J, rm if by_trend else r, zb, bnd, names)
     linear = _stderr(cov, names)
     ens = _ensemble(obj, points, zb, J, roughness if by_trend else 0.0, bnd, names)
@@ -719,6 +713,8 @@ def _uncertainty(obj, points, best, by_trend, roughness, uncertainty, bnd, names
         probed = _probe(obj, zb, cov, loss, bnd, names, size_contact, callback, theta)
         cov = probed.pop("covariance")
     probed["linear_stderr"] = linear
+    if deferred:
+        probed["deferred"] = f"map: loss {loss:.4g} above map_below {map_below:.4g}"
     if ens is not None:
         probed["ensemble"] = {k: v for k, v in ens.items() if k != "covariance"}
     return cov, probed

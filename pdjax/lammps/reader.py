@@ -417,17 +417,10 @@ class _Reader:
         if did not in self.deck.dumps:
             raise self.error(f"dump ID {did!r} is not defined (dumps: {', '.join(self.deck.dumps) or 'none'})")
         dp = self.deck.dumps[did]
-        ncol = len(dp.columns)
         a = cmd.args[1:]
         new: dict[str, Any] = {}
         ignored: list[str] = []
         i = 0
-
-        def fmt(word: str, what: str) -> str:
-            if not _FORMAT.fullmatch(word):
-                raise self.error(f"dump_modify format {what} {word!r}: pdjax writes one C format per column, "
-                                 "%d or %i for integers and %g, %e or %f (with width and precision) for numbers")
-            return word
 
         def value(k: str) -> str:
             if i + 1 >= len(a):
@@ -437,30 +430,7 @@ class _Reader:
         while i < len(a):
             k = a[i]
             if k == "format":
-                sub = value(k)
-                if sub == "none":
-                    new.update(format_line=None, format_int=None, format_float=None, format_columns=())
-                    i += 2
-                    continue
-                if i + 2 >= len(a):
-                    raise self.error(f"dump_modify format {sub} needs a format")
-                f = a[i + 2]
-                if sub == "line":
-                    words = f.split()
-                    if len(words) != ncol:
-                        raise self.error(f"dump_modify format line has {len(words)} formats for the {ncol} columns of "
-                                         f"dump {did} ({' '.join(dp.columns)})")
-                    new["format_line"] = tuple(fmt(w, "line") for w in words)
-                elif sub in ("int", "float"):
-                    new[f"format_{sub}"] = fmt(f, sub)
-                elif sub.isdigit() and 1 <= int(sub) <= ncol:
-                    cols = dict(new.get("format_columns", dp.format_columns))
-                    cols[int(sub)] = fmt(f, sub)
-                    new["format_columns"] = tuple(sorted(cols.items()))
-                else:
-                    raise self.error(f"dump_modify format {sub!r}: expected line, int, float, none or a column number "
-                                     f"1 to {ncol}")
-                i += 3
+                i = self._dump_format(a, i, did, dp, new)
             elif k == "sort":
                 v = value(k)
                 if v not in ("id", "off"):
@@ -496,6 +466,42 @@ class _Reader:
         if ignored:
             self.notice(cmd, f"dump_modify {', '.join(ignored)} ignored: pdjax writes the dump's layout its own way")
         self.deck.dumps[did] = replace(dp, **new)
+
+    def _dump_format(self, a: list[str], i: int, did: str, dp, new: dict[str, Any]) -> int:
+        """``dump_modify ... format SUB F`` at a[i] into ``new``; the index after it."""
+        ncol = len(dp.columns)
+        if i + 1 >= len(a):
+            raise self.error("dump_modify format needs a value")
+        sub = a[i + 1]
+        if sub == "none":
+            new.update(format_line=None, format_int=None, format_float=None, format_columns=())
+            return i + 2
+        if i + 2 >= len(a):
+            raise self.error(f"dump_modify format {sub} needs a format")
+        f = a[i + 2]
+
+        def fmt(word: str, what: str) -> str:
+            if not _FORMAT.fullmatch(word):
+                raise self.error(f"dump_modify format {what} {word!r}: pdjax writes one C format per column, "
+                                 "%d or %i for integers and %g, %e or %f (with width and precision) for numbers")
+            return word
+
+        if sub == "line":
+            words = f.split()
+            if len(words) != ncol:
+                raise self.error(f"dump_modify format line has {len(words)} formats for the {ncol} columns of "
+                                 f"dump {did} ({' '.join(dp.columns)})")
+            new["format_line"] = tuple(fmt(w, "line") for w in words)
+        elif sub in ("int", "float"):
+            new[f"format_{sub}"] = fmt(f, sub)
+        elif sub.isdigit() and 1 <= int(sub) <= ncol:
+            cols = dict(new.get("format_columns", dp.format_columns))
+            cols[int(sub)] = fmt(f, sub)
+            new["format_columns"] = tuple(sorted(cols.items()))
+        else:
+            raise self.error(f"dump_modify format {sub!r}: expected line, int, float, none or a column number "
+                             f"1 to {ncol}")
+        return i + 3
 
     def _c_undump(self, cmd: Command) -> None:
         self.nargs(cmd, 1, 1, "undump ID")
