@@ -315,9 +315,10 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--num-processes", type=int, help="with --distributed: how many processes")
     c.add_argument("--process-id", type=int, help="with --distributed: this process's id, 0..N-1")
     args = ap.parse_args(argv)
-    if args.cmd is None:
-        ap.print_help()
-        return 1
+    if args.cmd is None:  # a usage error, as argparse's own: exit 2, the help on stderr
+        ap.print_help(sys.stderr)
+        print("pdjax: error: give a command: run, scenes, metrics, plot or calibrate", file=sys.stderr)
+        return 2
     cmd = {"run": _cmd_run, "scenes": _cmd_scenes, "metrics": _cmd_metrics, "plot": _cmd_plot,
            "calibrate": _cmd_calibrate}[args.cmd]
     try:

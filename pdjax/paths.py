@@ -29,17 +29,27 @@ def _key(p: Path) -> str:
 
 
 def input_file(path: str | Path, what: str) -> Path:
-    """``path`` as an existing, readable regular file."""
+    """``path`` as an existing, readable regular file (a pipe would wait for a writer for ever)."""
     if str(path).strip() == "":
         raise PathError(f"{what}: the path is empty; give a file")
     p = Path(path)
-    if p.is_dir():
-        raise PathError(f"{what}: {str(p)!r} is a directory, not a file")
-    if not p.exists():
-        raise PathError(f"{what}: {str(p)!r} does not exist")
-    if not os.access(p, os.R_OK):
-        raise PathError(f"{what}: {str(p)!r} cannot be read (permission denied)")
+    try:
+        if p.is_dir():
+            raise PathError(f"{what}: {str(p)!r} is a directory, not a file")
+        if not p.exists():
+            raise PathError(f"{what}: {str(p)!r} does not exist")
+        if not p.is_file():
+            raise PathError(f"{what}: {str(p)!r} is not a regular file (a pipe, socket or device); give a file")
+        if not os.access(p, os.R_OK):
+            raise PathError(f"{what}: {str(p)!r} cannot be read (permission denied)")
+    except OSError as e:  # a name too long, a loop of symbolic links
+        raise PathError(f"{what}: {_short(p)}: {e.strerror}") from None
     return p
+
+
+def _short(p: Path) -> str:
+    text = str(p)
+    return repr(text if len(text) <= 80 else text[:40] + "..." + text[-30:])
 
 
 def read_text(path: str | Path, what: str) -> str:
@@ -57,6 +67,15 @@ def read_text(path: str | Path, what: str) -> str:
 
 def output_file(path: str | Path, what: str, *, inputs: Iterable[str | Path] = (),
                 others: Iterable[tuple[str, str | Path]] = ()) -> Path:
+    """`_output_file`, with the system's refusals (a name too long, a loop of symbolic links) as a PathError."""
+    try:
+        return _output_file(path, what, inputs=inputs, others=others)
+    except OSError as e:
+        raise PathError(f"{what}: {_short(Path(path))}: {e.strerror}") from None
+
+
+def _output_file(path: str | Path, what: str, *, inputs: Iterable[str | Path] = (),
+                 others: Iterable[tuple[str, str | Path]] = ()) -> Path:
     """``path`` as a file this command may create or replace: its folder exists and is writable, it is
     not a directory, not one of ``inputs`` (the files the command reads), and not the path of another
     output in ``others`` ((option, path) pairs)."""

@@ -390,3 +390,21 @@ def test_a_long_finite_loop_reads_and_an_endless_one_stops(monkeypatch):
         parse_lammps_text(loop.format(n=400))
     with pytest.raises(LammpsInputError, match="50 commands executed with no next among them: an endless"):
         parse_lammps_text("label top\nprint 'again'\njump SELF top\n")
+
+
+def test_a_pipe_or_a_name_too_long_is_one_line(tmp_path, capsys):
+    """A scene 'file' that is a FIFO would block the read for ever; a 300-character name makes the system
+    refuse every look at it (ENAMETOOLONG): both one line, exit 2 (found by a held-out corpus)."""
+    import os
+
+    fifo = tmp_path / "scene.toml"
+    os.mkfifo(fifo)
+    assert main(["run", str(fifo)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("pdjax: error: ") and "not a regular file" in err and "\n" not in err
+    long = tmp_path / ("x" * 300 + ".h5")
+    assert main(["run", "-o", str(long)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("pdjax: error: -o/--output") and "too long" in err and "\n" not in err
+    assert main(["metrics", str(long)]) == 2
+    assert "too long" in capsys.readouterr().err

@@ -39,8 +39,9 @@ def test_scenes(capsys):
 
 
 def test_no_command_prints_help(capsys):
-    assert cli.main([]) == 1
-    assert "usage" in capsys.readouterr().out
+    assert cli.main([]) == 2  # bad input, as every usage error
+    err = capsys.readouterr().err
+    assert "usage" in err and err.rstrip().splitlines()[-1].startswith("pdjax: error: give a command")
 
 
 @pytest.mark.slow
