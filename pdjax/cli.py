@@ -81,6 +81,7 @@ def _cmd_resume(args) -> int:
     from pdjax.output.lock import writing
     from pdjax.paths import PathError, output_file
     from pdjax.scene import SceneError
+    from pdjax.paths import input_file
     from pdjax.simulation import dump_error, resume_dump, resume_scene
 
     for given, name in ((args.scene, "scene argument"), (args.output, "-o/--output"), (args.print_scene, "--print-scene")):
@@ -90,8 +91,8 @@ def _cmd_resume(args) -> int:
             return 2
     held = ExitStack()
     try:
-        if Path(args.resume).is_file():  # locked before its resume state is read: a second resume is refused at once
-            held.enter_context(writing(args.resume, "--resume"))
+        input_file(args.resume, "--resume")  # one line for a missing file, a pipe, a name too long
+        held.enter_context(writing(args.resume, "--resume"))  # before its resume state is read: a second one is refused
         scene, ck = resume_scene(args.resume, args.set)
         dump = resume_dump(args.resume, ck, args.dump, scene.output.dump)
         output_file(args.resume, "--resume")

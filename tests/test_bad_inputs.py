@@ -187,7 +187,7 @@ CASES = [
     ("plot into a missing folder", ["plot", "notes.h5", "-o", "nowhere/p.png"], ["-o/--output", "does not exist"]),
     ("plot over its input", ["plot", "notes.h5", "-o", "notes.h5"], ["notes.h5", "input"]),
     # --- resuming a run ---
-    ("resume a missing file", ["run", "--resume", "none.h5"], ["--resume", "none.h5", "no such file"]),
+    ("resume a missing file", ["run", "--resume", "none.h5"], ["--resume", "none.h5", "does not exist"]),
     ("resume a text file", ["run", "--resume", "notes.h5"], ["notes.h5", "not an HDF5 file"]),
     ("resume an HDF5 file pdjax did not write", ["run", "--resume", "other.h5"], ["other.h5", "not a pdjax output"]),
     ("resume with a scene as well", ["run", "plate-impact", "--resume", "started.h5"], ["--resume", "no scene argument"]),
@@ -408,3 +408,7 @@ def test_a_pipe_or_a_name_too_long_is_one_line(tmp_path, capsys):
     assert err.startswith("pdjax: error: -o/--output") and "too long" in err and "\n" not in err
     assert main(["metrics", str(long)]) == 2
     assert "too long" in capsys.readouterr().err
+    assert main(["run", "--resume", str(long)]) == 2
+    assert "too long" in capsys.readouterr().err
+    assert main(["run", "--resume", str(fifo)]) == 2
+    assert "not a regular file" in capsys.readouterr().err
