@@ -237,10 +237,10 @@ def _run(sim: Simulation, output, dump, progress, check_stability, limits, log, 
         writer = frames.writer if frames is not None else None
         if writer is not None:
             writer.set_attr("stopped", str(e))
-            raise UnstableRunError(f"{e}\n(output up to step {int(state.step)} is in {writer.path})") from None
+            raise UnstableRunError(f"{e}\n(output up to step {frames.step} is in {writer.path})") from None
         raise
     except KeyboardInterrupt:
-        step = int(state.step) if state is not None else 0
+        step = frames.step if frames is not None else 0  # the last frame written: _loop's state is its own
         writer = frames.writer if frames is not None else None
         with interrupt.absorbed():  # a second press must not cut the closing short
             if frames is not None:
@@ -284,7 +284,7 @@ class _Frames:
         self.sim, self.output, self.dump, self.on_frame = sim, output, dump, on_frame
         self.writer = self.dump_fh = self.runner = None
         self.last = None  # the dump's last frame as `dump_io.frame_record` gives it, for the checkpoint
-        self.e0 = 0.0
+        self.e0, self.step = 0.0, 0  # step: the last frame emitted (or resumed from)
         nodes = sim.config.parallel.nodes
         self.devices = nodes.devices if nodes is not None else 1
         if dump is not None:  # before the output is rewritten: a dump that cannot go on stops the resume here
@@ -299,6 +299,7 @@ class _Frames:
     def emit(self, state, obs) -> dict:
         parts, scalars = _frame(self.sim, state, obs)
         step, t = int(state.step), float(state.step) * self.sim.scene.run.dt
+        self.step = step
         with interrupt.deferred():  # a frame is written whole, its resume state included
             if self.dump_fh is not None:
                 at = self.dump_fh.tell()
@@ -336,7 +337,7 @@ def _start(runner: Runner, resume: Checkpoint | None, frames: _Frames, sim: Simu
         return state, obs, frames.emit(state, obs)
     state = runner.restore(resume.state, resume.grown, resume.reallocations, resume.switched_at)
     obs = runner.observe(state)
-    frames.e0 = resume.e0
+    frames.e0, frames.step = resume.e0, int(state.step)
     return state, obs, _frame(sim, state, obs)[0]
 
 
