@@ -125,18 +125,26 @@ def view3d(frame: dict, ax=None, *, cmap: str = "viridis", depth: float | None =
 
 def series(path: str | Path, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(step, time, value) of observable ``name`` in an output file; a vector observable (the indenter
-    force) as its component along the impact axis.  Works on a run in progress."""
-    from pdjax.output.h5md import open_file, particles_group
+    force) as its component along the impact axis.  Works on a run in progress.  ValueError, one line,
+    for a file that is damaged or holds no such series."""
+    import h5py
 
-    with open_file(path) as f:
+    from pdjax.output.h5md import open_file, parameters, particles_group, reading, series_problem
+
+    with open_file(path) as f, reading(path):
         particles_group(f, path)  # a ValueError for an HDF5 file pdjax did not write
-        if name not in f["observables"]:
-            raise ValueError(f"{path}: no observable {name!r}; it has {', '.join(sorted(f['observables']))}")
-        g = f[f"observables/{name}"]
+        obs = f["observables"] if "observables" in f else None
+        names = sorted(obs) if isinstance(obs, h5py.Group) else []
+        if name not in names:
+            raise ValueError(f"{path}: no observable {name!r}; it has {', '.join(names) or 'none'}")
+        g = obs[name]
+        why = series_problem(g)
+        if why is not None:
+            raise ValueError(f"{path}: observables/{name} {why}: it is not a whole pdjax output file; rerun its scene")
         n = min(g[k].shape[0] for k in ("step", "time", "value"))  # a frame being written is not complete
         value = g["value"][:n]
         if value.ndim == 2:
-            value = value[:, int(f["parameters/pdjax"].attrs.get("axis", 1))]
+            value = value[:, parameters(f, path, (), check=("axis",)).get("axis", 1)]
         return g["step"][:n], g["time"][:n], value
 
 

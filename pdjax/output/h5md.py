@@ -16,16 +16,21 @@ program, and a pdjax file that lacks what they need.
 From its first frame on the file is written in HDF5's single-writer/multiple-reader mode: it can be
 read while the run goes on (`read_frame`, `pdjax metrics`), by h5py with ``h5py.File(path, "r",
 swmr=True)``.  A reader may see a frame whose series are not all written yet; `read_frame` counts
-only the frames every particle series holds.
+only the frames every particle series holds.  pdjax's readers open a closed file outside SWMR mode,
+where HDF5 says at once that a block is damaged (in SWMR mode it retries it for ever), and check what
+they read: the stored parameters, the types and shapes of the series against reference_position, and
+values no run writes (a damage outside [0, 1], a negative step); each problem is one ValueError line.
 """
 
 from __future__ import annotations
 
+import functools
 import os
+from contextlib import contextmanager
 from itertools import islice
 from pathlib import Path
 from time import sleep
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import h5py
 import numpy as np
@@ -62,6 +67,12 @@ def _head(f: h5py.File, reference_position: np.ndarray, clamped: np.ndarray, sce
     f.create_group("observables")
 
 
+def _real(path: str | Path) -> Path:
+    """The file ``path`` names, symbolic links followed: a file made anew is moved over it, so that a
+    link (run.h5 -> /data/run.h5) stays a link and the file it points to is the one updated."""
+    return Path(os.path.realpath(path))
+
+
 def _tmp(path: Path, why: str) -> Path:
     """The temporary file beside ``path``, named with this process's id so as to clash with no file of
     the user's (a killed run leaves it behind, hidden)."""
@@ -69,17 +80,36 @@ def _tmp(path: Path, why: str) -> Path:
 
 
 def _rewrite(path: Path, edit: Callable[[h5py.File], None]) -> None:
-    """``path`` copied to a temporary file, changed there by ``edit``, closed and moved over ``path``:
-    a kill at any moment leaves the old file or the new one, each closed and readable.  (Opening the
-    file itself to change it would mark it as open for writing, unreadable if killed then, and a run
-    that was killed leaves its file marked as open for SWMR writing, which only SWMR readers open.)"""
-    tmp = _tmp(path, "rewriting")
-    with h5py.File(path, "r", swmr=True) as src, h5py.File(tmp, "w", libver="latest") as dst:
+    """``path`` copied to a temporary file, changed there by ``edit``, closed and moved over ``path``
+    (over the file it links to, for a symbolic link): a kill at any moment leaves the old file or the
+    new one, each closed and readable.  (Opening the file itself to change it would mark it as open
+    for writing, unreadable if killed then, and a run that was killed leaves its file marked as open
+    for SWMR writing, which only SWMR readers open.)"""
+    real = _real(path)
+    tmp = _tmp(real, "rewriting")
+    with _open_read(real) as src, h5py.File(tmp, "w", libver="latest") as dst:
         dst.attrs.update(src.attrs)
         for name in src:
             src.copy(src[name], dst, name=name)
         edit(dst)
-    os.replace(tmp, path)
+    os.replace(tmp, real)
+
+
+LOCK_WAIT_S = 10.0  # a reader holds HDF5's lock of a closed file only while it opens it
+
+
+def _unlocked(open_: Callable[[], h5py.File]) -> h5py.File:
+    """``open_()``, tried again while HDF5 finds the file locked by another process opening it at the
+    same moment (a `pdjax metrics` as a resume starts: HDF5 refuses at once rather than wait)."""
+    waited = 0.0
+    while True:
+        try:
+            return open_()
+        except OSError as e:
+            if "unable to lock file" not in str(e) or waited >= LOCK_WAIT_S:
+                raise
+        sleep(0.02)
+        waited += 0.02
 
 
 def _reopen(path: Path) -> h5py.File:
@@ -88,7 +118,8 @@ def _reopen(path: Path) -> h5py.File:
     which no reader opens).  Every object it will hold must exist already."""
     fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
     fapl.set_libver_bounds(h5py.h5f.LIBVER_LATEST, h5py.h5f.LIBVER_LATEST)
-    return h5py.File(h5py.h5f.open(os.fsencode(path), h5py.h5f.ACC_RDWR | h5py.h5f.ACC_SWMR_WRITE, fapl=fapl))
+    flags = h5py.h5f.ACC_RDWR | h5py.h5f.ACC_SWMR_WRITE
+    return _unlocked(lambda: h5py.File(h5py.h5f.open(os.fsencode(path), flags, fapl=fapl)))
 
 
 def _series(group: h5py.Group, name: str, value: np.ndarray, step: int, time: float) -> None:
@@ -157,12 +188,14 @@ class H5MDWriter:
 
     def _new(self, fill: Callable[[h5py.File], None]) -> None:
         """The file made anew (the run's head, then what ``fill`` writes) in a temporary file, closed and
-        moved over ``path``: the file is whole or not there, whenever the run stops."""
-        tmp = _tmp(self.path, "writing")
+        moved over ``path`` (over the file it links to, for a symbolic link): the file is whole or not
+        there, whenever the run stops."""
+        real = _real(self.path)
+        tmp = _tmp(real, "writing")
         with h5py.File(tmp, "w", libver="latest") as f:
             _head(f, **self._head)
             fill(f)
-        os.replace(tmp, self.path)
+        os.replace(tmp, real)
 
     @classmethod
     def continued(cls, path: str | Path, step: int, frames: int, attrs: dict[str, Any] | None = None) -> "H5MDWriter":
@@ -226,14 +259,30 @@ class H5MDWriter:
 
 
 def _check_readable(path: str | Path) -> None:
-    """A clear ValueError for what h5py reports in several lines: a folder, a missing or a non-HDF5 file."""
+    """A clear ValueError for what h5py reports in several lines: an empty name, a folder, a missing or a
+    non-HDF5 file.  A file that begins as HDF5 files do but that HDF5 cannot make sense of is left to
+    `open_file`, which says that it is damaged."""
+    if str(path).strip() == "":
+        raise ValueError("the file name is empty (''); give the .h5 file that pdjax run wrote")
     p = Path(path)
     if p.is_dir():
         raise ValueError(f"{path}: is a directory, not an output file")
     if not p.exists():
         raise ValueError(f"{path}: no such file")
-    if not h5py.is_hdf5(p):
+    if not h5py.is_hdf5(p) and not _signed(p):
         raise ValueError(f"{path}: is not an HDF5 file (pdjax writes its runs as H5MD, .h5)")
+
+
+def _signed(path: Path) -> bool:
+    """``path`` begins with HDF5's signature (h5py.is_hdf5 is False also for an HDF5 file it cannot open);
+    never opened unless a regular file (a pipe would wait for a writer for ever)."""
+    if not path.is_file():
+        return False
+    try:
+        with open(path, "rb") as fh:
+            return fh.read(len(_SIGNATURE)) == _SIGNATURE
+    except OSError:
+        return False
 
 
 def _truncate(series: h5py.Group, step: int) -> None:
@@ -284,7 +333,7 @@ def _check_whole(path: str | Path) -> None:
 
 def _open_error(path: str | Path, e: OSError) -> str:
     text = str(e)
-    if "lock" in text:
+    if "unable to lock" in text.lower():  # not "superblock"
         return (f"{path}: is open for writing and not shared yet: a run shares its file from its first frame "
                 "on (before that it compiles); try again in a moment")
     if "SWMR writing" in text or "already open for write" in text:
@@ -295,64 +344,272 @@ def _open_error(path: str | Path, e: OSError) -> str:
     return f"{path}: HDF5 cannot open it: it is damaged ({why}); copy it again or rerun its scene"
 
 
+# A SWMR reader retries a metadata block whose checksum fails, as a writer may be changing it, sleeping
+# twice as long each time: HDF5's default of 100 tries sleeps 2^100 ns on a damaged file, for ever.  25
+# tries wait 2^25 ns (0.03 s) at most, far longer than a writer takes to write one block.
+_SWMR_READ_ATTEMPTS = 25
+
+
+@functools.lru_cache(maxsize=1)
+def _read_attempts_setter() -> Callable[[int, int], int] | None:
+    """HDF5's H5Pset_metadata_read_attempts (which h5py does not offer) from the very library h5py
+    loaded, or None where that library cannot be found (then HDF5's default holds)."""
+    import ctypes
+
+    try:
+        with open("/proc/self/maps") as fh:
+            libs = {ln.split()[-1] for ln in fh if "/libhdf5" in ln and "libhdf5_hl" not in ln}
+    except OSError:
+        return None
+    libs = {lib for lib in libs if ".so" in lib and os.path.isfile(lib)}
+    if len(libs) != 1:  # none, or several copies: the one h5py uses is not known
+        return None
+    try:
+        fn = ctypes.CDLL(libs.pop()).H5Pset_metadata_read_attempts
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes, fn.restype = (ctypes.c_int64, ctypes.c_uint), ctypes.c_int
+    return fn
+
+
+def _open_swmr(path: str | Path) -> h5py.File:
+    """``path`` opened for reading in SWMR mode, as a file a run is writing, with a bound on the retries
+    of a damaged block (`_SWMR_READ_ATTEMPTS`)."""
+    fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+    setter = _read_attempts_setter()
+    if setter is not None:
+        setter(fapl.id, _SWMR_READ_ATTEMPTS)
+    return h5py.File(h5py.h5f.open(os.fsencode(path), h5py.h5f.ACC_RDONLY | h5py.h5f.ACC_SWMR_READ, fapl=fapl))
+
+
+def _open_read(path: str | Path) -> h5py.File:
+    """``path`` opened for reading: as a closed file when it is one (HDF5 then checks its length and
+    says at once when a block is damaged), else in SWMR mode: a run writes it, or a run that was killed
+    left it marked as open for SWMR writing."""
+    try:
+        return _unlocked(lambda: h5py.File(path, "r"))
+    except OSError as e:
+        if "already open for write" not in str(e):
+            raise
+    return _unlocked(lambda: _open_swmr(path))
+
+
+def _reason(e: BaseException) -> str:
+    """HDF5's words in ``e`` (a KeyError's str is its key's repr, quoted)."""
+    text = str(e.args[0]) if isinstance(e, KeyError) and e.args else str(e)
+    return " ".join(text.split()) or type(e).__name__
+
+
+def _damaged(path: str | Path, e: BaseException) -> str:
+    why = _reason(e)
+    return (f"{path}: is damaged (truncated or corrupted): HDF5 cannot read it ({why}); copy it again from where "
+            "it was made, or rerun its scene")
+
+
+@contextmanager
+def reading(path: str | Path) -> Iterator[None]:
+    """What HDF5 raises reading a damaged file (a block whose checksum fails, a link that loops, an
+    object it cannot decode: OSError, RuntimeError, KeyError) as a ValueError of one line."""
+    try:
+        yield
+    except (OSError, RuntimeError, KeyError) as e:
+        raise ValueError(_damaged(path, e)) from None
+
+
 def open_file(path: str | Path) -> h5py.File:
     """``path`` opened for reading, also while its run is still writing it (SWMR).  ValueError, with
     one line that says what the file is and what to do, for what pdjax cannot read."""
     _check_readable(path)
     _check_whole(path)
     try:
-        return h5py.File(path, "r", swmr=True)
+        return _open_read(path)
     except OSError as e:
         raise ValueError(_open_error(path, e)) from None
+    except RuntimeError as e:  # a superblock HDF5 cannot decode
+        raise ValueError(_damaged(path, e)) from None
+
+
+def _child(g: h5py.Group, name: str) -> Any:
+    """``g[name]``, or None where ``g`` has no such object (h5py's ``get`` is None also for an object
+    that is there but damaged, which is to be said)."""
+    return g[name] if name in g else None
 
 
 def particles_group(f: h5py.File, path: str | Path) -> h5py.Group:
     """The particle group of a pdjax output file; ValueError for an HDF5 file of another program."""
-    if "parameters/pdjax" not in f or f"particles/{GROUP}" not in f:
+    try:
+        ok = all(isinstance(_child(f, k), h5py.Group) for k in ("parameters/pdjax", f"particles/{GROUP}"))
+    except (OSError, RuntimeError, KeyError) as e:
+        if "traversal" not in str(e):  # a block HDF5 cannot read, not a link that loops
+            raise ValueError(_damaged(path, e)) from None
+        raise ValueError(f"{path}: is not a pdjax output file that HDF5 can read: its /particles/{GROUP} or "
+                         f"/parameters/pdjax cannot be opened ({_reason(e)}); give a file that pdjax run "
+                         "wrote") from None
+    if not ok:
         raise ValueError(f"{path}: is an HDF5 file but not a pdjax output file (no /particles/{GROUP} and "
                          "/parameters/pdjax); give a file that pdjax run wrote")
     return f[f"particles/{GROUP}"]
 
 
-def _parameters(f: h5py.File, path: str | Path, need: tuple[str, ...]) -> dict[str, Any]:
+def _shown(v: Any) -> str:
+    """An attribute's value as the message shows it: short, on one line."""
+    if isinstance(v, np.generic):
+        v = v.item()
+    text = np.array2string(v, threshold=4) if isinstance(v, np.ndarray) else repr(v)
+    text = " ".join(text.split())
+    return text if len(text) <= 60 else text[:50] + "..."
+
+
+_MAX_LENGTH = 1e6  # m: no lattice spacing or plate thickness is a thousand kilometres
+
+
+def _real_scalar(v: Any, kinds: str) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_)) \
+        and np.asarray(v).dtype.kind in kinds
+
+
+def _checked_parameter(path: str | Path, name: str, v: Any) -> Any:
+    """Stored parameter ``name`` (spacing, thickness: a length; axis: 0, 1 or 2) as a Python number;
+    ValueError naming it, its value and what it may be."""
+    if name == "axis":
+        if _real_scalar(v, "iu") and 0 <= v <= 2:
+            return int(v)
+        allowed = "the impact axis as an integer, 0, 1 or 2 (x, y, z)"
+    else:
+        if _real_scalar(v, "iuf") and 0 < v < _MAX_LENGTH:
+            return float(v)
+        allowed = f"a length in metres, a number > 0 and below {_MAX_LENGTH:g}"
+    raise ValueError(f"{path}: its /parameters/pdjax attribute {name!r} = {_shown(v)}: must be {allowed}; the file "
+                     "was written or edited by another program: rerun its scene")
+
+
+def parameters(f: h5py.File, path: str | Path, need: tuple[str, ...],
+               check: tuple[str, ...] = FRAME_PARAMETERS) -> dict[str, Any]:
+    """The attributes of /parameters/pdjax, which must hold ``need``; those of ``check`` that it holds
+    checked (`_checked_parameter`)."""
     params = dict(f["parameters/pdjax"].attrs)
     missing = [k for k in need if k not in params]
     if missing:
         raise ValueError(f"{path}: its /parameters/pdjax lacks {', '.join(repr(k) for k in missing)}: it is not a "
                          "whole pdjax output file (written or edited by another program); rerun its scene")
+    for k in check:
+        if k in params:
+            params[k] = _checked_parameter(path, k, params[k])
     return params
 
 
+def _described(d: h5py.Dataset) -> str:
+    return f"{d.dtype} of shape {list(d.shape)}"
+
+
+def series_problem(g: Any, value_kinds: str = "biuf") -> str | None:
+    """What keeps ``g`` from being a series as pdjax writes one (a group of datasets step [frames]
+    integers, time [frames] reals and value [frames, ...] numbers of ``value_kinds``), or None."""
+    if not isinstance(g, h5py.Group):
+        return "is not a series (a group of step, time and value datasets)"
+    values = "floating-point numbers" if value_kinds == "f" else "numbers"
+    for d, kinds, what in (("step", "iu", "integers"), ("time", "f", "floating-point numbers"),
+                           ("value", value_kinds, values)):
+        ds = _child(g, d)
+        if not isinstance(ds, h5py.Dataset):
+            return f"has no {d!r} dataset"
+        if ds.ndim == 0 or (d != "value" and ds.ndim != 1) or ds.dtype.kind not in kinds:
+            return f"has a {d!r} dataset of {_described(ds)}, not {what} with one entry a frame"
+    return None
+
+
+_SERIES = {"position": (3,), "velocity": (3,), "damage": ()}  # a frame's value: its shape after the nodes
+
+
+def _nodes(p: h5py.Group, path: str | Path) -> int:
+    """How many nodes particles/target/reference_position holds, checked to be real numbers [N, 3]."""
+    d = _child(p, "reference_position")
+    where = f"particles/{GROUP}/reference_position"
+    if not isinstance(d, h5py.Dataset):
+        raise ValueError(f"{path}: {where} is not a dataset: it is not a whole pdjax output file; rerun its scene")
+    if d.dtype.kind != "f" or d.ndim != 2 or d.shape[1] != 3 or d.shape[0] == 0:
+        raise ValueError(f"{path}: {where} is {_described(d)}; it must be the nodes' initial positions, real numbers "
+                         "of shape [nodes, 3]: the file was written or edited by another program; rerun its scene")
+    return d.shape[0]
+
+
+def _check_series(p: h5py.Group, name: str, nodes: int, path: str | Path) -> None:
+    """particles/target/``name`` as pdjax writes it: a series whose values are real numbers
+    [frames, nodes(, 3)], ``nodes`` as reference_position has."""
+    where = f"particles/{GROUP}/{name}"
+    why = series_problem(p[name], "f")
+    if why is not None:
+        raise ValueError(f"{path}: {where} {why}: it is not a whole pdjax output file; rerun its scene")
+    v = p[name]["value"]
+    shape = (nodes,) + _SERIES[name]
+    if tuple(v.shape[1:]) != shape:
+        raise ValueError(f"{path}: {where}/value is {_described(v)}, {v.shape[1] if v.ndim > 1 else 'no'} nodes a "
+                         f"frame; it must be of shape [frames, {', '.join(map(str, shape))}], {nodes} nodes as "
+                         f"particles/{GROUP}/reference_position has: the file was written or edited by another "
+                         "program; rerun its scene")
+
+
 def _complete_frames(p: h5py.Group, path: str | Path = "") -> int:
-    names = [k for k in ("position", "velocity", "damage") if k in p]
+    """How many frames every particle series holds whole (0 without positions), each series checked to
+    be as pdjax writes it (`_check_series`)."""
+    if "position" not in p:
+        return 0
+    if "velocity" not in p or "reference_position" not in p:
+        raise ValueError(f"{path}: particles/{GROUP} lacks velocity or reference_position: it is not a whole pdjax "
+                         "output file; rerun its scene")
+    nodes = _nodes(p, path)
+    names = [k for k in _SERIES if k in p]
     for k in names:
-        for d in ("step", "time", "value"):
-            if not isinstance(p[k].get(d), h5py.Dataset):
-                raise ValueError(f"{path}: particles/{GROUP}/{k} has no {d!r} dataset: it is not a whole pdjax "
-                                 "output file; rerun its scene")
+        _check_series(p, k, nodes, path)
     return min(min(p[k][d].shape[0] for d in ("step", "time", "value")) for k in names)
+
+
+def _check_reference(p: h5py.Group, path: str | Path) -> np.ndarray:
+    """particles/target/reference_position, which must be finite (a run's nodes start somewhere)."""
+    x0 = p["reference_position"][()]
+    bad = ~np.isfinite(x0).all(axis=1)
+    if bad.any():
+        raise ValueError(f"{path}: particles/{GROUP}/reference_position holds NaN or infinite coordinates for "
+                         f"{int(bad.sum())} of {len(x0)} nodes (the first: node {int(np.argmax(bad))}); every "
+                         "node starts at a finite position: the file is damaged or was edited; rerun its scene")
+    return x0
 
 
 def _frame_of(p: h5py.Group, step: int) -> str:
     """``frame K`` of the frame at ``step``, as far as the file says."""
     try:
         k = np.flatnonzero(p["position/step"][()] == step)
-    except (KeyError, OSError):
+    except (KeyError, OSError, RuntimeError):
         return "frame ?"
     return f"frame {int(k[0])}" if len(k) else "frame ?"
+
+
+def _latest(r: Any, path: str | Path) -> tuple[int, int]:
+    """(slot, step) of /resume/latest, the slot 0 or 1, or -1 when no state was kept yet."""
+    d = _child(r, "latest") if isinstance(r, h5py.Group) else None
+    if not isinstance(d, h5py.Dataset) or d.dtype.kind not in "iu" or d.shape != (2,):
+        what = _described(d) if isinstance(d, h5py.Dataset) else "missing"
+        raise ValueError(f"{path}: its resume state cannot be read: /resume/latest is {what}, not the two integers "
+                         "slot and step; it is damaged and cannot be resumed: rerun its scene")
+    slot, step = (int(v) for v in d[()])
+    if slot not in (-1, 0, 1):
+        raise ValueError(f"{path}: its resume state cannot be read: /resume/latest names slot {slot}, and a file "
+                         "has the slots 0 and 1 (-1: none kept yet); it is damaged and cannot be resumed: rerun "
+                         "its scene")
+    return slot, step
 
 
 def _latest_state(f: h5py.File, path: str | Path) -> Checkpoint | None:
     """The state /resume/latest names, checked against its SHA-256; None when no frame was kept."""
     r = f["resume"]
+    slot, step = _latest(r, path)
+    if slot < 0:
+        return None
     try:
-        slot, step = (int(v) for v in r["latest"][()])
-        if slot < 0:
-            return None
         g = r[_SLOTS[slot]]
         blob, meta = g["state"][()], g["meta"][()]
         stored = g["sha256"][()] if "sha256" in g else None
-    except (OSError, KeyError, ValueError, IndexError) as e:
+    except (OSError, KeyError, ValueError, IndexError, TypeError, AttributeError) as e:
         raise ValueError(f"{path}: its resume state cannot be read ({e}); it is damaged and cannot be resumed: "
                          "rerun its scene") from None
     where = f"step {step}, {_frame_of(f[f'particles/{GROUP}'], step)}"
@@ -370,19 +627,34 @@ def _latest_state(f: h5py.File, path: str | Path) -> Checkpoint | None:
     return c
 
 
+def _check_resumable(p: h5py.Group, path: str | Path, c: Checkpoint, frames: int) -> None:
+    """The frames of the file go up to the resume state's: the resumed run keeps them up to its step."""
+    steps = p["position/step"][:frames]
+    if not np.any(steps == c.step):
+        have = f"steps {int(steps[0])} to {int(steps[-1])}" if len(steps) else "no whole frame"
+        raise ValueError(f"{path}: its resume state is for step {c.step}, but particles/{GROUP} has no whole frame "
+                         f"at that step ({have}): the file is damaged or was edited and cannot be resumed; rerun "
+                         "its scene")
+    _check_reference(p, path)
+
+
 def read_checkpoint(path: str | Path) -> tuple[dict[str, Any], Checkpoint | None]:
     """The stored parameters (scene_toml and the run's settings) and the state of the last complete
     frame, or None when the run stopped before its first frame.  ValueError for a file that is not
-    a pdjax run, or whose resume state cannot be read or fails its checksum."""
-    with open_file(path) as f:
+    a pdjax run, whose frames are not as pdjax writes them, or whose resume state cannot be read or
+    fails its checksum."""
+    with open_file(path) as f, reading(path):
         p = particles_group(f, path)
-        params = _parameters(f, path, ("scene_toml",))
-        if "resume" not in f:
-            if "position" in p and _complete_frames(p, path):
+        params = parameters(f, path, ("scene_toml",), check=())
+        n = _complete_frames(p, path)
+        c = _latest_state(f, path) if "resume" in f else None
+        if c is None:
+            if n:
                 raise ValueError(f"{path}: holds frames but no resume state (written by a pdjax before resuming "
-                                 "existed); run the scene again instead")
+                                 "existed, or its /resume was damaged); run the scene again instead")
             return params, None
-        return params, _latest_state(f, path)
+        _check_resumable(p, path, c, n)
+        return params, c
 
 
 def read_frame(path: str | Path, frame: int = -1) -> dict[str, Any]:
@@ -390,41 +662,80 @@ def read_frame(path: str | Path, frame: int = -1) -> dict[str, Any]:
     the observables at that frame, the stored parameters (scene_toml, spacing, thickness, axis),
     ``frames`` (how many it has) and ``index`` (this one's, from 0: ``frame`` indexes as Python does).
     Works on the file of a run in progress (its complete frames).  ValueError, one line, for a file
-    that is not a whole pdjax output file or that HDF5 cannot read."""
-    with open_file(path) as f:
-        try:
-            return _read_frame(f, path, frame)
-        except OSError as e:
-            raise ValueError(f"{path}: HDF5 cannot read frame {frame} ({e}); the file is damaged") from None
+    that is not a whole pdjax output file, holds what pdjax never writes (a wrong shape or type, a
+    damage outside [0, 1], a negative step) or that HDF5 cannot read."""
+    with open_file(path) as f, reading(path):
+        return _read_frame(f, path, frame)
 
 
 def _read_frame(f: h5py.File, path: str | Path, frame: int) -> dict[str, Any]:
     p = particles_group(f, path)
-    params = _parameters(f, path, FRAME_PARAMETERS)
-    n = _complete_frames(p, path) if "position" in p else 0
-    if n and ("velocity" not in p or "reference_position" not in p):
-        raise ValueError(f"{path}: particles/{GROUP} lacks velocity or reference_position: it is not a whole pdjax "
-                         "output file; rerun its scene")
+    params = parameters(f, path, FRAME_PARAMETERS)
+    n = _complete_frames(p, path)
     if n == 0:
         raise ValueError(f"{path}: holds no frame yet")
     if not -n <= frame < n:  # n: frames every particle series has complete
         raise ValueError(f"{path}: frame {frame} does not exist; it has {n} frames (0..{n - 1}, or -1 for the last)")
     k = frame % n
     out: dict[str, Any] = {
-        "reference_position": p["reference_position"][()],
+        "reference_position": _check_reference(p, path),
         "position": p["position/value"][k],
         "velocity": p["velocity/value"][k],
-        "damage": p["damage/value"][k] if "damage" in p else np.zeros(p["position/value"].shape[1]),
-        "step": int(p["position/step"][k]),
-        "time": float(p["position/time"][k]),
+        "damage": _damage(p, path, k) if "damage" in p else np.zeros(p["position/value"].shape[1]),
+        **_when(p, path, k),
         "frames": n,
         "index": k,
         "parameters": params,
-        "observables": {},
     }
-    obs = f.get("observables", {})
+    out["observables"] = _observables(f, path, k, out["step"])
+    return out
+
+
+def _when(p: h5py.Group, path: str | Path, k: int) -> dict[str, Any]:
+    """The step (>= 0) and time (finite, >= 0) of frame ``k``."""
+    step, time = int(p["position/step"][k]), float(p["position/time"][k])
+    if step < 0:
+        raise ValueError(f"{path}: particles/{GROUP}/position/step of frame {k} is {step}: a run counts its steps "
+                         "from 0; the file is damaged or was edited: rerun its scene")
+    if not (np.isfinite(time) and time >= 0):
+        shown = "NaN" if np.isnan(time) else repr(time)
+        raise ValueError(f"{path}: particles/{GROUP}/position/time of frame {k} is {shown}: it must be a finite "
+                         "time >= 0 (s); the file is damaged or was edited: rerun its scene")
+    return {"step": step, "time": time}
+
+
+_DAMAGE_SLACK = 1e-4  # 1 - kept/total in float32 may come out a rounding below 0 or above 1
+
+
+def _damage(p: h5py.Group, path: str | Path, k: int) -> np.ndarray:
+    """Frame ``k``'s damage, a fraction from 0 to 1 where finite (NaN is left to `pdjax.metrics`, which
+    says the run went unstable)."""
+    d = p["damage/value"][k]
+    wrong = np.isfinite(d) & ((d < -_DAMAGE_SLACK) | (d > 1 + _DAMAGE_SLACK))
+    if wrong.any():
+        raise ValueError(f"{path}: particles/{GROUP}/damage/value of frame {k} holds {int(wrong.sum())} of {len(d)} "
+                         f"values outside [0, 1] (from {float(d[wrong].min()):g} to {float(d[wrong].max()):g}): "
+                         "damage is the fraction of a node's bonds broken, from 0 to 1; the file is damaged or was "
+                         "edited: rerun its scene")
+    return d
+
+
+def _observables(f: h5py.File, path: str | Path, k: int, step: int) -> dict[str, Any]:
+    """The observables of frame ``k`` (at ``step``) that have it; ValueError for a group that is not
+    a series (`series_problem`)."""
+    out: dict[str, Any] = {}
+    obs = _child(f, "observables")
+    if obs is None:
+        return out
+    if not isinstance(obs, h5py.Group):
+        raise ValueError(f"{path}: /observables is a dataset, not a group of series: it is not a whole pdjax output "
+                         "file; rerun its scene")
     for name in islice(obs, _MAX_OBSERVABLES):
         g = obs[name]
-        if g["value"].shape[0] > k and g["step"].shape[0] > k and int(g["step"][k]) == out["step"]:
-            out["observables"][name] = g["value"][k]
+        why = series_problem(g)
+        if why is not None:
+            raise ValueError(f"{path}: observables/{name if name.isprintable() else repr(name)} {why}: it is not a "
+                             "whole pdjax output file; rerun its scene")
+        if g["value"].shape[0] > k and g["step"].shape[0] > k and int(g["step"][k]) == step:
+            out[name] = g["value"][k]
     return out
