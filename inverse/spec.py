@@ -382,6 +382,9 @@ def _read(path: Path) -> dict:
         raise SpecError(f"{path}: cannot read: {e.strerror or e}") from None
     except tomllib.TOMLDecodeError as e:
         raise SpecError(f"{path}: not valid TOML: {e}") from None
+    except RecursionError:  # tomllib reads nested tables and arrays by recursion
+        raise SpecError(f"{path}: its TOML nests tables or arrays too deeply to read (hundreds of levels; a "
+                        "calibration file has a few: [parameters] tables of numbers)") from None
 
 
 def _scene(raw: dict, path: Path, overrides: list[str] | None) -> tuple[Scene, Path | None]:
@@ -473,6 +476,7 @@ def _parameters(raw: dict, where: str) -> tuple[dict[str, float], dict[str, tupl
         if not lo < init[name] < hi:
             raise SpecError(f"{where}: parameters.{name}.init = {init[name]!r}: must lie strictly inside its bounds "
                             f"({lo:g}, {hi:g})")
+        _physical(f"{where}: parameters.{name}.init", name, init[name])  # a parameter without default bounds too
     return init, bounds
 
 

@@ -8,6 +8,7 @@ that robust against round-off the tests run in lattice units with a tolerance of
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import Literal, Sequence
 
@@ -15,6 +16,22 @@ import numpy as np
 
 AXES = {"x": 0, "y": 1, "z": 2}
 _TOL = 1e-9  # in lattice spacings
+# `fill` builds every lattice point of the region's box: three int64 index grids, the int64 points, their
+# float64 positions and the inside test's temporaries (measured peak: 105 bytes a point for a block, 128
+# for a cylinder).
+FILL_BYTES_PER_POINT = 128
+
+
+class RegionTooLarge(ValueError):
+    """A region holds more lattice points than this machine's memory can fill."""
+
+
+def machine_memory() -> float | None:
+    """This machine's physical memory in bytes; None where the system does not say."""
+    try:
+        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return None
 
 
 @dataclass(frozen=True)
@@ -81,17 +98,36 @@ def fill(region: Region, spacing: float) -> np.ndarray:
     Points are ordered like LAMMPS's ``create_atoms`` on one process: x fastest, then y, then z.
     """
     box = region.bounding_box() / spacing
-    lo = np.ceil(box[:, 0] - _TOL).astype(np.int64)
-    hi = np.floor(box[:, 1] + _TOL).astype(np.int64)
+    lo, hi = np.ceil(box[:, 0] - _TOL), np.floor(box[:, 1] + _TOL)  # floats: a box of 1e30 points has no int64
     if np.any(hi < lo):
         raise ValueError(f"target region {region} holds no lattice point of spacing {spacing}")
-    k, j, i = np.meshgrid(*(np.arange(lo[d], hi[d] + 1) for d in (2, 1, 0)), indexing="ij")
-    ijk = np.stack([i.ravel(), j.ravel(), k.ravel()], axis=1)
-    x = ijk * spacing
-    x = x[region.inside(x, spacing)]
+    _check_fill_size(region, spacing, float(np.prod(hi - lo + 1)))
+    lo, hi = lo.astype(np.int64), hi.astype(np.int64)
+    try:
+        k, j, i = np.meshgrid(*(np.arange(lo[d], hi[d] + 1) for d in (2, 1, 0)), indexing="ij")
+        ijk = np.stack([i.ravel(), j.ravel(), k.ravel()], axis=1)
+        x = ijk * spacing
+        x = x[region.inside(x, spacing)]
+    except MemoryError:  # a memory limit below the machine's (ulimit -v)
+        raise RegionTooLarge(_too_large(region, spacing, float(np.prod(hi - lo + 1)), None)) from None
     if len(x) == 0:
         raise ValueError(f"target region {region} holds no lattice point of spacing {spacing}")
     return x
+
+
+def _check_fill_size(region: Region, spacing: float, points: float) -> None:
+    """Raise RegionTooLarge before filling a box of ``points`` lattice points that memory cannot hold."""
+    have = machine_memory()
+    if have is not None and not points * FILL_BYTES_PER_POINT <= have:  # NaN or inf points too
+        raise RegionTooLarge(_too_large(region, spacing, points, have))
+
+
+def _too_large(region: Region, spacing: float, points: float, have: float | None) -> str:
+    need = points * FILL_BYTES_PER_POINT
+    limit = f"this machine's memory ({have / 2**30:.3g} GiB)" if have is not None else "the memory this process may use"
+    return (f"a {region.shape} at lattice spacing {spacing!r}: its box holds {points:.3g} lattice points (nodes "
+            f"to test), about {need / 2**30:.3g} GiB to fill, more than {limit}; use a coarser spacing or a smaller "
+            "region")
 
 
 def select(x: np.ndarray, regions: Sequence[Region], spacing: float) -> np.ndarray:

@@ -28,6 +28,18 @@ class SceneError(ValueError):
     """A scene field has a value pdjax cannot use; the message names the field."""
 
 
+# Node types index tables of every pair of types ((T+1)^2 entries each), so a type of 1e12 would ask for
+# more memory than exists; LAMMPS scripts use a handful.
+MAX_NODE_TYPE = 1000
+# No impact pdjax models is faster (hypervelocity impacts reach about 10 km/s); 1e300 m/s would move the
+# indenter past every float at its first step.
+MAX_SPEED = 1e5  # m/s
+# The node volume is the lattice cell a^3 it stands for, give or take a correction; LAMMPS's default,
+# 1 m^3 whatever the spacing (a script without `set volume`), is 1e10 cells at a = 0.5 mm and runs.  Beyond
+# these factors a volume is at the edge of floating point (1e300: the stability limits come out NaN).
+VOLUME_FACTORS = (1e-30, 1e30)
+
+
 # --- the schema: section -> field -> (kind, default, help) -------------------------------------------
 REQUIRED = object()
 _REGION = {
@@ -237,8 +249,8 @@ def _check(path: str, kind: str, value: Any):
         return value
     if kind == "types":
         if (not isinstance(value, list) or len(value) != 2
-                or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in value)):
-            raise bad("must be two node types, integers >= 1, e.g. [2, 3]")
+                or not all(isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= MAX_NODE_TYPE for v in value)):
+            raise bad(f"must be two node types, integers from 1 to {MAX_NODE_TYPE}, e.g. [2, 3]")
         return tuple(value)
     if kind == "steps":
         if not isinstance(value, (list, tuple)) or not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0
@@ -392,6 +404,7 @@ def scene_from_dict(raw: dict) -> Scene:
         raise SceneError(f"scene field 'material.horizon' = {material['horizon']!r}: the contact term needs a horizon of "
                          f"at least 1.5 lattice spacings ({1.5 * lattice['spacing']!r}); raise it or set terms.contact = false")
     metrics = _section("metrics", raw.get("metrics", {}), SCHEMA["metrics"])
+    _check_thickness(target, metrics)
     damage = _section("damage", raw.get("damage", {}), SCHEMA["damage"])
     output = _output(raw, run)
     return Scene(name=top["name"], description=top["description"], material=MaterialSection(**material),
@@ -408,10 +421,45 @@ def _material_lattice(raw: dict) -> tuple[dict, dict]:
     if (material["micromodulus"] is None) == (material["bulk_modulus"] is None):
         raise SceneError("scene fields 'material.micromodulus' and 'material.bulk_modulus': give exactly one of them")
     lattice = _section("lattice", raw["lattice"], SCHEMA["lattice"])
+    _check_volume(lattice)
     if material["horizon"] < lattice["spacing"]:
         raise SceneError(f"scene field 'material.horizon' = {material['horizon']!r}: must be >= lattice.spacing = "
                          f"{lattice['spacing']!r} (a horizon below the spacing has no bonds); 3 spacings is usual")
     return material, lattice
+
+
+def _check_thickness(target: Region, metrics: dict) -> None:
+    """A target of zero extent along the impact axis is one layer of nodes, and the metrics' plate
+    thickness (its extent, unless metrics.thickness gives one) would be 0."""
+    ax = metrics["axis"]
+    if metrics["thickness"] is not None or target.extent(AXES[ax]) > 0:
+        return
+    if target.shape == "cylinder":
+        raise SceneError(f"scene fields 'target.lo' = {target.lo!r} and 'target.hi' = {target.hi!r}: the target has "
+                         f"zero thickness along the impact axis {ax} (metrics.axis), one layer of nodes with no plate "
+                         "thickness for the metrics; give hi > lo (plate-impact: lo = -0.002, hi = 0.0)")
+    raise SceneError(f"scene field 'target.bounds' = {list(target.bounds)}: the target has zero thickness along the "
+                     f"impact axis {ax} (metrics.axis: {ax}lo = {ax}hi), one layer of nodes with no plate thickness "
+                     f"for the metrics; give {ax}hi > {ax}lo")
+
+
+def _check_volume(lattice: dict) -> None:
+    """lattice.volume within `VOLUME_FACTORS` of the lattice cell a^3."""
+    v, a = lattice["volume"], lattice["spacing"]
+    cell = a * a * a  # not a ** 3, which raises OverflowError past 1e308
+    lo, hi = VOLUME_FACTORS
+    if v is not None and not lo * cell <= v <= hi * cell:
+        raise SceneError(f"scene field 'lattice.volume' = {v!r}: the volume each node stands for must lie within "
+                         f"{lo:g} to {hi:g} times the lattice cell spacing^3 = {cell:.4g} m^3; leave it out for "
+                         "spacing^3")
+
+
+def _check_speed(path: str, value: Any, speed: float) -> None:
+    """Refuse a speed above `MAX_SPEED` (``value`` as the scene gives it)."""
+    if speed > MAX_SPEED:
+        raise SceneError(f"scene field '{path}' = {value!r}: a speed of {speed:.3g} m/s, above pdjax's limit of "
+                         f"{MAX_SPEED:g} m/s (hypervelocity impacts reach about 1e4 m/s); a run this fast is "
+                         "unstable from its first step, its numbers NaN; give the speed in m/s")
 
 
 def _clamps(raw: dict) -> tuple:
@@ -436,6 +484,7 @@ def _indenter(raw: dict, terms: dict) -> dict | None:
         for key in {"sphere": ("axis", "position", "side"), "plane": ("radius", "center")}[indenter["shape"]]:
             if indenter[key] is not None:
                 raise SceneError(f"scene field 'indenter.{key}' does not apply to a {indenter['shape']} indenter")
+        _check_speed("indenter.velocity", list(indenter["velocity"]), math.hypot(*indenter["velocity"]))
         if indenter["shape"] == "plane":
             v = indenter["velocity"]
             if any(v[d] != 0.0 for d in range(3) if d != AXES[indenter["axis"]]):
@@ -463,6 +512,11 @@ def _velocities(raw: dict) -> list[dict]:
                 raise SceneError(f"scene field 'velocity[{i}].{key}' is missing: a {v['kind']} needs {', '.join(need)}")
         if v["kind"] == "ramp" and not v["hi"] > v["lo"]:
             raise SceneError(f"scene field 'velocity[{i}].hi' = {v['hi']!r}: must be > lo = {v['lo']!r}")
+        if v["kind"] == "set":
+            _check_speed(f"velocity[{i}].value", list(v["value"]), math.hypot(*v["value"]))
+        else:
+            for key in ("vlo", "vhi"):
+                _check_speed(f"velocity[{i}].{key}", v[key], abs(v[key]))
         velocities.append(v)
     return velocities
 
@@ -474,6 +528,9 @@ def _types_and_pairs(raw: dict) -> tuple[list, list]:
         ty = _check(f"types[{i}].type", "count", t.pop("type", None)) if "type" in t else None
         if ty is None:
             raise SceneError(f"scene field 'types[{i}].type' is missing: the node type (an integer >= 1) of the region")
+        if ty > MAX_NODE_TYPE:
+            raise SceneError(f"scene field 'types[{i}].type' = {ty!r}: node types are 1 to {MAX_NODE_TYPE} (pdjax "
+                             "keeps a table of the coefficients of every pair of types); number them from 1")
         types.append((ty, region_from_table(f"types[{i}]", t)))
     for i, t in enumerate(_table_list(raw, "pair")):
         pairs.append(_section(f"pair[{i}]", t, SCHEMA["pair"]))
@@ -542,6 +599,9 @@ def load_raw(source: str | Path) -> dict:
             return tomllib.loads(text)
         except tomllib.TOMLDecodeError as e:
             raise SceneError(f"scene file {str(p)!r} is not valid TOML: {e}") from None
+        except RecursionError:  # tomllib reads nested tables and arrays by recursion
+            raise SceneError(f"scene file {str(p)!r}: its TOML nests tables or arrays too deeply to read (hundreds "
+                             "of levels; a scene has a few: [[clamp]] tables holding lists of numbers)") from None
     names = builtin_scenes()
     if str(source) not in names:
         raise SceneError(f"no built-in scene {str(source)!r} and no such file; built-in scenes: {', '.join(names)}")
@@ -558,6 +618,8 @@ def parse_override(item: str) -> tuple[list[str], Any]:
         value = tomllib.loads(f"v = {text.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         value = text.strip()
+    except RecursionError:
+        raise SceneError(f"override {key.strip()}: its value nests tables or arrays too deeply to read") from None
     return keys, value
 
 
@@ -569,8 +631,8 @@ def apply_overrides(raw: dict, overrides: list[str] | dict) -> dict:
     for keys, value in items:
         node = raw
         for i, k in enumerate(keys[:-1]):
-            if isinstance(node, list):
-                if not k.isdigit() or int(k) >= len(node):
+            if isinstance(node, list):  # ASCII digits only: int() refuses '²' and reads '１' as 1
+                if not (k.isascii() and k.isdecimal()) or int(k) >= len(node):
                     raise SceneError(f"override {'.'.join(keys)}: '{k}' is not an index of the {len(node)} entries")
                 node = node[int(k)]
             else:

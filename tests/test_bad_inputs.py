@@ -46,6 +46,10 @@ BAD_CALS = {
     "target-label-number": ("", GOOD_PARAMS, "label = 3"),
     "history-steps-huge": ("", GOOD_PARAMS, "absorbed_energy_history = [0.1, 0.2]\nhistory_steps = [10, 100000000000]"),
     "speed-and-velocity": ("", GOOD_PARAMS, "indenter_velocity = -300.0"),
+    # start values without default bounds get the same physical checks as bounds
+    "density-init-negative": ("", "density = { init = -2700.0 }", ""),
+    "dt-init-zero": ("", "dt = { init = 0.0 }", ""),
+    "width-init-above-one": ("", "damage_width = { init = 1.5 }", ""),
 }
 
 
@@ -80,6 +84,7 @@ def files(tmp_path, monkeypatch):
         if target.startswith("speed"):  # the target's own speed instead of the template's
             text = text.replace("speed = 300.0\n", "")
         (tmp_path / f"cal-{name}.toml").write_text(text)
+    (tmp_path / "deep.toml").write_text("x = " + "[" * 3000 + "]" * 3000 + "\n")  # tomllib recurses per level
     (tmp_path / "cal-own-scene.toml").write_text('scene = "scene.toml"\nset = ["run.steps=20"]\n[parameters]\n'
                                                  f"{GOOD_PARAMS}\n[[target]]\nperforation_radius = 1e-3\n")
     _lammps_files(tmp_path)
@@ -91,6 +96,31 @@ def _lammps_files(tmp_path):
     (tmp_path / "binary.in").write_bytes(bytes(range(256)) * 4)
     (tmp_path / "latin1.in").write_bytes("units si\n# d\xe9j\xe0\n".encode("latin-1"))
     (tmp_path / "includes-binary.in").write_text("units si\ninclude binary.in\n")
+    (tmp_path / "includes-folder.in").write_text("units si\ninclude sub\n")
+    (tmp_path / "deep-formula.in").write_text("variable w equal " + "(" * 40 + "2" + ")" * 40 + "\nprint '${w}'\n")
+    (tmp_path / "inf-timestep.in").write_text("units si\ntimestep 1e400\n")
+    metres = 1000 * 0.0005  # 2001^3 lattice points in the block: about a terabyte to fill
+    huge = LAMMPS_PLATE.replace("-8 8 -4 0 -8 8", f"-{metres} {metres} " * 3 + "units box")
+    (tmp_path / "huge-block.in").write_text(huge)
+
+
+# a small LAMMPS plate, 17 x 5 x 17 lattice points, for scripts with one bad setting
+LAMMPS_PLATE = """units si
+boundary s s s
+atom_style peri
+lattice sc 0.0005
+region plate block -8 8 -4 0 -8 8
+create_box 1 plate
+create_atoms 1 region plate
+pair_style peri/pmb
+pair_coeff * * 7.8092e22 0.0015001 0.00627 0.25
+set group all density 2700
+set group all volume 1.25e-10
+fix 1 all nve
+compute d all damage/atom
+timestep 1e-7
+run 5
+"""
 
 
 def _started_run(path):
@@ -111,6 +141,7 @@ def _builtin(name):
 
 
 ONE = ["--set", "run.steps=1", "--no-progress"]  # should a case slip through, its run is short
+REDUCED = ["--set", "target.radius=0.004", "--set", "clamp.0.radius=0.003"]  # plate-impact's plate, 2,400 nodes
 
 CASES = [
     # --- the scene to run ---
@@ -289,6 +320,44 @@ CASES = [
     ("LAMMPS script of binary bytes", ["run", "binary.in"], ["binary.in", "not a text file"]),
     ("LAMMPS script not UTF-8", ["run", "latin1.in"], ["latin1.in", "UTF-8", "line 2"]),
     ("LAMMPS include of a binary file", ["run", "includes-binary.in"], ["include binary.in", "not a text file"]),
+    # --- settings checked before any work, at a bounded cost ---
+    ("target of zero thickness", ["run", "--set", "target.lo=-0.001", "--set", "target.hi=-0.001", *ONE],
+     ["'target.lo' = -0.001", "'target.hi' = -0.001", "zero thickness"]),
+    ("indenter faster than any impact", ["run", "--set", "indenter.velocity=[0,-3e7,0]", *ONE],
+     ["indenter.velocity", "3e+07 m/s", "100000 m/s"]),
+    ("initial velocity faster than any impact", ["run", "--set", 'velocity=[{kind="set",value=[2e5,0,0]}]', *ONE],
+     ["velocity[0].value", "100000 m/s"]),
+    ("node volume at the edge of floating point", ["run", "--set", "lattice.volume=1e290", *ONE],
+     ["lattice.volume", "1e+290", "1e+30 times the lattice cell"]),
+    ("time step far above the stability limit", ["run", *REDUCED, "--set", "run.dt=1e-3", *ONE],
+     ["run.dt", "0.001", "1000 times the sharp stability limit", "use run.dt <="]),
+    ("contact rows beyond memory", ["run", *REDUCED, "--set", "contact.capacity=100000000000", *ONE],
+     ["contact.capacity", "GiB", "memory"]),
+    ("contact cells beyond memory", ["run", *REDUCED, "--set", "contact.cell_capacity=100000000000", *ONE],
+     ["contact.cell_capacity", "GiB", "memory"]),
+    ("override index a superscript digit", ["run", "--set", "clamp.\u00b3.radius=0.001", *ONE],
+     ["clamp.\u00b3.radius", "not an index"]),
+    ("override index a fullwidth digit", ["run", "--set", "clamp.\uff10.radius=0.001", *ONE],
+     ["clamp.\uff10.radius", "not an index"]),
+    ("node type beyond the type tables", ["run", "--set", 'types=[{shape="sphere",center=[0,0,0],radius=0.001,'
+                                                         'type=4000000}]'], ["types[0].type", "1 to 1000"]),
+    ("pair type beyond the type tables",
+     ["run", "--set", "pair=[{types=[1,9999999],micromodulus=7.8e22,horizon=0.0015,s00=0.006}]"],
+     ["pair[0].types", "1 to 1000"]),
+    ("scene file nested too deeply", ["run", "deep.toml"], ["deep.toml", "too deeply"]),
+    ("override value nested too deeply", ["run", "--set", "x=" + "[" * 3000 + "]" * 3000],
+     ["override x", "too deeply"]),
+    ("calibration file nested too deeply", ["calibrate", "deep.toml"], ["deep.toml", "too deeply"]),
+    ("density starts negative", ["calibrate", "cal-density-init-negative.toml"],
+     ["parameters.density.init = -2700.0", "> 0"]),
+    ("dt starts at zero", ["calibrate", "cal-dt-init-zero.toml"], ["parameters.dt.init = 0.0", "> 0"]),
+    ("damage width starts above one", ["calibrate", "cal-width-init-above-one.toml"],
+     ["parameters.damage_width.init = 1.5", "0 < x < 1"]),
+    ("LAMMPS include of a folder", ["run", "includes-folder.in"], ["include sub", "a folder"]),
+    ("LAMMPS formula nested too deeply", ["run", "deep-formula.in"], ["line 2", "variable 'w' (line 1)", "32 levels"]),
+    ("LAMMPS timestep beyond double precision", ["run", "inf-timestep.in"], ["line 2", "timestep", "1e400", "finite"]),
+    ("LAMMPS region too large to fill", ["run", "huge-block.in"], ["line 7", "create_atoms", "region plate", "GiB",
+                                                                   "memory"]),
 ]
 
 
@@ -412,3 +481,61 @@ def test_a_pipe_or_a_name_too_long_is_one_line(tmp_path, capsys):
     assert "too long" in capsys.readouterr().err
     assert main(["run", "--resume", str(fifo)]) == 2
     assert "not a regular file" in capsys.readouterr().err
+
+
+def test_a_loop_variable_makes_its_values_as_next_asks():
+    """``variable i loop N`` holds its range, not N strings: a loop of millions of passes is read until the
+    command budget stops it, not until memory runs out; the values next gives are LAMMPS's, padded too."""
+    import tracemalloc
+
+    from pdjax.lammps import parse_lammps_text
+
+    tracemalloc.start()
+    try:
+        deck = parse_lammps_text("variable i loop 3000000\n")
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert len(deck.variables["i"].rest) == 2999999 and peak < 5e6, peak  # 3e6 strings would take ~200 MB
+    deck = parse_lammps_text("variable i loop 8 12 pad\nlabel top\nprint '${i}'\nnext i\njump SELF top\n")
+    assert [text for _, text in deck.printed] == ["08", "09", "10", "11", "12"]
+
+
+def test_variables_chained_too_deeply_are_one_error():
+    """Each formula is capped at 32 levels; a chain of variables referring to each other is caught where
+    Python's recursion ends, and named."""
+    from pdjax.lammps import LammpsInputError, parse_lammps_text
+
+    chain = "".join(f"variable v{i} equal v_v{i + 1}+1\n" for i in range(400)) + "variable v400 equal 1\n"
+    with pytest.raises(LammpsInputError, match=r"line 402 .*a chain of \d+ variables referring to each other "
+                                               r"\(v0 -> v1 -> v2 -> \.\.\."):
+        parse_lammps_text(chain + "print '${v0}'\n")
+    assert parse_lammps_text(chain[-200:].split("\n", 1)[1] + "print '${v399}'\n").printed  # a short chain is fine
+
+
+def test_an_include_of_dev_null_reads_as_empty(tmp_path):
+    """/dev/null is no regular file, but it is the usual empty input: included, it adds no command."""
+    import os
+
+    from pdjax.lammps import parse_lammps_script
+
+    if not os.path.exists("/dev/null"):
+        pytest.skip("no /dev/null")
+    (tmp_path / "with.in").write_text(LAMMPS_PLATE.replace("fix 1 all nve", "include /dev/null\nfix 1 all nve"))
+    (tmp_path / "without.in").write_text(LAMMPS_PLATE)
+    with_null, plain = parse_lammps_script(tmp_path / "with.in"), parse_lammps_script(tmp_path / "without.in")
+    assert [c.source for c in with_null.commands if c.name != "include"] == [c.source for c in plain.commands]
+
+
+def test_a_region_is_measured_before_it_is_filled(monkeypatch):
+    """lattice.fill counts the points of a region's box first and refuses what memory cannot hold (here a
+    machine of 1 MB and 1e6 points), before any array of that size exists."""
+    from pdjax import lattice
+
+    block = lattice.Region(shape="block", bounds=(0.0, 99.0, 0.0, 99.0, 0.0, 99.0))
+    monkeypatch.setattr(lattice, "machine_memory", lambda: 2.0**20)
+    with pytest.raises(lattice.RegionTooLarge, match=r"a block at lattice spacing 1.0: its box holds 1e\+06 lattice "
+                                                     r"points .* 0.119 GiB to fill, more than this machine's memory"):
+        lattice.fill(block, 1.0)
+    monkeypatch.setattr(lattice, "machine_memory", lambda: 2.0**30)
+    assert len(lattice.fill(block, 1.0)) == 100**3

@@ -32,7 +32,7 @@ from pdjax.lammps.deck import (
 from pdjax.lammps.errors import LammpsInputError
 from pdjax.lammps.formula import Variable
 from pdjax.lammps.reader import _IGNORED, parse_lammps_script
-from pdjax.lattice import AXES, Region, fill
+from pdjax.lattice import AXES, Region, RegionTooLarge, fill
 from pdjax.scene import (
     Scene,
     SceneError,
@@ -122,6 +122,8 @@ def _target_region(deck: LammpsDeck, create: CreateAtoms, issues: _Issues) -> tu
         region = Region(shape="block", bounds=tuple(box.ravel()))
     try:
         x = fill(region, a)
+    except RegionTooLarge as e:  # before any array of that size exists
+        raise issues.fatal(create.cmd, f"region {rdef.id}: {e}") from None
     except ValueError:
         raise issues.fatal(create.cmd, f"region {rdef.id} holds no lattice point of spacing {a}") from None
     if not in_box(x).all():
@@ -136,6 +138,8 @@ def _target_region(deck: LammpsDeck, create: CreateAtoms, issues: _Issues) -> tu
                             lo=max(region.lo, float(box[ax, 0])), hi=min(region.hi, last_plane_below(box[ax, 1])))
         try:
             x = fill(region, a)
+        except RegionTooLarge as e:
+            raise issues.fatal(create.cmd, f"region {rdef.id}: {e}") from None
         except ValueError:
             raise issues.fatal(create.cmd, f"region {rdef.id} holds no lattice point inside the box") from None
         if not in_box(x).all():
@@ -547,16 +551,9 @@ def _displaced(d: LammpsDeck, create: CreateAtoms, region: Region, x: np.ndarray
     return moved, x + shift
 
 
-def deck_to_scene_dict(deck: LammpsDeck) -> dict:
-    """The pdjax scene table for a deck, or LammpsInputError listing every command pdjax cannot run yet.
-
-    The atom set-up is replayed on the lattice points in script order (create_atoms, group, set,
-    velocity), so that groups and ``set`` see the atoms that exist at their line, as in LAMMPS.
-    Several run commands become one run of their summed steps when nothing between them changes the
-    physics or the output frames.  ``deck.notes`` receives remarks (LAMMPS defaults that were used, empty
-    groups, f/m boundaries); ``deck.notices`` also lists the commands after the last run.
-    """
-    issues = _Issues(deck)
+def _at_last_run(deck: LammpsDeck, issues: _Issues) -> LammpsDeck:
+    """The deck as it stands at its last run command (what comes after it does not set up that run),
+    or LammpsInputError when a command every scene needs is missing."""
     d = deck
     if deck.runs and deck.at_last_run is not None:
         last = deck.runs[-1].cmd.order
@@ -571,7 +568,33 @@ def deck_to_scene_dict(deck: LammpsDeck) -> dict:
             issues.add(None, f"the script has {why}")
     if issues.items:
         raise issues.error()
+    return d
 
+
+def _held_velocities(at, clamps: list, x: np.ndarray, a: float, issues: _Issues) -> None:
+    """An issue when a node held by fix setforce 0 0 0 has a nonzero initial velocity (LAMMPS moves it
+    at that velocity; pdjax holds it at rest)."""
+    if not (at.velocities and clamps):
+        return
+    held = np.zeros(len(x), bool)
+    for c in clamps:
+        held |= region_from_table("clamp", c).inside(x, a)
+    if np.any(velocity_field(_velocity_sections(at.velocities), x)[held]):
+        issues.add(at.velocity_cmds[-1], "not supported yet: a nonzero initial velocity of nodes held by fix "
+                                         "setforce 0 0 0 (LAMMPS moves them at it; pdjax holds them at rest)")
+
+
+def deck_to_scene_dict(deck: LammpsDeck) -> dict:
+    """The pdjax scene table for a deck, or LammpsInputError listing every command pdjax cannot run yet.
+
+    The atom set-up is replayed on the lattice points in script order (create_atoms, group, set,
+    velocity), so that groups and ``set`` see the atoms that exist at their line, as in LAMMPS.
+    Several run commands become one run of their summed steps when nothing between them changes the
+    physics or the output frames.  ``deck.notes`` receives remarks (LAMMPS defaults that were used, empty
+    groups, f/m boundaries); ``deck.notices`` also lists the commands after the last run.
+    """
+    issues = _Issues(deck)
+    d = _at_last_run(deck, issues)
     run = _runs(d, issues)
     for c in d.creates[1:]:
         issues.add(c.cmd, "not supported yet: more than one create_atoms command (pdjax has one target region)")
@@ -587,13 +610,7 @@ def deck_to_scene_dict(deck: LammpsDeck) -> dict:
     pc, pairs = _material(d, at, issues, notes)
     type_regions = _type_regions(d, d.creates[0], at, finite_box) if pairs or np.any(at.types != 1) else []
     indenter, clamps = _fixes(d, at, run, finite_box, issues, notes)
-    if at.velocities and clamps:
-        held = np.zeros(len(x), bool)
-        for c in clamps:
-            held |= region_from_table("clamp", c).inside(x, a)
-        if np.any(velocity_field(_velocity_sections(at.velocities), x)[held]):
-            issues.add(at.velocity_cmds[-1], "not supported yet: a nonzero initial velocity of nodes held by fix "
-                                             "setforce 0 0 0 (LAMMPS moves them at it; pdjax holds them at rest)")
+    _held_velocities(at, clamps, x, a, issues)
     output, every = _output(d, at, run.steps, issues, notes)
     if issues.items:
         raise issues.error()

@@ -93,8 +93,13 @@ def _power(a: float, b: float) -> float:
         return math.inf
 
 
+# The evaluator recurses about 16 Python frames per level of parentheses, function call or sign, so
+# the levels are capped well inside Python's recursion limit (scripts nest a few).
+MAX_NESTING = 32
+
+
 class _Formula:
-    """Recursive-descent evaluation of one LAMMPS formula (no eval()).
+    """Recursive-descent evaluation of one LAMMPS formula (no eval()), at most `MAX_NESTING` levels deep.
 
     Grammar, loosest first; every binary level groups left to right::
 
@@ -125,6 +130,7 @@ class _Formula:
             self.tokens.append((kind, m.group(kind)))
             pos = m.end()
         self.i = 0
+        self.depth = 0  # levels of parentheses, function calls and signs open now
 
     def value(self) -> float:
         if not self.tokens:
@@ -189,11 +195,21 @@ class _Formula:
     def _pow(self) -> float:
         return self._binary(self._unary, {"^": _power})
 
+    def _nested(self, sub: Callable[[], float]) -> float:
+        """``sub()`` one level deeper, refused past `MAX_NESTING` (before Python's recursion limit)."""
+        self.depth += 1
+        if self.depth > MAX_NESTING:
+            raise _FormulaError(f"nests more than {MAX_NESTING} levels of parentheses, function calls or signs; "
+                                "split it into several variables")
+        v = sub()
+        self.depth -= 1
+        return v
+
     def _unary(self) -> float:
         if self._take("-"):
-            return -self._unary()
+            return -self._nested(self._unary)
         if self._take("!"):
-            return float(self._unary() == 0.0)
+            return float(self._nested(self._unary) == 0.0)
         return self._atom()
 
     def _atom(self) -> float:
@@ -205,7 +221,7 @@ class _Formula:
             return float(tok)
         if kind == "op":
             if tok == "(":
-                v = self._or()
+                v = self._nested(self._or)
                 self._expect(")")
                 return v
             raise _FormulaError(f"invalid syntax at '{tok}'" + (" (LAMMPS has no unary +)" if tok == "+" else ""))
@@ -214,9 +230,9 @@ class _Formula:
                 raise _FormulaError(f"function {tok}() is not supported; supported functions: {', '.join(_FUNCTIONS)}")
             nargs, fn = _FUNCTIONS[tok]
             self._expect("(")
-            args = [self._or()]
+            args = [self._nested(self._or)]
             while self._take(","):
-                args.append(self._or())
+                args.append(self._nested(self._or))
             self._expect(")")
             if len(args) != nargs:
                 raise _FormulaError(f"function {tok}() takes {nargs} argument{'s' * (nargs > 1)}, got {len(args)}")
@@ -248,6 +264,31 @@ class _Formula:
                             f"keywords {', '.join(_THERMO_KEYWORDS)})")
 
 
+@dataclass(frozen=True)
+class LoopValues(Sequence[str]):
+    """The values a loop variable's ``next`` moves to: ``lo`` to ``hi``, zero-padded to ``width``, each
+    made when asked for, so that ``variable i loop 1000000000`` holds two numbers, not a billion strings
+    (the reader's command budget then stops such a loop, saying why)."""
+
+    lo: int
+    hi: int
+    width: int = 0
+
+    def __len__(self) -> int:
+        return max(self.hi - self.lo + 1, 0)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):  # next takes rest[1:]
+            start, stop, step = i.indices(len(self))
+            if step != 1:
+                raise ValueError("LoopValues slices step by 1")
+            return LoopValues(self.lo + start, self.lo + max(stop, start) - 1, self.width)
+        k = i + len(self) if i < 0 else i
+        if not 0 <= k < len(self):
+            raise IndexError(i)
+        return str(self.lo + k).zfill(self.width)
+
+
 @dataclass
 class Variable:
     """One LAMMPS variable: ``style`` equal (``value`` is the formula), string or index (the text)."""
@@ -256,7 +297,7 @@ class Variable:
     style: str
     value: str
     line: int
-    rest: tuple[str, ...] = ()  # index and loop styles: the values ``next`` moves to
+    rest: Sequence[str] = ()  # index and loop styles: the values ``next`` moves to (a tuple, or LoopValues)
     order: int = 0  # the order of the command that defined it (see Command.order)
 
 
@@ -287,7 +328,8 @@ class Variables:
                                 f"LAMMPS cannot redefine it as {style}-style")
         if old is not None and style in ("index", "loop"):
             return
-        self._vars[name] = Variable(name, style, value, line, tuple(rest), order)
+        self._vars[name] = Variable(name, style, value, line, rest if isinstance(rest, LoopValues) else tuple(rest),
+                                    order)
 
     def next(self, name: str) -> bool:
         """LAMMPS ``next``: move an index or loop variable to its next value; False (and the variable
@@ -324,7 +366,13 @@ class Variables:
         except _FormulaError as e:
             if str(e).startswith("variable '"):
                 raise
-            raise _FormulaError(f"variable '{name}' (line {var.line}) = '{var.value}': {e}") from None
+            raise _FormulaError(f"variable '{name}' (line {var.line}) = '{_brief(var.value)}': {e}") from None
+        except RecursionError:  # variables that refer to variables, each nested within MAX_NESTING
+            chain = _active + (name,)
+            shown = chain if len(chain) <= 6 else chain[:3] + ("...",) + chain[-2:]
+            raise _FormulaError(f"variable '{name}' (line {var.line}) = '{_brief(var.value)}': a chain of "
+                                f"{len(chain)} variables referring to each other ({' -> '.join(shown)}) nests too "
+                                "deeply to evaluate; refer through fewer variables") from None
 
     def formula(self, text: str, ctx: EvalContext) -> float:
         """Evaluate a formula that is not stored in a variable (``$(...)``)."""
@@ -338,6 +386,11 @@ class Variables:
         if var.style == "equal":
             return _c_format("%.15g", self.evaluate(name, ctx))
         return var.value
+
+
+def _brief(text: str, keep: int = 80) -> str:
+    """``text`` cut to ``keep`` characters for a message."""
+    return text if len(text) <= keep else f"{text[:keep]}... ({len(text)} characters)"
 
 
 def _c_format(fmt: str, value: float) -> str:

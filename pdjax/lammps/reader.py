@@ -36,7 +36,7 @@ from pdjax.lammps.deck import (
     VelocityCommand,
 )
 from pdjax.lammps.errors import LammpsInputError, _FormulaError
-from pdjax.lammps.formula import EvalContext
+from pdjax.lammps.formula import EvalContext, LoopValues
 from pdjax.lammps.script import (
     BOM,
     _logical_lines,
@@ -44,6 +44,7 @@ from pdjax.lammps.script import (
     _strip_comment,
     _substitute,
     read_script,
+    read_special,
 )
 from pdjax.lattice import AXES
 
@@ -150,7 +151,11 @@ class _Reader:
     def num(self, word: str, what: str) -> float:
         if not _NUMBER.fullmatch(word):
             raise self.error(f"{what} must be a number, got {word!r}")
-        return float(word)
+        v = float(word)
+        if not math.isfinite(v):  # 1e999: beyond double precision, read as inf
+            raise self.error(f"{what} must be a finite number, got {word!r}, beyond double precision (about "
+                             "1.8e308)")
+        return v
 
     def int_(self, word: str, what: str, lo: int | None = None) -> int:
         if not _INT.fullmatch(word):
@@ -325,13 +330,13 @@ class _Reader:
         word = cmd.args[0]
         p = Path(word)
         candidates = [p] if p.is_absolute() else [*([self.folder / p] if self.folder else []), Path.cwd() / p]
-        found = next((c for c in candidates if c.is_file()), None)
+        found = next((c for c in candidates if c.is_file()), None) or next((c for c in candidates if c.exists()), None)
         if found is None:
             where = " or ".join(str(c) for c in candidates)
             raise self.error(f"include {word}: no such file (looked for {where}; pdjax reads include files "
                              "relative to the script's folder, then the working folder)")
         try:
-            text = read_script(found, word)
+            text = read_script(found, word) if found.is_file() else read_special(found, word)  # /dev/null: empty
         except LammpsInputError as e:
             raise self.error(f"include {word}: {e}") from None
         self._read_file(text, word, str(found.resolve()))
@@ -985,8 +990,7 @@ class _Reader:
                 (self.int_(words[0], "loop N1", 0), self.int_(words[1], "loop N2", 0))
             if hi < lo:
                 raise self.error(f"variable loop {lo} {hi}: N2 must be >= N1")
-            width = len(str(hi)) if pad else 0
-            values = [str(k).zfill(width) for k in range(lo, hi + 1)]
+            values = LoopValues(lo, hi, len(str(hi)) if pad else 0)  # made one by one as next asks
             v.define(name, "loop", values[0], cmd.line, values[1:], order=o)
 
 

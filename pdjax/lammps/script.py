@@ -6,6 +6,8 @@ from a pdjax scene file.  The commands themselves (``include``, ``label``/``jump
 
 from __future__ import annotations
 
+import os
+import stat
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -41,6 +43,29 @@ def read_script(path: str | Path, name: str | None = None) -> str:
     except OSError as e:
         raise LammpsInputError(f"LAMMPS script {name or str(p)!r}: cannot read it ({e.strerror or e})") from None
     return script_text(data, name or str(p))
+
+
+def read_special(path: str | Path, name: str) -> str:
+    """The text of an existing path that is no regular file: a character device that reads empty at once
+    (/dev/null) is an empty script; a folder, a FIFO (whose read waits for a writer), a socket or a device
+    that gives data or would block is refused, saying what it is."""
+    p = Path(path)
+    mode = p.stat().st_mode
+    kind = ("a folder" if stat.S_ISDIR(mode) else "a FIFO (named pipe)" if stat.S_ISFIFO(mode)
+            else "a socket" if stat.S_ISSOCK(mode) else "a block device" if stat.S_ISBLK(mode) else None)
+    if kind is None and stat.S_ISCHR(mode):
+        try:  # non-blocking: a terminal must not wait for typing
+            fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK)
+            try:
+                if os.read(fd, 1) == b"":
+                    return ""
+            finally:
+                os.close(fd)
+        except OSError:
+            pass
+        kind = "a character device that does not read empty"
+    raise LammpsInputError(f"{name!r} is {kind or 'not a regular file'}, not a script file; pdjax includes regular "
+                           "files (and /dev/null, as an empty one)")
 
 
 def _logical_lines(text: str) -> Iterator[tuple[int, str]]:
