@@ -108,11 +108,20 @@ class Result:
 
     def save(self, path: str | Path) -> Path:
         """Write the result and its full history as JSON."""
+        import os
+        import tempfile
+
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_text(json.dumps(self.to_dict(), indent=1, default=float))
-        tmp.replace(path)  # a reader never sees half a file
+        # a fresh name beside it (never a file of the user's), moved over it: a reader never sees half a file
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "w") as fh:
+                fh.write(json.dumps(self.to_dict(), indent=1, default=float))
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
         return path
 
 

@@ -82,7 +82,13 @@ def _calibration(path, overrides, max_iter, history, plot, quiet, write: bool) -
         return 3
     print(summary(res, spec.truth))
     if write:
-        h, p = save(res, spec, history, plot)
+        try:
+            h, p = save(res, spec, history, plot)
+        except (OSError, PathError) as e:  # checked before the fit; a disk that filled up since
+            why = f"{e.filename}: {e.strerror}" if isinstance(e, OSError) and e.strerror else str(e)
+            print(f"pdjax: error: the fit is done (its result above) but its files could not be written ({why}); "
+                  "free the place, or give --history/--plot elsewhere, and rerun", file=sys.stderr)
+            return 2
         print(f"  history: {h}")
         print(f"  plot: {p}")
     return 0

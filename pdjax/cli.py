@@ -240,8 +240,10 @@ def _cmd_plot(args) -> int:
     from pdjax.output.h5md import read_frame
     from pdjax.paths import PathError, output_file
 
-    def checked(out: Path, option: str) -> Path:
-        """``out`` with the .png savefig gives a name without a suffix; PathError before any work."""
+    def checked(name: str, option: str) -> Path:
+        """``name`` with the .png savefig gives a name without a suffix; PathError before any work."""
+        output_file(name, option, inputs=[args.file], example="frame.png")  # a folder ('.', 'new/'), before a suffix
+        out = Path(name)
         out = out if out.suffix else out.with_name(out.name + ".png")
         output_file(out, option, inputs=[args.file])
         formats = FigureCanvasBase.get_supported_filetypes()
@@ -252,11 +254,11 @@ def _cmd_plot(args) -> int:
         return out
 
     try:
-        out = checked(Path(args.output), "-o/--output") if args.output else None
+        out = checked(args.output, "-o/--output") if args.output is not None else None
         fr = read_frame(args.file, args.frame)  # -1 the last, -2 the one before ... as Python indexes
         if out is None:
             k = "last" if args.frame == -1 else fr["index"]
-            out = checked(Path(args.file).with_name(f"{Path(args.file).stem}-frame{k}.png"),
+            out = checked(str(Path(args.file).with_name(f"{Path(args.file).stem}-frame{k}.png")),
                           "the picture (<file stem>-frame<K>.png)")
         fig = plot.frame_figure(args.file, fr["index"])  # the frame read, even if the run appends more meanwhile
     except PathError as e:
@@ -274,6 +276,18 @@ def _cmd_plot(args) -> int:
         return 2
     print(f"wrote {out}")
     return 0
+
+
+def _empty_option(args) -> str | None:
+    """The option given as '' (a shell variable that was not set): it must not fall back to the default
+    name as an option left out does."""
+    for attr, option in (("file", "the file argument"), ("scene", "the scene argument (a name or a file)"), ("output", "-o/--output"),
+                         ("dump", "--dump"), ("resume", "--resume"), ("targets", "the calibration file"),
+                         ("history", "--history"), ("plot", "--plot")):
+        value = getattr(args, attr, None)
+        if isinstance(value, str) and not value.strip():
+            return option
+    return None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -320,21 +334,28 @@ def main(argv: list[str] | None = None) -> int:
         ap.print_help(sys.stderr)
         print("pdjax: error: give a command: run, scenes, metrics, plot or calibrate", file=sys.stderr)
         return 2
+    empty = _empty_option(args)
+    if empty is not None:
+        print(f"pdjax: error: {empty}: the path is empty; give a file name", file=sys.stderr)
+        return 2
     cmd = {"run": _cmd_run, "scenes": _cmd_scenes, "metrics": _cmd_metrics, "plot": _cmd_plot,
            "calibrate": _cmd_calibrate}[args.cmd]
-    try:
-        return cmd(args)
-    except KeyboardInterrupt as e:  # Ctrl-C: one line; a run's file is complete up to its last frame
-        from pdjax.interrupt import Interrupted
+    from pdjax.interrupt import once
 
-        what = str(e) if isinstance(e, Interrupted) else "interrupted before the run wrote anything"
-        print(f"pdjax: {what if args.cmd == 'run' or isinstance(e, Interrupted) else 'interrupted'}", file=sys.stderr)
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(130)  # 128 + SIGINT; now, without waiting for a compilation still going in its thread
-    except BrokenPipeError:  # `pdjax metrics F.h5 | head -1`: the reader left; no traceback for that
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # Python flushes stdout at exit
-        return 141  # 128 + SIGPIPE, what a shell reports for a command killed by it
+    with once():  # a second SIGINT (to the process group, from a wrapper) must not cut the first's handling
+        try:
+            return cmd(args)
+        except KeyboardInterrupt as e:  # Ctrl-C: one line; a run's file is complete up to its last frame
+            from pdjax.interrupt import Interrupted
+
+            what = str(e) if isinstance(e, Interrupted) else "interrupted before the run wrote anything"
+            print(f"pdjax: {what if args.cmd == 'run' or isinstance(e, Interrupted) else 'interrupted'}", file=sys.stderr)
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(130)  # 128 + SIGINT; now, without waiting for a compilation still going in its thread
+        except BrokenPipeError:  # `pdjax metrics F.h5 | head -1`: the reader left; no traceback for that
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # Python flushes stdout at exit
+            return 141  # 128 + SIGPIPE, what a shell reports for a command killed by it
 
 
 if __name__ == "__main__":

@@ -4,7 +4,10 @@ Python handles a signal only between bytecodes, so a press during a compiled chu
 compilation would wait until that call returns (seconds to minutes).  `wait_ready` waits for a
 chunk's result in short sleeps instead of blocking in XLA, and `call` runs a compilation in a helper
 thread while the main thread waits in short joins.  `deferred` holds a press back while a frame is
-being written, so that every series of the output ends at the same frame.
+being written, so that every series of the output ends at the same frame.  `once` makes the first
+press the only one: Ctrl-C in a terminal signals the whole process group, and a wrapper such as
+``timeout`` passes on a second SIGINT at the same moment, which would otherwise cut the first one's
+handling short.
 
 Only the main thread receives signals; elsewhere these are plain calls.
 """
@@ -23,20 +26,21 @@ POLL_S = 0.002
 
 
 class Interrupted(KeyboardInterrupt):
-    """A run stopped by Ctrl-C: ``step`` reached, ``frames`` written to ``path`` (None: no file)."""
+    """A run stopped by Ctrl-C: ``step`` reached, ``frames`` written to ``path`` (None: no file); ``dump``:
+    the text dump a resume must be told of (one outside the output's folder)."""
 
-    def __init__(self, step: int, frames: int, path: str | None):
+    def __init__(self, step: int, frames: int, path: str | None, dump: str | None = None):
         super().__init__(step, frames, path)
-        self.step, self.frames, self.path = step, frames, path
+        self.step, self.frames, self.path, self.dump = step, frames, path, dump
 
     def __str__(self) -> str:
         if self.path is None:
             return f"interrupted at step {self.step}"
+        command = f"pdjax run --resume {self.path}" + (f" --dump {self.dump}" if self.dump else "")
         if self.frames == 0:
-            return (f"interrupted before the first frame; {self.path} holds the scene and no frame; run it with: "
-                    f"pdjax run --resume {self.path}")
+            return f"interrupted before the first frame; {self.path} holds the scene and no frame; run it with: {command}"
         return (f"interrupted at step {self.step}; {self.frames} frames in {self.path}, which is complete up to "
-                f"its last frame; continue with: pdjax run --resume {self.path}")
+                f"its last frame; continue with: {command}")
 
 
 def _main() -> bool:
@@ -100,6 +104,24 @@ def absorbed() -> Iterator[None]:
         yield
         return
     old = signal.signal(signal.SIGINT, lambda sig, frame: None)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+@contextmanager
+def once() -> Iterator[None]:
+    """Within the block, the first Ctrl-C raises KeyboardInterrupt and every later one is ignored."""
+    if not _main():
+        yield
+        return
+
+    def press(sig, frame):
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # before raising: a second signal finds it already set
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGINT, press)
     try:
         yield
     finally:

@@ -66,24 +66,28 @@ def read_text(path: str | Path, what: str) -> str:
 
 
 def output_file(path: str | Path, what: str, *, inputs: Iterable[str | Path] = (),
-                others: Iterable[tuple[str, str | Path]] = ()) -> Path:
-    """`_output_file`, with the system's refusals (a name too long, a loop of symbolic links) as a PathError."""
+                others: Iterable[tuple[str, str | Path]] = (), example: str = "run.h5") -> Path:
+    """`_output_file`, with the system's refusals (a name too long, a loop of symbolic links) as a PathError;
+    ``example``: a file name the messages suggest inside a folder given instead of a file."""
     try:
-        return _output_file(path, what, inputs=inputs, others=others)
+        return _output_file(path, what, inputs=inputs, others=others, example=example)
     except OSError as e:
         raise PathError(f"{what}: {_short(Path(path))}: {e.strerror}") from None
 
 
 def _output_file(path: str | Path, what: str, *, inputs: Iterable[str | Path] = (),
-                 others: Iterable[tuple[str, str | Path]] = ()) -> Path:
+                 others: Iterable[tuple[str, str | Path]] = (), example: str = "run.h5") -> Path:
     """``path`` as a file this command may create or replace: its folder exists and is writable, it is
     not a directory, not one of ``inputs`` (the files the command reads), and not the path of another
     output in ``others`` ((option, path) pairs)."""
     if str(path).strip() == "":
         raise PathError(f"{what}: the path is empty; give a file name")
+    if isinstance(path, str) and path.endswith(("/", os.sep)):  # Path() would drop the slash and write a file
+        raise PathError(f"{what}: {path!r} names a folder (it ends with '/'); give a file name inside it, "
+                        f"e.g. {path + example!r}")
     p = Path(path)
     if p.is_dir():
-        raise PathError(f"{what}: {str(p)!r} is a directory; give a file name inside it, e.g. {str(p / 'run.h5')!r}")
+        raise PathError(f"{what}: {str(p)!r} is a directory; give a file name inside it, e.g. {str(p / example)!r}")
     parent = p.parent if str(p.parent) else Path(".")
     for up in [parent, *parent.parents]:  # the first ancestor that exists must be a folder
         if up.exists():
@@ -95,6 +99,7 @@ def _output_file(path: str | Path, what: str, *, inputs: Iterable[str | Path] = 
                         f"(mkdir -p {parent})")
     if not os.access(parent, os.W_OK | os.X_OK) or (p.exists() and not os.access(p, os.W_OK)):
         raise PathError(f"{what}: {str(p)!r} cannot be written (permission denied); choose another place")
+    _probe(parent, p, what)
     for src in inputs:
         s = Path(src)
         if _key(s) == _key(p) or _same(s, p):
@@ -104,6 +109,23 @@ def _output_file(path: str | Path, what: str, *, inputs: Iterable[str | Path] = 
         if other is not None and (_key(Path(other)) == _key(p) or _same(Path(other), p)):
             raise PathError(f"{what} and {option} are the same file {str(p)!r}; give each its own path")
     return p
+
+
+def _probe(folder: Path, p: Path, what: str) -> None:
+    """Create and remove a file in ``folder``: permissions alone do not tell (root passes every access
+    test, yet cannot create files under /proc or on a read-only file system)."""
+    probe = folder / f".pdjax-probe-{os.getpid()}"
+    try:
+        os.close(os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o600))
+    except FileExistsError:  # not ours to remove; the folder takes new entries or the name would be free
+        return
+    except OSError as e:
+        raise PathError(f"{what}: {str(p)!r} cannot be written (creating a file in {str(folder)!r}: {e.strerror}); "
+                        "choose another place") from None
+    try:
+        os.unlink(probe)
+    except OSError:
+        pass
 
 
 def script_inputs(script: str | Path, deck) -> list[Path]:

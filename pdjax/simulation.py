@@ -194,11 +194,17 @@ def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path |
     `pdjax.paths.PathError` before any work when ``output`` or ``dump`` cannot be written, is being
     written by another process (`pdjax.output.lock.OutputBusy`) or, resuming, when the run's own dump
     no longer ends where the resume state says (`dump_error`), and
-    SceneError when the stability limits come out NaN or zero (`pdjax.sanity`).
+    SceneError when the stability limits come out NaN or zero (`pdjax.sanity`), or before any work when
+    ``resume`` does not fit ``sim`` (`resume_error`).
     """
     from pdjax.output.lock import writing
     from pdjax.paths import output_file
 
+    if resume is not None:  # a state of another scene, or of capacities it never needs: before any file is touched
+        why = resume_error(sim, resume)
+        if why is not None:
+            raise SceneError(f"--resume: {output}: its resume state {why}; the file was edited or damaged: rerun its "
+                             "scene (pdjax run without --resume)")
     if output is not None:  # PathError (a ValueError) now, not after compiling
         output_file(output, "output")
     if dump is not None:
@@ -245,8 +251,8 @@ def _run(sim: Simulation, output, dump, progress, check_stability, limits, log, 
         with interrupt.absorbed():  # a second press must not cut the closing short
             if frames is not None:
                 frames.close()
-        raise interrupt.Interrupted(step, writer.n_frames if writer else 0,
-                                    str(writer.path) if writer else None) from None
+        raise interrupt.Interrupted(step, writer.n_frames if writer else 0, str(writer.path) if writer else None,
+                                    _dump_to_name(dump, output)) from None
     finally:
         if bar is not None:
             bar.close()
@@ -395,33 +401,104 @@ def _relative(dump: str | Path | None, output: str | Path) -> str | None:
     return os.path.relpath(os.path.abspath(dump), os.path.dirname(os.path.abspath(output)))
 
 
+def _dump_to_name(dump: str | Path | None, output: str | Path | None) -> str | None:
+    """``dump`` where a resume of ``output`` must be given it with --dump (`_taken`): outside its folder."""
+    if dump is None or output is None:
+        return None
+    return str(dump) if _outside(output, _relative(dump, output)) is not None else None
+
+
 def recorded_dump(output: str | Path, ck: Checkpoint | None) -> str | None:
     """The text dump the run saved in ``ck`` wrote, as a path (files from before pdjax kept it relative
-    hold it absolute)."""
+    hold it absolute), whether or not `resume_dump` would take it."""
     if ck is None or ck.dump is None:
         return None
     return os.path.join(os.path.dirname(os.path.abspath(output)), ck.dump)  # an absolute ck.dump stays itself
 
 
+def _outside(output: str | Path, rel: str) -> str | None:
+    """Where the dump ``rel`` (as ``output`` records it) really is, when that is not inside the folder of
+    ``output``: absolute, through '..' or through a symbolic link that leads out; else None."""
+    folder = os.path.realpath(os.path.dirname(os.path.abspath(output)))
+    try:
+        real = os.path.realpath(os.path.join(folder, rel))
+    except ValueError:  # a NUL byte: no file of the folder
+        return repr(rel)
+    if os.path.isabs(rel) or ".." in Path(rel).parts or os.path.commonpath([folder, real]) != folder:
+        return real
+    return None
+
+
+def _taken(output: str | Path, rel: str, where: str, step: int | None) -> str:
+    """The path of the dump ``rel`` that ``output`` records in ``where``, as the resumed run writes it:
+    only one inside the output's folder (a copied or edited file could name another run's dump), else a
+    PathError that says how to go on."""
+    from pdjax.paths import PathError
+
+    path = os.path.normpath(os.path.join(os.path.dirname(str(output)), rel))
+    real = _outside(output, rel)
+    if real is not None:
+        frames = f"the frames after step {step}" if step is not None else "its frames"
+        raise PathError(f"{output}: {where} names the text dump {rel!r}, which is {real}, outside the folder of "
+                        f"{output}; a resumed run goes on writing only a dump beside its output, since a copied or "
+                        f"edited file could name another run's: pass --dump {path} to write to it all the same, or "
+                        f"--dump NEW.dump to write {frames} to a new file")
+    return path
+
+
 def _stored_dump(output: str | Path) -> str | None:
-    """The dump the run of ``output`` was started with (its parameter ``dump``), for a file with no frame."""
+    """The dump the run of ``output`` was started with (its parameter ``dump``, relative to the output's
+    folder), for a file with no frame."""
     from pdjax.output.h5md import open_file
 
     try:
         with open_file(output) as f:
-            rel = str(f["parameters/pdjax"].attrs.get("dump", ""))
+            rel = f["parameters/pdjax"].attrs.get("dump", "")
     except (OSError, ValueError, KeyError):
         return None
-    return os.path.join(os.path.dirname(os.path.abspath(output)), rel) if rel else None
+    rel = rel.decode("utf-8", "replace") if isinstance(rel, bytes) else rel
+    if not isinstance(rel, str) or not rel:
+        return None
+    return _taken(output, rel, "its parameter 'dump'", None)
+
+
+def _same_file(a: str | Path, b: str | Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def _not_over(dump: str, output: str | Path, whose: str) -> str:
+    """``dump``, which the resumed run makes anew, unless that would write over a file that is not empty
+    (the output's own name is left to `pdjax.paths.output_file`): PathError then."""
+    from pdjax.paths import PathError
+
+    try:
+        size = os.path.getsize(dump) if os.path.isfile(dump) else 0
+    except (OSError, ValueError):  # what cannot be opened is output_file's to report
+        size = 0
+    if size > 0 and not _same_file(dump, output):
+        raise PathError(f"{dump}: {output} {whose}, so the resumed run would write its text dump {dump} anew, "
+                        f"but that file exists and holds {size} bytes that this run did not "
+                        f"record (another run's?); pass --dump {dump} to write over it, or move that file away, "
+                        "or give --dump NEW.dump")
+    return dump
 
 
 def resume_dump(output: str | Path, ck: Checkpoint | None, given: str | Path | None = None,
                 scene_dump: str | None = None) -> str | None:
     """The text dump a resumed run writes: ``given`` (--dump), else the run's own (made anew when the
-    run stopped before its first frame), else the scene's."""
+    run stopped before its first frame), else the scene's.  PathError for a recorded dump outside the
+    output's folder, and for one to make anew over a file that is not empty: only --dump names those."""
     if given:
         return str(given)
-    return (recorded_dump(output, ck) if ck is not None else _stored_dump(output)) or scene_dump
+    if ck is not None and ck.dump is not None:
+        return _taken(output, ck.dump, "its resume state", ck.step)  # checked against its record: dump_error
+    dump = _stored_dump(output) if ck is None else None
+    whose = "has no frame yet" if ck is None else "records no text dump of its own"
+    dump = dump or scene_dump
+    return _not_over(str(dump), output, whose) if dump else None
 
 
 def _is_own_dump(dump: str | Path, output: str | Path | None, ck: Checkpoint | None) -> bool:
@@ -467,8 +544,6 @@ def resume_scene(path: str | Path, overrides: list[str] | dict | None = None) ->
     """The scene stored in the output file ``path`` (with ``overrides`` of the keys in `RESUME_KEYS`
     only: the rest would change the physics of a run half done) and the state of its last complete
     frame (None when it stopped before writing one).  SceneError when the file cannot be resumed."""
-    import tomllib
-
     from pdjax.scene import apply_overrides, parse_override, scene_from_dict
 
     try:
@@ -480,11 +555,78 @@ def resume_scene(path: str | Path, overrides: list[str] | dict | None = None) ->
     for k in keys:
         if k not in RESUME_KEYS:
             raise SceneError(f"override {k}: a resumed run keeps its scene; only {', '.join(RESUME_KEYS)} can change")
-    raw = tomllib.loads(str(params["scene_toml"]))
+    raw = _stored_scene(path, params.get("scene_toml"))
     scene = scene_from_dict(apply_overrides(raw, items) if items else raw)
     if ck is not None and scene.run.steps < ck.step:
         raise SceneError(f"scene field 'run.steps' = {scene.run.steps}: {path} is already at step {ck.step}")
     return scene, ck
+
+
+def _stored_scene(path: str | Path, text: Any) -> dict:
+    """The scene table of the TOML text a file stores (its attribute scene_toml); SceneError when that
+    is not TOML text."""
+    import tomllib
+
+    where = f"--resume: {path}: its stored scene (the attribute 'scene_toml' of /parameters/pdjax)"
+    if isinstance(text, bytes):
+        text = text.decode("utf-8", "replace")
+    if not isinstance(text, str):
+        shown = repr(text.tolist() if isinstance(text, np.generic | np.ndarray) else text)
+        shown = shown if len(shown) <= 60 else shown[:60] + "..."
+        raise SceneError(f"{where} is damaged: it holds the {type(text).__name__} {shown}, not the scene's TOML text; "
+                         "rerun its scene (pdjax run without --resume)")
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SceneError(f"{where} is damaged: it is not valid TOML ({e}); rerun its scene (pdjax run without "
+                         "--resume)") from None
+
+
+def _grown_error(sim: Simulation, ck: Checkpoint) -> str | None:
+    """Why ``ck``'s contact-list capacities are more than ``sim``'s nodes can ever need, or None: the
+    run core grows them only to `integrator.grown_capacities`' rule, and a larger one only takes memory."""
+    from pdjax.integrator import ladder
+
+    nodes = int(sim.model.x0.shape[1])  # a split plate's padding nodes too
+    most = ladder(math.ceil(1.5 * nodes) + 1)  # what a need of every node grows to
+    for k, v in ck.grown.items():
+        top = max(int(getattr(sim.config.capacities, k)), most)
+        if v > top:
+            return (f"is damaged: field 'grown.{k}' = {v}: the contact list of {nodes} nodes needs a capacity of at "
+                    f"most {top}, and a larger one would only take memory")
+    return None
+
+
+def _shape_error(sim: Simulation, ck: Checkpoint) -> str | None:
+    """Why the arrays of ``ck``'s state are not those of a state of ``sim`` (traced, not computed:
+    `jax.eval_shape` of the state at step 0 under ``ck``'s capacities), or None."""
+    import jax
+
+    from pdjax.integrator import initial_state
+
+    config = ck.config(sim.config)
+    want = jax.eval_shape(lambda m, p, v: initial_state(m, config, p, v), sim.model, sim.params,
+                          sim.initial_velocities)
+    have, want = jax.tree_util.tree_flatten_with_path(ck.state), jax.tree_util.tree_flatten_with_path(want)
+    scene = f"its stored scene's ({sim.n_nodes} nodes, {sim.n_bond_ends} bond ends)"
+    if have[1] != want[1]:  # other terms: the bonds' breakage or the contact list there or not
+        a, b = ({"tree" + jax.tree_util.keystr(k) for k, _ in t[0]} for t in (have, want))
+        listed = lambda names: ", ".join(sorted(names)[:4]) + (", ..." if len(names) > 4 else "")  # noqa: E731
+        parts = ([f"holds {listed(a - b)}, which a state of {scene} has not"] if a - b else []) + \
+                ([f"lacks {listed(b - a)}, which a state of {scene} holds"] if b - a else [])
+        return "does not fit its stored scene: it " + (" and ".join(parts) or f"is not a state of {scene}")
+    for (key, a), (_, b) in zip(have[0], want[0]):
+        if tuple(np.shape(a)) != tuple(b.shape) or np.asarray(a).dtype != b.dtype:
+            return (f"does not fit its stored scene: field 'tree{jax.tree_util.keystr(key)}' is {np.asarray(a).dtype} "
+                    f"of shape {tuple(np.shape(a))}, where a state of {scene} has {b.dtype} of shape {tuple(b.shape)}")
+    return None
+
+
+def resume_error(sim: Simulation, ck: Checkpoint) -> str | None:
+    """Why the resume state ``ck`` cannot continue ``sim`` (the scene set up from the file it was read
+    from), or None: its capacities within what the nodes can need, its arrays those of a state of
+    ``sim``.  `pdjax.output.checkpoint.unpack` has checked each field on its own."""
+    return _grown_error(sim, ck) or _shape_error(sim, ck)
 
 
 def check_devices(ck: Any, sim: Simulation, path: str | Path) -> None:

@@ -128,3 +128,57 @@ def test_output_into_a_closed_pipe_is_no_traceback(ran):
                        capture_output=True, text=True, timeout=120)
     assert "Traceback" not in p.stderr and "BrokenPipe" not in p.stderr, p.stderr
     assert p.returncode == 141
+
+
+@pytest.mark.parametrize("argv, option", [
+    (["run", "-o", ""], "-o/--output"), (["run", "--dump", " "], "--dump"), (["run", ""], "the scene argument"),
+    (["metrics", ""], "the file argument"), (["plot", "x.h5", "-o", ""], "-o/--output"),
+    (["calibrate", "c.toml", "--history", ""], "--history"), (["run", "--resume", ""], "--resume")])
+def test_an_empty_path_is_refused_not_taken_for_the_default(argv, option, tmp_path, monkeypatch, capsys):
+    """'' (an unset shell variable) must not fall back to the default name, as an option left out does."""
+    monkeypatch.chdir(tmp_path)
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"pdjax: error: {option}") and "the path is empty" in err and "\n" not in err, err
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("name, words", [(".", "'.' is a directory"), ("new/", "'new/' names a folder"),
+                                         ("/proc/x.png", "cannot be written")])
+def test_a_picture_named_as_a_folder_or_where_nothing_can_be_written_is_refused_first(ran, name, words, capsys):
+    """`plot -o .` (was: ValueError text), `-o new/` (was: wrote new.png), `-o /proc/x.png` (root passes
+    every permission test: a file is created and removed to find out): one line, before the frame is read."""
+    d, _ = ran
+    assert cli.main(["plot", str(d / "missing.h5"), "-o", name]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and words in err and "missing.h5" not in err, err
+    assert not (d / "new.png").exists()
+
+
+def test_the_first_ctrl_c_is_the_only_one():
+    """A terminal's Ctrl-C signals the whole process group, and `timeout` passes on another SIGINT: the
+    second must not interrupt the handling of the first (it printed 'interrupted before the run wrote
+    anything' after frames were written)."""
+    import os
+    import signal
+    import time
+
+    from pdjax.interrupt import once
+
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        handled = False
+        with once():
+            try:
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(1)  # the handler runs now
+                raise AssertionError("SIGINT did not interrupt")
+            except KeyboardInterrupt:
+                os.kill(os.getpid(), signal.SIGINT)  # ignored now
+                handled = True
+        assert handled and signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        with pytest.raises(KeyboardInterrupt):  # outside the block, Ctrl-C works as before
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(1)
+    finally:
+        signal.signal(signal.SIGINT, old)

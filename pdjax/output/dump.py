@@ -125,14 +125,18 @@ def frame_record(path: str | os.PathLike, start: int, end: int) -> list[int]:
 
 def mismatch(path: str | os.PathLike, size: int | None, last: list[int] | None) -> str | None:
     """Why the dump ``path`` does not end as a checkpoint found it (``size`` bytes, its last frame
-    ``last`` as `frame_record` gives it; None for a checkpoint written before pdjax kept it), so that
-    cutting it back to ``size`` and appending would splice another run's frames into it; None if it does."""
+    ``last`` as `frame_record` gives it; None for a checkpoint written before pdjax kept it, or before
+    the dump's first frame: then the file must hold ``size`` bytes exactly), so that cutting it back to
+    ``size`` and appending would splice another run's frames into it; None if it does."""
     if not os.path.isfile(path):
         return "does not exist"
     have = os.path.getsize(path)
     size = size or 0
     if have < size:
         return f"holds {have} bytes, fewer than the {size} it had at that frame"
+    if last is None and have != size:  # nothing to tell this run's bytes from another file's: none are cut
+        return (f"holds {have} bytes where the resume state records {size}, and the state keeps no last frame "
+                "to tell whether the rest is this run's (another run's file?)")
     if last is not None and frame_record(path, last[0], size)[2] != last[2]:
         return f"does not end with the frame at step {last[1]} that this run wrote (another run has written it since)"
     with open(path, "rb") as fh:  # what follows is this run's later frames (cut off now), or part of one
