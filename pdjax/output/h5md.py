@@ -1,7 +1,9 @@
 """H5MD 1.1 output, appended and flushed every frame so an interrupted run leaves a readable file.
 
-Layout: /h5md (version, creator, author); /particles/target/{box, position, velocity, damage} with
-step/time/value each, plus the time-independent reference_position and clamped; /observables/<name>
+Layout: /h5md (version, creator, author, modules/units); /particles/target/{box, position, velocity,
+damage} with step/time/value each, plus the time-independent reference_position and clamped, every
+time and value dataset with H5MD's ``unit`` attribute in SI (`UNITS`; the box has no edges, as H5MD
+has a box whose boundaries are all "none"); /observables/<name>
 with step/time/value; /parameters/pdjax holds the scene as TOML and the run's settings; /resume the
 full state of the last complete frame (`pdjax.output.checkpoint`) with its SHA-256, in two slots
 written in turn so that a run killed while writing one still has the other.
@@ -39,6 +41,13 @@ from pdjax.output.checkpoint import Checkpoint, digest, pack, unpack
 
 GROUP = "target"
 _SLOTS = ("a", "b")
+# H5MD's unit strings (unit symbols with integer powers, separated by spaces) of what pdjax writes, SI
+# throughout; a dimensionless quantity (damage, counts, flags) has none.  ``pressure`` has none either:
+# LAMMPS's thermo press of atom_style peri adds an energy-density sum to a virial (`pdjax.observers`).
+UNITS = {"position": "m", "velocity": "m s-1", "reference_position": "m", "kinetic_energy": "J",
+         "bond_energy": "J", "contact_energy": "J", "indenter_energy": "J", "total_energy": "J",
+         "indenter_work": "J", "indenter_force": "N", "indenter_penetration": "m", "ke_density": "J m-3",
+         "virial": "J", "max_speed": "m s-1"}
 
 
 def _version() -> str:
@@ -54,11 +63,15 @@ def _head(f: h5py.File, reference_position: np.ndarray, clamped: np.ndarray, sce
     h.attrs["version"] = np.array([1, 1], dtype=np.int32)
     h.create_group("creator").attrs.update({"name": "pdjax", "version": _version()})
     h.create_group("author").attrs["name"] = "pdjax user"
+    units = h.create_group("modules/units")  # H5MD's units module: every unit attribute is an SI one
+    units.attrs["version"] = np.array([1, 0], dtype=np.int32)
+    units.attrs["system"] = "SI"
     p = f.create_group(f"particles/{GROUP}")
     box = p.create_group("box")
     box.attrs["dimension"] = np.int32(3)
     box.attrs["boundary"] = np.array([b"none"] * 3)
     p.create_dataset("reference_position", data=np.asarray(reference_position, dtype=np.float64))
+    p["reference_position"].attrs["unit"] = UNITS["reference_position"]
     p.create_dataset("clamped", data=np.asarray(clamped, dtype=bool))
     par = f.create_group("parameters/pdjax")
     par.attrs["scene_toml"] = scene_toml
@@ -131,6 +144,9 @@ def _series(group: h5py.Group, name: str, value: np.ndarray, step: int, time: fl
         chunk = (1,) + value.shape if value.ndim else (256,)
         g.create_dataset("value", shape=(0,) + value.shape, maxshape=(None,) + value.shape,
                          dtype=value.dtype, chunks=chunk)
+        g["time"].attrs["unit"] = "s"
+        if name in UNITS:
+            g["value"].attrs["unit"] = UNITS[name]
     g = group[name]
     k = g["step"].shape[0]
     for ds, v in (("step", step), ("time", time), ("value", value)):
