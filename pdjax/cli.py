@@ -1,4 +1,5 @@
-"""Command line: ``pdjax run``, ``pdjax scenes``, ``pdjax metrics``, ``pdjax calibrate``."""
+"""Command line: ``pdjax run``, ``pdjax scenes``, ``pdjax metrics``, ``pdjax plot``, ``pdjax export``,
+``pdjax calibrate``."""
 
 from __future__ import annotations
 
@@ -290,6 +291,28 @@ def _empty_option(args) -> str | None:
     return None
 
 
+def _cmd_export(args) -> int:
+    from pdjax.output.xdmf import write_xdmf
+    from pdjax.paths import PathError, input_file, output_file
+
+    try:
+        input_file(args.file, "the file argument")
+        out = args.output if args.output is not None else str(Path(args.file).with_suffix(".xdmf"))
+        option = "-o/--output" if args.output is not None else "the description (<file stem>.xdmf)"
+        output_file(out, option, inputs=[args.file], example="run.xdmf")
+        if Path(out).suffix.lower() not in (".xdmf", ".xmf"):
+            raise PathError(f"{option}: {out!r}: ParaView and VisIt open XDMF by its suffix; end the name with "
+                            ".xdmf (or .xmf)")
+        written = write_xdmf(args.file, out)
+    except PathError as e:
+        print(f"pdjax: error: {e}", file=sys.stderr)
+        return 2
+    except (OSError, ValueError) as e:
+        return _file_error(args.file, e)
+    print(f"wrote {written} (open it in ParaView; it reads the frames from {args.file}, which stays beside it)")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     import pdjax
 
@@ -317,6 +340,9 @@ def main(argv: list[str] | None = None) -> int:
     pl.add_argument("file")
     pl.add_argument("--frame", type=int, default=-1, help="frame index (default: the last)")
     pl.add_argument("-o", "--output", help="PNG file; default <file stem>-frame<K>.png")
+    ex = sub.add_parser("export", help="an XDMF description of an output file, for ParaView (no data copied)")
+    ex.add_argument("file")
+    ex.add_argument("-o", "--output", help="XDMF file; default <file stem>.xdmf beside it")
     c = sub.add_parser("calibrate", help="fit s00, alpha (or other parameters) to measured perforation radii")
     c.add_argument("targets", help="calibration TOML file (scene, parameters, [[target]] measurements)")
     c.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a scene field")
@@ -332,14 +358,14 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.cmd is None:  # a usage error, as argparse's own: exit 2, the help on stderr
         ap.print_help(sys.stderr)
-        print("pdjax: error: give a command: run, scenes, metrics, plot or calibrate", file=sys.stderr)
+        print("pdjax: error: give a command: run, scenes, metrics, plot, export or calibrate", file=sys.stderr)
         return 2
     empty = _empty_option(args)
     if empty is not None:
         print(f"pdjax: error: {empty}: the path is empty; give a file name", file=sys.stderr)
         return 2
     cmd = {"run": _cmd_run, "scenes": _cmd_scenes, "metrics": _cmd_metrics, "plot": _cmd_plot,
-           "calibrate": _cmd_calibrate}[args.cmd]
+           "export": _cmd_export, "calibrate": _cmd_calibrate}[args.cmd]
     from pdjax.interrupt import once
 
     with once():  # a second SIGINT (to the process group, from a wrapper) must not cut the first's handling
