@@ -13,7 +13,7 @@ import pdjax
 from pdjax import integrator, stability
 from pdjax.scene import scene_from_dict
 
-pytestmark = pytest.mark.slow  # importing jax-md (flax and its dependencies) alone takes 15-35 s here
+pytestmark = pytest.mark.slow  # importing jax-md (flax and its dependencies) took 34 s here, beside other jobs
 jax_md = pytest.importorskip("jax_md")
 from jax_md import quantity, simulate, space  # noqa: E402
 
