@@ -9,19 +9,10 @@ import pytest
 from pdjax.cli import main
 from pdjax.output.h5md import UNITS, read_frame
 from pdjax.scene import dumps_toml
+from disc import disc
 
-A = 5e-4
-SCENE = {  # the 147-node disc of tests/test_file_safety.py, hit for 20 steps
-    "name": "mda",
-    "description": "147-node disc",
-    "material": {"density": 2700.0, "micromodulus": 7.8092e22, "horizon": 3.0001 * A, "s00": 0.00627},
-    "lattice": {"spacing": A},
-    "target": {"shape": "cylinder", "axis": "y", "center": [0.0, 0.0], "radius": 2e-3, "lo": -1e-3, "hi": 0.0},
-    "clamp": [{"shape": "cylinder", "axis": "y", "center": [0.0, 0.0], "radius": 1.6e-3, "lo": -1e-3, "hi": 0.0, "side": "out"}],
-    "indenter": {"radius": 1e-3, "stiffness": 1e19, "center": [0.0, 0.95e-3, 0.0], "velocity": [0.0, -100.0, 0.0]},
-    "run": {"dt": 5e-8, "steps": 20, "output_every": 10, "bond_kernel": "jax"},
-    "terms": {"contact": False},
-}
+SCENE = disc("mda", clamp=[{"shape": "cylinder", "axis": "y", "center": [0.0, 0.0], "radius": 1.6e-3,  # a ring held
+                             "lo": -1e-3, "hi": 0.0, "side": "out"}])
 
 
 @pytest.fixture(scope="module")

@@ -19,19 +19,9 @@ from pdjax.output.checkpoint import digest
 from pdjax.output.h5md import H5MDWriter, read_checkpoint
 from pdjax.scene import SceneError, dumps_toml
 from pdjax.simulation import resume_scene
+from disc import disc
 
-A = 5e-4
-# a 147-node disc without contact, on the JAX bond kernel (as tests/test_file_safety.py's)
-SCENE = {
-    "name": "forged",
-    "description": "147-node disc",
-    "material": {"density": 2700.0, "micromodulus": 7.8092e22, "horizon": 3.0001 * A, "s00": 0.00627},
-    "lattice": {"spacing": A},
-    "target": {"shape": "cylinder", "axis": "y", "center": [0.0, 0.0], "radius": 2e-3, "lo": -1e-3, "hi": 0.0},
-    "indenter": {"radius": 1e-3, "stiffness": 1e19, "center": [0.0, 0.95e-3, 0.0], "velocity": [0.0, -100.0, 0.0]},
-    "run": {"dt": 5e-8, "steps": 20, "output_every": 10, "bond_kernel": "jax"},
-    "terms": {"contact": False},
-}
+SCENE = disc("forged")
 PRECIOUS = b"my precious results\n"
 
 
