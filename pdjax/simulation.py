@@ -83,13 +83,6 @@ def memory_estimate(scene: Scene) -> tuple[float, float, float]:
     return nodes, ends, (ends + nodes) * BYTES_PER_BOND_END
 
 
-def _physical_memory() -> float | None:
-    try:
-        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
-    except (ValueError, OSError, AttributeError):
-        return None
-
-
 def setup(scene: Scene) -> Simulation:
     """Discretise ``scene``: nodes, bonds, clamped nodes, parameters and static configuration.
 
@@ -101,7 +94,7 @@ def setup(scene: Scene) -> Simulation:
     a = scene.lattice.spacing
     horizon = scene.material.horizon
     nodes, ends, need = memory_estimate(scene)
-    have = _physical_memory()
+    have = lattice.machine_memory()
     if have is not None and need > have:
         raise SceneError(f"scene fields 'lattice.spacing' = {a!r} and 'material.horizon' = {horizon!r}: about "
                          f"{nodes:.3g} nodes with {ends / max(nodes, 1):.3g} bonds each ({ends:.3g} bond ends), "
