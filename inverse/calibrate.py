@@ -39,7 +39,7 @@ from jax.flatten_util import ravel_pytree
 
 from inverse import transforms
 from inverse.optimizers import fit_trend, levenberg_marquardt, local_trends
-from inverse.targets import METRICS, SERIES, SIGMA_FIELD, Target, check_consistent, history_bounds, \
+from inverse.targets import METRICS, PRIOR_METRICS, SERIES, SIGMA_FIELD, Target, check_consistent, history_bounds, \
     last_history_step, sigmas
 from inverse.targets import thetas as target_thetas
 from inverse.uncertainty import UNCERTAINTIES, ensemble_covariance, misfit_scale, posterior_map, probe_long_axis, \
@@ -143,9 +143,6 @@ class Evaluation(NamedTuple):
     top_speed: jnp.ndarray
 
 
-PRIOR_METRICS = ("perforation_radius",)  # with sharp residuals, the metrics whose smooth slope steers a fitted trend:
-# the radius's follows the sharp one's sign (docs/differentiable.md); the ejected fraction's is 12-140x too steep with
-# the other sign at 300-400 m/s (docs/calibration.md, "With a second observable"), and the others are unmeasured
 
 
 class Objective:

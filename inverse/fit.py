@@ -20,7 +20,7 @@ from typing import Callable, Sequence
 
 from inverse.calibrate import Iteration, Result
 from inverse.spec import Spec, default_steps, residual_horizon
-from inverse.targets import Target
+from inverse.targets import FOLLOWED, Target
 from inverse.targets import thetas as target_thetas
 
 
@@ -55,11 +55,12 @@ def build_models(spec: Spec) -> Models:
     sim = pdjax.setup(spec.scene)
     steps = spec.steps or default_steps(spec.scene, spec.targets)
     alpha = True if "alpha" in spec.init else None
-    fwd = make_forward(sim, steps=steps, damage="smooth", alpha=alpha, gradient=spec.gradient)
+    followed = any(getattr(t, m) is not None for t in spec.targets for m in FOLLOWED)  # else nothing carries them
+    fwd = make_forward(sim, steps=steps, damage="smooth", alpha=alpha, gradient=spec.gradient, deflection=followed)
     ref = None
     if spec.residuals == "sharp":
         ref = make_forward(sim, steps=residual_horizon(spec)[0], damage="sharp", alpha=alpha,
-                           temperatures=smooth_metrics.Temperatures(0.0, 0.0, 0.0))
+                           temperatures=smooth_metrics.Temperatures(0.0, 0.0, 0.0), deflection=followed)
     return Models(fwd, ref)
 
 

@@ -27,7 +27,7 @@ from typing import Any, NamedTuple
 import optax
 
 from inverse.optimizers import levenberg_marquardt
-from inverse.targets import ENERGIES, LENGTHS, METRICS, SERIES, SIGMA_FIELD, Target, last_history_step
+from inverse.targets import ENERGIES, LENGTHS, METRICS, PRIOR_METRICS, SERIES, SIGMA_FIELD, Target, last_history_step
 from inverse.transforms import DEFAULT_BOUNDS
 from inverse.uncertainty import UNCERTAINTIES
 from pdjax.forward import PARAMETERS
@@ -201,12 +201,16 @@ def _metric_field(name: str) -> Field:
     text = {"perforation_radius": "measured perforation radius", "back_face_deflection": "measured back-face "
             "deflection", "ejected_fraction": "fraction of the plate's nodes (or mass) moved out of its thickness",
             "mean_damage": "mean damage of the plate (pdjax.metrics)", "absorbed_energy": "the indenter's work on the "
-            "plate; for a projectile, the kinetic energy it lost"}.get(name, name.replace("_", " "))
+            "plate; for a projectile, the kinetic energy it lost", "peak_deflection": "measured peak back-face "
+            "deflection over the run (the retained plate's largest, followed at every step)",
+            "permanent_deflection": "measured permanent back-face deflection (the retained plate's mean "
+            "deflection over the run's last half)"}.get(name, name.replace("_", " "))
     return Field(kind, None, text + unit)
 
 
 _SIGMA_DEFAULT = {  # inverse.targets.sigmas; with an impact-point ensemble at least its standard error
     "radius_sigma": "one lattice column: a^2 / (2 pi r)", "deflection_sigma": "5 % of the value",
+    "peak_sigma": "5 % of the value", "permanent_sigma": "5 % of the value",
     "ejected_sigma": "one node in N", "damage_sigma": "one node in N",
     "energy_sigma": "5 % of the value (needs a value > 0)",
     "history_sigma": "0.1 % of the series' largest value"}
@@ -350,11 +354,22 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
     opt = _optimizer(raw, where, top["residuals"])
     targets = _targets(raw, where, init)
     _check_horizons(where, targets, scene, top)
+    _check_steered(where, targets, top["residuals"])
     history, plot = _output(raw, path)
     truth = _truth(raw, where, init)
     inputs = (path,) + ((scene_file,) if scene_file is not None else ())
     return Spec(path=path, scene=scene, init=init, bounds=bounds, targets=targets, optimizer=opt, history=history,
                 plot=plot, truth=truth, inputs=inputs, **top)
+
+
+def _check_steered(where: str, targets: list[Target], residuals: str) -> None:
+    """With sharp residuals the walk is steered by the smooth slopes of PRIOR_METRICS only (the others'
+    are too far from the sharp model's: docs/calibration.md): a file measuring none of them has no slope."""
+    if residuals == "sharp" and not any(getattr(t, m) is not None for t in targets for m in PRIOR_METRICS):
+        raise SpecError(f"{where}: no target gives {' or '.join(PRIOR_METRICS)}: with residuals = 'sharp' the walk "
+                        "is steered by the smooth model's slope of that metric alone (the other metrics' smooth "
+                        "slopes are too far from the sharp model's to steer it); add a target with "
+                        f"{PRIOR_METRICS[0]}, or set residuals = 'smooth' to fit the smooth model")
 
 
 def _truth(raw: dict, where: str, init: dict[str, float]) -> dict[str, float]:

@@ -5,7 +5,11 @@ experiments (``overrides``, for instance ``{"speed": 200.0}``: they must be para
 `pdjax.forward`, so that all targets run in one vmapped call), the measured perforation radius and/or
 back-face deflection (metres), and their standard uncertainties.
 
-Besides the radius and the deflection, a target can give the ejected fraction (of the plate's nodes,
+The deflection can be the back face's at the read-out (``back_face_deflection``), its peak over the run
+(``peak_deflection``, what a high-speed camera or a witness plate records) or its permanent deflection
+(``permanent_deflection``, the mean over the run's last half: the shape a ringing plate rings about);
+the last two follow every node at every step (`pdjax.deflection`).  Besides the radius and the
+deflections, a target can give the ejected fraction (of the plate's nodes,
 or mass, moved out of its thickness: a weighed plate), the mean damage (`pdjax.metrics`) and the
 absorbed energy (J: the indenter's work on the plate, `pdjax.forward.Outcome`; for a projectile, the
 kinetic energy it lost); benchmarks/ensemble_floor.py measures what each adds (docs/calibration.md).
@@ -40,11 +44,19 @@ from pdjax.forward import PARAMETERS
 # what a target can measure, with the field of its sigma, in the order of the residual rows
 SIGMA_FIELD = {"perforation_radius": "radius_sigma", "back_face_deflection": "deflection_sigma",
                "ejected_fraction": "ejected_sigma", "mean_damage": "damage_sigma",
-               "absorbed_energy": "energy_sigma", "absorbed_energy_history": "history_sigma"}
+               "absorbed_energy": "energy_sigma", "absorbed_energy_history": "history_sigma",
+               "peak_deflection": "peak_sigma", "permanent_deflection": "permanent_sigma"}
 METRICS = tuple(SIGMA_FIELD)
-LENGTHS = ("perforation_radius", "back_face_deflection")  # metres
+FOLLOWED = ("peak_deflection", "permanent_deflection")  # need the deflection followed at every step (pdjax.deflection)
+DEFLECTIONS = ("back_face_deflection",) + FOLLOWED
+LENGTHS = ("perforation_radius",) + DEFLECTIONS  # metres
 ENERGIES = ("absorbed_energy",)  # joules; the others are fractions
 SERIES = ("absorbed_energy_history",)  # joules, one residual row per window of history_steps
+# with sharp residuals, the metrics whose smooth slope steers a fitted trend: the radius's follows the sharp one's
+# sign (docs/differentiable.md); the ejected fraction's is 12-140x too steep with the other sign at 300-400 m/s
+# (docs/calibration.md, "With a second observable"); the peak deflection's is 1.5-160x too flat and of the other
+# sign at s00 = 0.007 (studies/deflection/peak_slopes.py, 250 m/s on the reduced plate); the others are unmeasured
+PRIOR_METRICS = ("perforation_radius",)
 HISTORY_SIGMA = 1e-3  # default sigma of a history window, relative to the series' largest |value|
 
 
@@ -55,7 +67,10 @@ class Target:
     (0..1), ``absorbed_energy`` (J), their uncertainties ``radius_sigma``, ``deflection_sigma`` (m),
     ``ejected_sigma``, ``damage_sigma`` and ``energy_sigma`` (J) (None: the defaults of the module
     doc) and a ``label`` for printing; ``absorbed_energy_history`` (J) at ``history_steps`` with
-    ``history_sigma`` (J, one for every window or one per window) is the series of the module doc."""
+    ``history_sigma`` (J, one for every window or one per window) is the series of the module doc;
+    ``peak_deflection`` and ``permanent_deflection`` (m, `pdjax.metrics`: the back face's largest
+    deflection over the run, and its mean over the run's last half) with ``peak_sigma`` and
+    ``permanent_sigma`` (m)."""
 
     overrides: Mapping[str, float] = field(default_factory=dict)
     perforation_radius: float | None = None
@@ -72,6 +87,10 @@ class Target:
     absorbed_energy_history: Sequence[float] | None = None
     history_steps: Sequence[int] | None = None
     history_sigma: float | Sequence[float] | None = None
+    peak_deflection: float | None = None
+    permanent_deflection: float | None = None
+    peak_sigma: float | None = None
+    permanent_sigma: float | None = None
 
     def __post_init__(self):
         where = f"target '{self.label}'" if self.label else "target"
@@ -180,7 +199,7 @@ def sigmas(targets: Sequence[Target], spacing: float, nodes: int | None = None) 
             if s is None:
                 if metric == "perforation_radius":
                     s = spacing**2 / (2 * math.pi * value) if value > 0 else spacing / math.sqrt(math.pi)
-                elif metric == "back_face_deflection":
+                elif metric in DEFLECTIONS:
                     s = 0.05 * value if value > 0 else 0.01 * spacing
                 elif metric in ENERGIES:  # > 0: Target checks it
                     s = 0.05 * value

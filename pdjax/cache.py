@@ -48,7 +48,7 @@ def enable_compilation_cache() -> None:
     except OSError:
         return
     jax.config.update("jax_compilation_cache_dir", str(root / "xla"))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)  # the default run's chunk compiles in 0.2 s
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 

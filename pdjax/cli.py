@@ -182,10 +182,20 @@ def _run_scene(args, scene, out, dump, ck=None) -> int:
           f"indenter work {float(o['indenter_work']):.4g} J, broken bonds {int(o['broken_bonds'])}")
     f = np.asarray(o["indenter_force"])
     print(f"  indenter force ({f[0]:.4g}, {f[1]:.4g}, {f[2]:.4g}) N; pressure (LAMMPS thermo) {float(o['pressure']):.4g}")
-    print(f"  perforation radius {m['perforation_radius'] * 1e3:.3f} mm, back-face deflection "
-          f"{m['back_face_deflection'] * 1e3:.4f} mm, ejected {m['ejected_fraction']:.4f}, mean damage {m['mean_damage']:.4f}")
+    print(f"  perforation radius {m['perforation_radius'] * 1e3:.3f} mm, ejected {m['ejected_fraction']:.4f}, "
+          f"mean damage {m['mean_damage']:.4f}")
+    print("  back-face deflection " + _deflections(m))
     print(f"  output: {out}" + (f", dump {dump}" if dump else ""))
     return 0
+
+
+def _deflections(m: dict) -> str:
+    """The deflections of a summary line: now, and (when followed at every step) peak and permanent."""
+    now = f"{m['back_face_deflection'] * 1e3:.4f} mm now"
+    if "peak_deflection" not in m:
+        return now + " (metrics.track_deflection = false: no peak or permanent)"
+    return (f"{now}, peak {m['peak_deflection'] * 1e3:.4f} mm, permanent {m['permanent_deflection'] * 1e3:.4f} mm "
+            "(mean over the last half)")
 
 
 def _file_error(path: str, e: Exception, code: int = 2) -> int:
@@ -211,7 +221,11 @@ def _cmd_metrics(args) -> int:
     else:
         print(f"{Path(args.file).name}, frame at step {m['step']} (t = {m['time']:.4g} s):")
         print(f"  perforation radius    {m['perforation_radius'] * 1e3:.4f} mm")
-        print(f"  back-face deflection  {m['back_face_deflection'] * 1e3:.5f} mm")
+        print(f"  back-face deflection  {m['back_face_deflection'] * 1e3:.5f} mm (at this frame)")
+        if "peak_deflection" in m:
+            start, end = fr["deflection_window"]
+            print(f"  peak deflection       {m['peak_deflection'] * 1e3:.5f} mm (steps 0-{end}, every step)")
+            print(f"  permanent deflection  {m['permanent_deflection'] * 1e3:.5f} mm (mean over steps {start}-{end})")
         print(f"  ejected fraction      {m['ejected_fraction']:.5f}")
         print(f"  mean damage           {m['mean_damage']:.5f}")
     return 0

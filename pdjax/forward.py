@@ -69,7 +69,9 @@ class Outcome(NamedTuple):
     """What one simulation returns (float arrays unless stated).
 
     perforation_radius, back_face_deflection (m), ejected_fraction, mean_damage: the smooth metrics
-    (`pdjax.smooth_metrics`);
+    (`pdjax.smooth_metrics`); peak_deflection and permanent_deflection (m): theirs of the nodes'
+    deflections followed at every step (`pdjax.deflection`; the window the last half of the steps),
+    NaN unless the forward follows them (``make_forward(..., deflection=True)``);
     damage [N]: per node (mu-weighted with smooth damage); u, v [3, N]: final displacement, velocity;
     kinetic_energy (J); absorbed_energy (J): the work the indenter did on the body, what a projectile
     whose speed barely changes would lose (the integral of the reaction force times the speed; the
@@ -100,6 +102,8 @@ class Outcome(NamedTuple):
     overflow: jnp.ndarray
     contact_need: neighbor.ContactNeed
     contact_builds: jnp.ndarray
+    peak_deflection: jnp.ndarray = None
+    permanent_deflection: jnp.ndarray = None
 
 
 class ForwardError(RuntimeError):
@@ -140,20 +144,28 @@ def _simulate(model: Model, p: Params, v0, *, config: Config, steps: int, chunk:
             return jax.lax.scan(one, state, None, length=n)
         return run
 
+    def advance(state: State, n: int, works: list) -> State:
+        n_chunks, rest = divmod(n, chunk)
+        if n_chunks:
+            block = steps_of(chunk)
+            if remat in ("nested", "chunk"):
+                block = jax.checkpoint(block)
+            state, w = jax.lax.scan(lambda s, _: block(s, model, p), state, None, length=n_chunks)
+            works.append(w.reshape(-1))
+        if rest:
+            state, w = steps_of(rest)(state, model, p)
+            works.append(w)
+        return state
+
     state = integrator.initial_state(model, config, p, v0)
     observe = make_observer(config)  # the energy balance of pdjax run's guard, at the start and the end
     e_start = observe(state, model, p)["total_energy"]
-    n_chunks, rest = divmod(steps, chunk)
     works = []  # the indenter's work after every step: the reaction-force history (a scalar a step costs nothing)
-    if n_chunks:
-        block = steps_of(chunk)
-        if remat in ("nested", "chunk"):
-            block = jax.checkpoint(block)
-        state, w = jax.lax.scan(lambda s, _: block(s, model, p), state, None, length=n_chunks)
-        works.append(w.reshape(-1))
-    if rest:
-        state, w = steps_of(rest)(state, model, p)
-        works.append(w)
+    followed = config.deflection_axis is not None
+    half = steps // 2 if followed else 0  # the permanent deflection's window: the last half (pdjax.deflection)
+    state = advance(state, half, works)
+    total_half = state.deflection.total if followed else None
+    state = advance(state, steps - half, works)
     excess = observe(state, model, p)["total_energy"] - e_start - state.indenter_work
     budget = jnp.abs(e_start) + jnp.abs(state.indenter_work)
     live = integrator.live_bonds(config, state, model, p)
@@ -162,7 +174,12 @@ def _simulate(model: Model, p: Params, v0, *, config: Config, steps: int, chunk:
         real = config.parallel.nodes.real
         state, dmg = state._replace(u=real(state.u), v=real(state.v)), real(dmg)
         model = dataclasses.replace(model, volume=real(model.volume))
-    m = metric(state.u, dmg)
+    peak = mean = None
+    if followed:
+        cut = (lambda a: a) if config.parallel.nodes is None else config.parallel.nodes.real
+        peak, mean = cut(state.deflection.peak), cut(state.deflection.total - total_half) / (steps - half)
+    m = metric(state.u, dmg, peak, mean)
+    nan = jnp.full((), jnp.nan, state.u.dtype)
     v2 = jnp.sum(state.v * state.v, axis=0)
     finite = jnp.all(jnp.isfinite(state.u)) & jnp.all(jnp.isfinite(state.v))
     if config.contact:
@@ -171,6 +188,7 @@ def _simulate(model: Model, p: Params, v0, *, config: Config, steps: int, chunk:
         overflow, builds = jnp.asarray(False), jnp.zeros((), jnp.int32)
         need = neighbor.ContactNeed(*[jnp.zeros((), jnp.int32)] * len(neighbor.ContactNeed._fields))
     return Outcome(perforation_radius=m["perforation_radius"], back_face_deflection=m["back_face_deflection"],
+                   peak_deflection=m.get("peak_deflection", nan), permanent_deflection=m.get("permanent_deflection", nan),
                    ejected_fraction=m["ejected_fraction"], mean_damage=m["mean_damage"], damage=dmg,
                    u=state.u, v=state.v, kinetic_energy=0.5 * p.density * jnp.sum(model.volume * v2),
                    absorbed_energy=state.indenter_work, energy_history=jnp.concatenate(works),
@@ -533,7 +551,7 @@ jax.tree_util.register_dataclass(Forward, data_fields=["model", "params", "v0"],
 def make_forward(sim, *, steps: int | None = None, chunk: int | None = None, remat: str = "nested",
                  damage: str | None = None, alpha: bool | None = None, gradient: str = "full",
                  temperatures: smooth_metrics.Temperatures | None = None,
-                 devices: Sequence[Any] | str | None = "auto") -> Forward:
+                 devices: Sequence[Any] | str | None = "auto", deflection: bool = False) -> Forward:
     """The simulation ``sim`` (from `pdjax.setup`) as a pure function of its parameters.
 
     steps: number of time steps (default the scene's run.steps); chunk: steps per checkpointed chunk
@@ -545,7 +563,9 @@ def make_forward(sim, *, steps: int | None = None, chunk: int | None = None, rem
     derivative of the smooth model) or 'frozen' (breaking differentiated at a frozen stretch history,
     bounded over long horizons, see the module doc); temperatures: of the smooth metrics (default the
     scene's [metrics] temperatures); devices: what `Forward.map` splits its batch over
-    (`pdjax.devices`: "auto", every device of jax.devices(), when there are several; None: one).
+    (`pdjax.devices`: "auto", every device of jax.devices(), when there are several; None: one);
+    deflection: follow every node's deflection at every step, for the outcome's peak and permanent
+    deflections (off by default: a calibration to radii carries nothing for them).
     SceneError (a ValueError) when JAX is in 32-bit mode and the scene runs float64 or has contact
     (`pdjax.enable_x64`)."""
     scene = sim.scene
@@ -561,8 +581,8 @@ def make_forward(sim, *, steps: int | None = None, chunk: int | None = None, rem
         raise ValueError(f"scene field 'run.setup_at' = {list(scene.run.setup_at)!r}: the differentiable forward "
                          "runs the scene as one LAMMPS run; join the script's run commands, or use pdjax.run")
     history = sim.config.s0_history if alpha is None else bool(alpha) and sim.config.breakage
-    config = sim.config.replace(damage=damage, s0_history=history,
-                                 damage_gradient=gradient)
+    config = sim.config.replace(damage=damage, s0_history=history, damage_gradient=gradient,
+                                deflection_axis=int(scene.impact_axis) if deflection else None)
     vel = np.asarray(sim.params.indenter_velocity, np.float64)
     speed = float(np.linalg.norm(vel))
     direction = tuple(float(d) for d in (vel / speed if speed > 0 else np.zeros(3)))

@@ -18,7 +18,7 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from pdjax import material, neighbor
+from pdjax import deflection, material, neighbor
 from pdjax.partition import constrain_state
 from pdjax.model import Config, Model, Params, State
 from pdjax.terms import bond_kernel, breakage, contact, indenter, pmb, smooth_breakage
@@ -210,8 +210,11 @@ def make_step(config: Config) -> Callable[[State, Model, Params], State]:
         work = state.indenter_work
         if config.indenter:  # the moving penalty does work F . v_indenter on the body; trapezoid rule
             work = work + 0.5 * p.dt * jnp.dot(state.indenter_force + out.indenter_force, p.indenter_velocity)
+        followed = state.deflection
+        if config.deflection_axis is not None:
+            followed = deflection.update(followed, u, config.deflection_axis)
         new = State(step=n, u=u, v=v, f=out.f, bonds=out.bonds, contact=out.contact,
-                    indenter_force=out.indenter_force, indenter_work=work)
+                    indenter_force=out.indenter_force, indenter_work=work, deflection=followed)
         return constrain_state(new, config.parallel.nodes)  # a split plate: each step keeps the layout it started with
 
     return step
@@ -235,7 +238,8 @@ def initial_state(model: Model, config: Config, p: Params, v0=None) -> State:
     if bonds is not None and bonds.s0 is not None:  # the set-up call tests bonds but leaves s0 alone
         out = out._replace(bonds=out.bonds._replace(s0=bonds.s0))
     state = State(step=jnp.asarray(0, jnp.int32), u=u, v=v, f=out.f, bonds=out.bonds, contact=out.contact,
-                  indenter_force=out.indenter_force, indenter_work=jnp.zeros((), dtype))
+                  indenter_force=out.indenter_force, indenter_work=jnp.zeros((), dtype),
+                  deflection=None if config.deflection_axis is None else deflection.init(n, dtype))
     return constrain_state(state, config.parallel.nodes)
 
 

@@ -5,7 +5,10 @@ With the plate's thickness along the impact axis (y by default):
 - nodes are grouped into lattice columns by their initial in-plane coordinates; a column is *open* if
   none of its nodes is retained; r_hole = sqrt(open columns * a^2 / pi);
 - back-face deflection: the largest -(y - y0) among retained nodes of the bottom lattice layer
-  (0 when none is retained);
+  (0 when none is retained), at the frame's instant;
+- peak deflection: the largest of those nodes' own peak deflections over the run so far, and permanent
+  deflection: the largest of their mean deflections over the last half of the run so far, both followed
+  at every step (`pdjax.deflection`): what a ringing plate's one frame cannot tell;
 - ejected fraction: the fraction of nodes with |y - y0| >= thickness; mean damage;
 - debris (`debris`, not part of `compute`): how far below the back face and how far from the target's
   axis the ejected nodes are.
@@ -45,13 +48,31 @@ def perforation_radius(x0, x, damage, spacing: float, thickness: float, axis: in
     return float(np.sqrt(n_open * spacing**2 / np.pi))
 
 
-def back_face_deflection(x0, x, damage, spacing: float, thickness: float, axis: int = 1) -> float:
-    """Largest -(y - y0) (m) among retained nodes of the bottom layer."""
+def _largest_retained(x0, x, damage, value, spacing: float, thickness: float, axis: int) -> float:
+    """Largest ``value`` [N] among retained nodes of the bottom layer (0 when none is retained)."""
     bottom = x0[:, axis] <= x0[:, axis].min() + 0.5 * spacing
     keep = bottom & retained(x0, x, damage, thickness, axis)
     if not np.any(keep):
         return 0.0
-    return float(np.max(x0[keep, axis] - x[keep, axis])) + 0.0  # + 0.0: no "-0.0" for an untouched face
+    return float(np.max(np.asarray(value, float)[keep])) + 0.0  # + 0.0: no "-0.0" for an untouched face
+
+
+def back_face_deflection(x0, x, damage, spacing: float, thickness: float, axis: int = 1) -> float:
+    """Largest -(y - y0) (m) among retained nodes of the bottom layer."""
+    return _largest_retained(x0, x, damage, x0[:, axis] - x[:, axis], spacing, thickness, axis)
+
+
+def peak_deflection(x0, x, damage, peak, spacing: float, thickness: float, axis: int = 1) -> float:
+    """Largest peak deflection (m; ``peak`` [N], each node's largest -(y - y0) so far) among the nodes of
+    the bottom layer this frame retains: the plug and the debris, which have left, do not count."""
+    return _largest_retained(x0, x, damage, peak, spacing, thickness, axis)
+
+
+def permanent_deflection(x0, x, damage, mean, spacing: float, thickness: float, axis: int = 1) -> float:
+    """Largest mean deflection (m; ``mean`` [N], each node's -(y - y0) averaged over the window of
+    `pdjax.deflection.window`) among the bottom-layer nodes this frame retains: the shape the intact
+    plate rings about."""
+    return _largest_retained(x0, x, damage, mean, spacing, thickness, axis)
 
 
 def ejected_fraction(x0, x, thickness: float, axis: int = 1) -> float:
@@ -74,15 +95,21 @@ def debris(x0, x, thickness: float, axis: int = 1, quantile: float = 0.9) -> dic
             "spread": float(np.quantile(off, quantile))}
 
 
-def compute(x0, x, damage, spacing: float, thickness: float, axis: int = 1) -> dict[str, float]:
-    """All metrics of one frame as a dict (metres, fractions)."""
+def compute(x0, x, damage, spacing: float, thickness: float, axis: int = 1, peak=None, mean=None) -> dict[str, float]:
+    """All metrics of one frame as a dict (metres, fractions); with each node's ``peak`` and ``mean``
+    deflection [N] (`pdjax.deflection`), the peak and permanent deflections too."""
     x0, x, damage = np.asarray(x0, float), np.asarray(x, float), np.asarray(damage, float)
-    return {
+    out = {
         "perforation_radius": perforation_radius(x0, x, damage, spacing, thickness, axis),
         "back_face_deflection": back_face_deflection(x0, x, damage, spacing, thickness, axis),
         "ejected_fraction": ejected_fraction(x0, x, thickness, axis),
         "mean_damage": float(np.mean(damage)),
     }
+    if peak is not None:
+        out["peak_deflection"] = peak_deflection(x0, x, damage, peak, spacing, thickness, axis)
+    if mean is not None:
+        out["permanent_deflection"] = permanent_deflection(x0, x, damage, mean, spacing, thickness, axis)
+    return out
 
 
 class NonFinite(ValueError):
@@ -105,11 +132,12 @@ def nonfinite(**quantities) -> str | None:
 def of_frame(frame: dict) -> dict[str, float]:
     """`compute` for a frame as `pdjax.output.h5md.read_frame` returns it (its stored spacing, thickness,
     axis); `NonFinite` when its positions or damage hold NaN or infinity."""
-    why = nonfinite(positions=frame["position"], damage=frame["damage"])
+    extra = {k: frame[k] for k in ("peak_deflection", "deflection_mean") if k in frame}
+    why = nonfinite(positions=frame["position"], damage=frame["damage"], **extra)
     if why is not None:
         raise NonFinite(f"the frame at step {frame['step']} has non-finite (NaN or infinite) {why}: the run went "
                         "unstable by then, and this frame has no metrics; read an earlier frame (--frame K), or "
                         "rerun with a smaller run.dt and output.stability_check = true")
     par = frame["parameters"]
     return compute(frame["reference_position"], frame["position"], frame["damage"], float(par["spacing"]),
-                   float(par["thickness"]), int(par["axis"]))
+                   float(par["thickness"]), int(par["axis"]), frame.get("peak_deflection"), frame.get("deflection_mean"))

@@ -69,6 +69,7 @@ class Config:
     bond_kernel: str = "jax"  # or "compiled": the bond family in one compiled pass (pdjax.terms.bond_kernel)
     contact_kernel: str = "jax"  # or "compiled": pairs outside the family searched per call (pdjax.terms.contact_kernel)
     first_break: int = 2  # no s0 history: the first step that can break bonds (1 after a set-up at step 0, integrator.initial_state)
+    deflection_axis: Optional[int] = None  # follow each node's deflection along this axis at every step (pdjax.deflection)
     capacities: Capacities = Capacities()
     parallel: Parallel = Parallel()
 
@@ -131,7 +132,9 @@ class State(NamedTuple):
     """step; displacement u and velocity v [3, N]; force density f [3, N] at the current positions;
     the bonds' breakage state (`pdjax.terms.breakage.SharpBonds` or
     `pdjax.terms.smooth_breakage.SmoothBonds`; None without breakage); the contact list (None without
-    contact); the indenter's force on the nodes (newtons, [3]) and the work it has done (J)."""
+    contact); the indenter's force on the nodes (newtons, [3]) and the work it has done (J); each
+    node's peak and summed deflection (`pdjax.deflection.Deflection`; None unless
+    ``Config.deflection_axis`` is set)."""
 
     step: jnp.ndarray
     u: jnp.ndarray
@@ -141,3 +144,4 @@ class State(NamedTuple):
     contact: Optional[ContactList]
     indenter_force: jnp.ndarray
     indenter_work: jnp.ndarray
+    deflection: Any = None

@@ -109,8 +109,9 @@ def state_specs(state: State) -> State:
     bonds = state.bonds
     if bonds is not None:  # each breakage state: bond arrays [N, M] and s0 [N]
         bonds = jax.tree.map(lambda a: rows if a.ndim == 2 else node1, bonds)
+    followed = None if state.deflection is None else jax.tree.map(lambda _: node1, state.deflection)
     return State(step=P(), u=node2, v=node2, f=node2, bonds=bonds, contact=clist, indenter_force=P(),
-                 indenter_work=P())
+                 indenter_work=P(), deflection=followed)
 
 
 def place_state(state: State, nodes: NodeSplit | None) -> State:

@@ -145,6 +145,8 @@ SCHEMA: dict[str, dict[str, tuple]] = {
                                                    "default 0.1 lattice spacing (0: sharp)"),
         "deflection_temperature": ("nonnegative", None, "smooth metrics: temperature (m) of the soft maximum of the "
                                                        "deflection; default 0.05 lattice spacing (0: sharp)"),
+        "track_deflection": ("bool", True, "follow each node's deflection along the axis at every step, for the peak "
+                             "and permanent back-face deflections (two values per node in the state and the frames)"),
     },
     "output": {
         "path": ("str", None, "HDF5 file; default <scene name>.h5"),

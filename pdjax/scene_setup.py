@@ -112,4 +112,5 @@ def config_from_scene(scene: Scene, has_clamps: bool, n_nodes: int, tables: dict
                   bond_kernel=bond_kernel.choose(scene.run.bond_kernel, bonds=t.bonds, one_material=tables is None),
                   contact_kernel=contact_kernel.choose(scene.run.contact_kernel, used=t.contact,
                                                        one_material=tables is None),
-                  first_break=1 if 0 in scene.run.setup_at else 2, **shape)
+                  first_break=1 if 0 in scene.run.setup_at else 2,
+                  deflection_axis=scene.impact_axis if scene.metrics.track_deflection else None, **shape)

@@ -8,6 +8,7 @@ chunks); around it, this loop only writes output, updates the progress bar and c
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import time
@@ -19,12 +20,12 @@ from typing import Any, Callable
 import jax.numpy as jnp
 import numpy as np
 
-from pdjax import interrupt, lattice, metrics, partition, sanity
+from pdjax import deflection, interrupt, lattice, metrics, partition, sanity
 from pdjax.bonds import Family, build_family
 from pdjax.model import Config, Model, Params, State
 from pdjax.output import dump as dump_io
 from pdjax.output.checkpoint import Checkpoint, grown_fields
-from pdjax.output.h5md import H5MDWriter, read_checkpoint
+from pdjax.output.h5md import H5MDWriter, read_checkpoint, read_deflection_sums
 from pdjax.runner import Runner
 from pdjax.scene import Scene, SceneError
 # the scene set-up helpers, re-exported: pdjax.simulation.node_types ... stay importable
@@ -163,13 +164,19 @@ def _frame(sim: Simulation, state: State, obs: dict) -> tuple[dict, dict]:
     u = np.asarray(state.u, np.float64)[:, :n].T
     parts = {"position": sim.reference_positions + u, "velocity": np.asarray(state.v, np.float64)[:, :n].T,
              "damage": np.asarray(obs["damage"], np.float64)}
+    if state.deflection is not None:
+        parts["peak_deflection"] = np.asarray(state.deflection.peak, np.float64)[:n]
+        parts["deflection_sum"] = np.asarray(state.deflection.total, np.float64)[:n]
     scalars = {k: np.asarray(v) for k, v in obs.items() if k not in ("damage", "finite")}
     return parts, scalars
 
 
-def frame_metrics(sim: Simulation, position: np.ndarray, damage: np.ndarray) -> dict[str, float]:
+def frame_metrics(sim: Simulation, position: np.ndarray, damage: np.ndarray, peak: np.ndarray | None = None,
+                  mean: np.ndarray | None = None) -> dict[str, float]:
+    """`pdjax.metrics.compute` of a frame of ``sim`` (with the nodes' peak and mean deflections, when followed)."""
     s = sim.scene
-    return metrics.compute(sim.reference_positions, position, damage, s.lattice.spacing, s.thickness, s.impact_axis)
+    return metrics.compute(sim.reference_positions, position, damage, s.lattice.spacing, s.thickness, s.impact_axis,
+                           peak, mean)
 
 
 def run(sim: Simulation, *, output: str | Path | None = None, dump: str | Path | None = None,
@@ -252,7 +259,7 @@ def _run(sim: Simulation, output, dump, progress, check_stability, limits, log, 
         if frames is not None:
             frames.close()
     wall = time.perf_counter() - t_start
-    m = frame_metrics(sim, parts["position"], parts["damage"])
+    m = frame_metrics(sim, parts["position"], parts["damage"], parts.get("peak_deflection"), frames.mean)
     builds = int(state.contact.builds) if state.contact is not None else 0
     return RunResult(path=Path(output) if output is not None else None, steps=scene.run.steps, wall_s=wall,
                      compile_s=runner.compile_s, step_s=runner.step_s,
@@ -284,6 +291,10 @@ class _Frames:
         self.writer = self.dump_fh = self.runner = None
         self.last = None  # the dump's last frame as `dump_io.frame_record` gives it, for the checkpoint
         self.e0, self.step = 0.0, 0  # step: the last frame emitted (or resumed from)
+        self.history, self.mean = deflection.History(), None  # the sums the permanent deflection's window needs
+        if resume is not None and output is not None and sim.config.deflection_axis is not None:
+            for step, total in read_deflection_sums(output, resume.step):
+                self.history.add(step, total)
         nodes = sim.config.parallel.nodes
         self.devices = nodes.devices if nodes is not None else 1
         if dump is not None:  # before the output is rewritten: a dump that cannot go on stops the resume here
@@ -295,9 +306,22 @@ class _Frames:
             self.close()
             raise
 
+    def follow(self, step: int, parts: dict) -> dict[str, float]:
+        """The frame's peak and permanent deflection (none when not followed); ``mean``, its nodes' mean
+        deflection over the window, kept for the run's summary."""
+        if "deflection_sum" not in parts:
+            return {}
+        start, total0 = self.history.add(step, parts["deflection_sum"])
+        self.mean = deflection.mean(parts["deflection_sum"], total0, step, start, np.zeros(len(total0)))
+        s, frame = self.sim.scene, (self.sim.reference_positions, parts["position"], parts["damage"])
+        shape = (s.lattice.spacing, s.thickness, s.impact_axis)
+        return {"peak_deflection": np.asarray(metrics.peak_deflection(*frame, parts["peak_deflection"], *shape)),
+                "permanent_deflection": np.asarray(metrics.permanent_deflection(*frame, self.mean, *shape))}
+
     def emit(self, state, obs) -> dict:
         parts, scalars = _frame(self.sim, state, obs)
         step, t = int(state.step), float(state.step) * self.sim.scene.run.dt
+        scalars.update(self.follow(step, parts))
         self.step = step
         with interrupt.deferred():  # a frame is written whole, its resume state included
             if self.dump_fh is not None:
@@ -337,7 +361,9 @@ def _start(runner: Runner, resume: Checkpoint | None, frames: _Frames, sim: Simu
     state = runner.restore(resume.state, resume.grown, resume.reallocations, resume.switched_at)
     obs = runner.observe(state)
     frames.e0, frames.step = resume.e0, int(state.step)
-    return state, obs, _frame(sim, state, obs)[0]
+    parts = _frame(sim, state, obs)[0]
+    frames.follow(frames.step, parts)
+    return state, obs, parts
 
 
 def _loop(runner: Runner, first: tuple, frames: _Frames, check: bool, lim, bar, sim: Simulation):
@@ -619,7 +645,22 @@ def resume_error(sim: Simulation, ck: Checkpoint) -> str | None:
     """Why the resume state ``ck`` cannot continue ``sim`` (the scene set up from the file it was read
     from), or None: its capacities within what the nodes can need, its arrays those of a state of
     ``sim``.  `pdjax.output.checkpoint.unpack` has checked each field on its own."""
-    return _grown_error(sim, ck) or _shape_error(sim, ck)
+    return _grown_error(sim, ck) or _shape_error(sim, ck) or _deflection_error(ck)
+
+
+def _deflection_error(ck: Checkpoint) -> str | None:
+    """Why ``ck``'s followed deflections cannot be a run's, or None: they are finite, and a node's peak,
+    the largest of its deflections from 0 at step 0, is >= 0."""
+    d = ck.state.deflection
+    if d is None:
+        return None
+    for name, a in (("peak", d.peak), ("total", d.total)):
+        a = np.asarray(a, float)
+        if not np.all(np.isfinite(a)) or (name == "peak" and np.any(a < 0)):
+            shown = "non-finite values" if not np.all(np.isfinite(a)) else f"a value of {float(a.min()):g}"
+            return (f"is damaged: field 'tree.deflection.{name}' holds {shown}: each node's "
+                    + ("peak deflection starts at 0 and only grows" if name == "peak" else "summed deflection is finite"))
+    return None
 
 
 def check_devices(ck: Any, sim: Simulation, path: str | Path) -> None:
@@ -655,4 +696,8 @@ def _resume(path, scene: Scene, ck, devices, dump, kwargs) -> RunResult:
         if chosen:
             sim = partition.split(sim, chosen)
     check_devices(ck, sim, path)
+    if ck is not None and ck.state.deflection is None and sim.config.deflection_axis is not None:
+        # a run that did not follow the deflection (metrics.track_deflection = false, or a pdjax from before
+        # it) cannot start now: its peak so far is unknown; it goes on as it was
+        sim = dataclasses.replace(sim, config=sim.config.replace(deflection_axis=None))
     return run(sim, output=path, dump=dump, resume=ck, **kwargs)

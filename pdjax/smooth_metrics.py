@@ -101,6 +101,24 @@ def _safe_sqrt(x: jnp.ndarray) -> jnp.ndarray:
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)
 
 
+def _soft_largest(value: jnp.ndarray, r: jnp.ndarray, log_r: jnp.ndarray, t_defl: float) -> jnp.ndarray:
+    """The soft largest ``value`` of the bottom layer's retained nodes (soft retained ``r``, its log
+    ``log_r``): the r-weighted soft max of the gated value e = r v + (1 - r) v_low (v exactly where
+    r = 1), times g = soft "any bottom node retained" (the module doc)."""
+    e = r * value + (1.0 - r) * jnp.min(value)
+    anyone = 1.0 - jnp.prod(1.0 - r)
+    if t_defl == 0.0:
+        has = r > 0
+        top = jnp.where(jnp.any(has), jnp.max(jnp.where(has, e, -jnp.inf)), 0.0)
+    else:
+        lw = log_r + e / t_defl  # log(r_i exp(e_i / T))
+        shift = jax.lax.stop_gradient(jnp.max(lw))
+        w = jnp.exp(lw - jnp.where(jnp.isfinite(shift), shift, 0.0))
+        s = jnp.sum(w)
+        top = jnp.where(s > 0, jnp.sum(w * e) / jnp.where(s > 0, s, 1.0), 0.0)
+    return anyone * top + 0.0  # + 0.0: no "-0.0" for an untouched face
+
+
 def make_metrics(x0: np.ndarray, spacing: float, thickness: float, axis: int = 1,
                  temperatures: Temperatures = Temperatures()) -> MetricsFn:
     """Build ``metrics(u, damage)`` for the plate with reference positions ``x0`` [N, 3].
@@ -109,7 +127,9 @@ def make_metrics(x0: np.ndarray, spacing: float, thickness: float, axis: int = 1
     function has only elementwise ops, gathers and reductions (jit/vmap/grad friendly).  It takes
     u [3, N] (displacement, m) and damage [N] and returns a dict of jnp arrays:
     ``perforation_radius`` (m), ``back_face_deflection`` (m), ``ejected_fraction`` (of the nodes, soft),
-    ``mean_damage``, ``open_columns`` (soft count) and ``retained`` ([N], soft 0..1).
+    ``mean_damage``, ``open_columns`` (soft count) and ``retained`` ([N], soft 0..1); given each node's
+    ``peak`` and ``mean`` deflection [N] (`pdjax.deflection`), ``peak_deflection`` and
+    ``permanent_deflection`` (m) too, the soft largest of those values as the deflection's.
     """
     x0 = np.asarray(x0, dtype=np.float64)
     if x0.ndim != 2 or x0.shape[1] != 3 or x0.shape[0] == 0:
@@ -133,7 +153,8 @@ def make_metrics(x0: np.ndarray, spacing: float, thickness: float, axis: int = 1
     y0 = jnp.asarray(x0[:, axis])
     cell = spacing**2
 
-    def metrics(u: jnp.ndarray, damage: jnp.ndarray) -> dict:
+    def metrics(u: jnp.ndarray, damage: jnp.ndarray, peak: jnp.ndarray | None = None,
+                mean: jnp.ndarray | None = None) -> dict:
         u, damage = jnp.asarray(u), jnp.asarray(damage)
         if u.shape != (3, n) or damage.shape != (n,):
             raise ValueError(f"expected u [3, {n}] and damage [{n}], got {u.shape} and {damage.shape}")
@@ -149,28 +170,17 @@ def make_metrics(x0: np.ndarray, spacing: float, thickness: float, axis: int = 1
         open_columns = jnp.sum(jnp.prod(factor[table], axis=-1))
         radius = _safe_sqrt(open_columns * cell / np.pi)
 
-        # back face: r-weighted soft max of the gated deflection e over the bottom layer, times
-        # g = soft "any bottom node retained"; e = r d + (1 - r) d_low is d exactly where r = 1
-        d = (y0 - y)[bottom]
-        r_b = r[bottom]
-        e = r_b * d + (1.0 - r_b) * jnp.min(d)
-        anyone = 1.0 - jnp.prod(1.0 - r_b)
-        if t_defl == 0.0:
-            has = r_b > 0
-            top = jnp.where(jnp.any(has), jnp.max(jnp.where(has, e, -jnp.inf)), 0.0)
-        else:
-            lw = (lg_d + lg_l)[bottom] + e / t_defl  # log(r_i exp(e_i / T))
-            shift = jax.lax.stop_gradient(jnp.max(lw))
-            w = jnp.exp(lw - jnp.where(jnp.isfinite(shift), shift, 0.0))
-            s = jnp.sum(w)
-            top = jnp.where(s > 0, jnp.sum(w * e) / jnp.where(s > 0, s, 1.0), 0.0)
-        deflection = anyone * top + 0.0  # + 0.0: no "-0.0" for an untouched face
-
+        r_b, lg_b = r[bottom], (lg_d + lg_l)[bottom]
+        largest = lambda value: _soft_largest(value[bottom], r_b, lg_b, t_defl)  # noqa: E731
         # ejected: out of the plate's thickness, the complement of the length gate (at T = 0 exactly
         # pdjax.metrics.ejected_fraction); mean damage needs no gate
         ejected = jnp.mean(1.0 - g_l)
-        return {"perforation_radius": radius, "back_face_deflection": deflection,
-                "ejected_fraction": ejected, "mean_damage": jnp.mean(damage.astype(dtype)),
-                "open_columns": open_columns, "retained": r}
+        out = {"perforation_radius": radius, "back_face_deflection": largest(y0 - y),
+               "ejected_fraction": ejected, "mean_damage": jnp.mean(damage.astype(dtype)),
+               "open_columns": open_columns, "retained": r}
+        for name, value in (("peak_deflection", peak), ("permanent_deflection", mean)):
+            if value is not None:  # each node's peak or mean deflection (pdjax.deflection), gated the same way
+                out[name] = largest(jnp.asarray(value))
+        return out
 
     return metrics

@@ -632,10 +632,15 @@ def test_optimizer_defaults_follow_the_residual_model(tmp_path):
     assert (o["jacobian_every"], o["roughness"], o["min_step"]) == (2, 0.05, 0.1)
     p.write_text(body.format(extra='[optimizer]\nmethod = "adam"'))
     assert "min_step" not in load_spec(p).optimizer  # a trust radius is Levenberg-Marquardt's only
-    p.write_text(body.replace("perforation_radius = 2e-3", "ejected_fraction = 0.03\nejected_sigma = 1e-3").format(extra=""))
+    smooth = 'residuals = "smooth"'  # without a radius, sharp residuals have no slope to steer by (below)
+    p.write_text(body.replace("perforation_radius = 2e-3", "ejected_fraction = 0.03\nejected_sigma = 1e-3").format(extra=smooth))
     t = load_spec(p).targets[0]
     assert (t.ejected_fraction, t.ejected_sigma, t.perforation_radius) == (0.03, 1e-3, None)
-    p.write_text(body.replace("perforation_radius = 2e-3", "absorbed_energy = 14.5\nenergy_sigma = 0.2").format(extra=""))
+    p.write_text(body.replace("perforation_radius = 2e-3", "absorbed_energy = 14.5\nenergy_sigma = 0.2").format(extra=smooth))
     t = load_spec(p).targets[0]
     assert (t.absorbed_energy, t.energy_sigma, t.perforation_radius) == (14.5, 0.2, None)
+    # sharp residuals with no radius: their walk stopped after max_iter iterations at the start, in fit_trend
+    p.write_text(body.replace("perforation_radius = 2e-3", "absorbed_energy = 14.5").format(extra=""))
+    with pytest.raises(SpecError, match="no target gives perforation_radius"):
+        load_spec(p)
 

@@ -168,8 +168,11 @@ def test_text_dump(result):
 def test_metrics_of_the_run(result):
     sim, res, h5, _ = result
     fr = read_frame(h5)
-    m = pdjax.metrics.compute(fr["reference_position"], fr["position"], fr["damage"], A, 1e-3, 1)
+    m = pdjax.metrics.compute(fr["reference_position"], fr["position"], fr["damage"], A, 1e-3, 1,
+                              fr["peak_deflection"], fr["deflection_mean"])
     assert m == pytest.approx(res.metrics)
+    assert set(m) == {"perforation_radius", "back_face_deflection", "ejected_fraction", "mean_damage",
+                      "peak_deflection", "permanent_deflection"}
     bottom = sim.reference_positions[:, 1] < -1e-3 + 0.5 * A
     assert res.metrics["back_face_deflection"] == pytest.approx(np.max(-(fr["position"][bottom, 1] - sim.reference_positions[bottom, 1])))
 

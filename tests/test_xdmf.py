@@ -54,6 +54,7 @@ def test_paraviews_reader_sees_every_frame_as_pdjax_does(run, capsys):
         np.testing.assert_array_equal(data["velocity"], velocity[k])
         np.testing.assert_allclose(data["displacement"], fr["position"] - fr["reference_position"], rtol=0, atol=1e-18)
         np.testing.assert_array_equal(data["clamped"], clamped.astype(np.int8))
+        np.testing.assert_array_equal(data["peak_deflection"], fr["peak_deflection"])
     assert np.abs(seen[-1][2]["displacement"]).max() > 1e-7 and 0 < clamped.sum() < len(clamped)
 
 

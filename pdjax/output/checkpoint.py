@@ -23,12 +23,13 @@ from typing import Any
 import jax
 import numpy as np
 
+from pdjax.deflection import Deflection
 from pdjax.model import Capacities, Config, State
 from pdjax.neighbor import ContactList, ContactNeed
 from pdjax.terms.breakage import SharpBonds
 from pdjax.terms.smooth_breakage import SmoothBonds
 
-_TYPES = {t.__name__: t for t in (State, ContactList, ContactNeed, SharpBonds, SmoothBonds)}
+_TYPES = {t.__name__: t for t in (State, ContactList, ContactNeed, SharpBonds, SmoothBonds, Deflection)}
 # what the run core changes while it runs (pdjax.runner); the rest of Config comes from the scene
 GROWN = tuple(f.name for f in dataclasses.fields(Capacities))
 FORMAT = 2  # the stored layout (2: the bonds' breakage as one field of State); `unpack` refuses any other
@@ -120,6 +121,8 @@ def _decode(spec: Any, blob: np.ndarray, offsets: list[int], where: str = "tree"
     if cls is None:
         raise _damaged(f"{where}.type", spec["type"], f"allowed: {', '.join(_TYPES)}")
     fields = spec.get("fields")
+    if isinstance(fields, dict):  # a field added since (a default of None: State.deflection) may be absent
+        fields = {**{k: None for k in cls._field_defaults if cls._field_defaults[k] is None}, **fields}
     if not isinstance(fields, dict) or set(fields) != set(cls._fields):
         raise _damaged(f"{where}.fields", sorted(fields) if isinstance(fields, dict) else fields,
                        f"a {cls.__name__} has the fields {', '.join(cls._fields)}")

@@ -47,7 +47,8 @@ _SLOTS = ("a", "b")
 UNITS = {"position": "m", "velocity": "m s-1", "reference_position": "m", "kinetic_energy": "J",
          "bond_energy": "J", "contact_energy": "J", "indenter_energy": "J", "total_energy": "J",
          "indenter_work": "J", "indenter_force": "N", "indenter_penetration": "m", "ke_density": "J m-3",
-         "virial": "J", "max_speed": "m s-1"}
+         "virial": "J", "max_speed": "m s-1", "peak_deflection": "m", "deflection_sum": "m",
+         "permanent_deflection": "m"}
 
 
 def _version() -> str:
@@ -673,6 +674,21 @@ def read_checkpoint(path: str | Path) -> tuple[dict[str, Any], Checkpoint | None
         return params, c
 
 
+def read_deflection_sums(path: str | Path, upto: int) -> list[tuple[int, np.ndarray]]:
+    """(step, each node's summed deflection) of the frames up to step ``upto`` from which a later
+    read-out's window (`pdjax.deflection.window`) may start: what a resumed run's history needs."""
+    from pdjax import deflection
+
+    with open_file(path) as f, reading(path):
+        g = _child(particles_group(f, path), "deflection_sum")
+        if g is None:
+            return []
+        steps = np.asarray(g["step"][:], np.int64)
+        start = deflection.window(steps[steps <= upto], upto)
+        keep = np.nonzero((steps >= start) & (steps <= upto))[0]
+        return [(int(steps[k]), np.asarray(g["value"][k], float)) for k in keep]
+
+
 def read_frame(path: str | Path, frame: int = -1) -> dict[str, Any]:
     """One frame of a pdjax H5MD file: reference_position, position, velocity, damage, step, time,
     the observables at that frame, the stored parameters (scene_toml, spacing, thickness, axis),
@@ -704,7 +720,27 @@ def _read_frame(f: h5py.File, path: str | Path, frame: int) -> dict[str, Any]:
         "parameters": params,
     }
     out["observables"] = _observables(f, path, k, out["step"])
+    if "peak_deflection" in p and "deflection_sum" in p:
+        out.update(_deflection(p, path, k, out["step"], len(out["position"])))
     return out
+
+
+def _deflection(p: h5py.Group, path: str | Path, k: int, step: int, n: int) -> dict[str, Any]:
+    """Frame ``k``'s peak deflection per node and its mean over `pdjax.deflection.window` (from the sums
+    at both ends), as `pdjax.metrics.of_frame` takes them."""
+    from pdjax import deflection
+
+    peak, sums = p["peak_deflection"], p["deflection_sum"]
+    for name, g in (("peak_deflection", peak), ("deflection_sum", sums)):
+        if g["value"].shape[0] <= k or g["value"].shape[1:] != (n,) or int(g["step"][k]) != step:
+            raise ValueError(f"{path}: particles/{GROUP}/{name} does not hold frame {k} (step {step}) of "
+                             f"{n} nodes: the file is damaged or was edited; rerun its scene")
+    steps = np.asarray(sums["step"][:k + 1], np.int64)
+    start = deflection.window(steps, step)
+    total0 = sums["value"][int(np.nonzero(steps == start)[0][-1])] if start in steps else np.zeros(n)
+    return {"peak_deflection": peak["value"][k], "deflection_sum": sums["value"][k],
+            "deflection_mean": deflection.mean(sums["value"][k], total0, step, start, np.zeros(n)),
+            "deflection_window": (start, step)}
 
 
 def _when(p: h5py.Group, path: str | Path, k: int) -> dict[str, Any]:

@@ -5,8 +5,9 @@ which datasets hold the mesh and its fields.  `write_xdmf` writes ``run.xdmf`` b
 temporal collection with one grid per frame, each a cloud of the nodes (a Polyvertex topology) whose
 geometry is that frame's row of ``particles/target/position/value`` (an XDMF hyperslab into the .h5:
 nothing is copied), with point data ``damage``, ``velocity``, ``displacement`` (position minus
-reference position, an XDMF function of the two datasets) and ``clamped`` (1 for a held node; written
-inline, since XDMF reads no HDF5 boolean).  The .h5 is named relative to the .xdmf, so the two move
+reference position, an XDMF function of the two datasets), ``clamped`` (1 for a held node; written
+inline, since XDMF reads no HDF5 boolean) and, where the run followed it, ``peak_deflection`` (each
+node's largest deflection so far, `pdjax.deflection`).  The .h5 is named relative to the .xdmf, so the two move
 together.  It describes the frames the file holds when it is written: export again after a run goes on.
 """
 
@@ -42,13 +43,15 @@ def _row(ref: str, dataset: str, k: int, frames: int, n: int, width: int) -> str
             f"{_hdf(ref, dataset, full)}</DataItem>")
 
 
-def _grid(ref: str, k: int, time: float, frames: int, n: int, clamped: str) -> str:
+def _grid(ref: str, k: int, time: float, frames: int, n: int, clamped: str, followed: bool) -> str:
     pos = _row(ref, f"{_P}/position/value", k, frames, n, 3)
     displacement = (f'<DataItem ItemType="Function" Function="$0 - $1" Dimensions="{n} 3">{pos}'
                     f'{_hdf(ref, f"{_P}/reference_position", f"{n} 3")}</DataItem>')
     fields = [("damage", "Scalar", _row(ref, f"{_P}/damage/value", k, frames, n, 1)),
               ("velocity", "Vector", _row(ref, f"{_P}/velocity/value", k, frames, n, 3)),
               ("displacement", "Vector", displacement), ("clamped", "Scalar", clamped)]
+    if followed:  # the deflection followed at every step (pdjax.deflection): each node's peak so far
+        fields.append(("peak_deflection", "Scalar", _row(ref, f"{_P}/peak_deflection/value", k, frames, n, 1)))
     attrs = "".join(f'<Attribute Name="{name}" AttributeType="{kind}" Center="Node">{item}</Attribute>'
                     for name, kind, item in fields)
     return (f'<Grid Name="frame {k}" GridType="Uniform"><Time Value="{time!r}"/>'
@@ -67,10 +70,11 @@ def xdmf_text(h5: str | Path, ref: str) -> str:
         times = np.asarray(p["position/time"][:frames], float)
         n = int(p["reference_position"].shape[0])
         held = np.asarray(p["clamped"][()], bool).astype(np.int8)
+        followed = "peak_deflection" in p
     clamped = (f'<DataItem Name="clamped" Dimensions="{n}" NumberType="Char" Precision="1" Format="XML">'
                f'{" ".join(map(str, held))}</DataItem>\n')
     same = f'<DataItem Reference="XML" Dimensions="{n}">/Xdmf/Domain/DataItem[@Name="clamped"]</DataItem>'  # once
-    grids = "".join(_grid(ref, k, float(times[k]), frames, n, same) for k in range(frames))
+    grids = "".join(_grid(ref, k, float(times[k]), frames, n, same, followed) for k in range(frames))
     return ('<?xml version="1.0" ?>\n<!DOCTYPE Xdmf SYSTEM "Xdmf.dtd" []>\n<Xdmf Version="2.0">\n<Domain>\n'
             f'{clamped}<Grid Name={quoteattr(GROUP)} GridType="Collection" CollectionType="Temporal">\n{grids}'
             "</Grid>\n</Domain>\n</Xdmf>\n")
