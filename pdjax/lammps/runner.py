@@ -17,6 +17,9 @@ Public API
     Frozen record of one sampled run.
 :func:`strip_final_run`
     Remove the trailing ``run N`` command of a script.
+:func:`open_lammps`, :func:`damage_compute_id`
+    The instance and the damage compute :func:`run_lammps` uses, for drivers that run LAMMPS their own
+    way (`pdjax.validation.deflection`: one continuous run with dumps).
 
 How a run is driven
 -------------------
@@ -124,7 +127,9 @@ from numpy.typing import NDArray
 __all__ = [
     "LammpsError",
     "LammpsRun",
+    "damage_compute_id",
     "lammps_available",
+    "open_lammps",
     "run_lammps",
     "strip_final_run",
 ]
@@ -397,6 +402,27 @@ def _damage_compute(script: str) -> Optional[str]:
 # --------------------------------------------------------------------------
 
 
+def damage_compute_id(script: str) -> Optional[str]:
+    """ID of the ``compute ID group damage/atom`` a script leaves defined (the last one), else None."""
+    return _damage_compute(script)
+
+
+def open_lammps(threads: int = 1) -> Any:
+    """A quiet LAMMPS instance (:data:`QUIET_ARGS`) as :func:`run_lammps` opens it: ``threads > 1`` adds
+    ``-sf omp -pk omp threads``, checked as in the module docstring.  The caller closes it."""
+    cmdargs = list(QUIET_ARGS)
+    if threads > 1:
+        cmdargs += ["-sf", "omp", "-pk", "omp", str(threads)]
+    lmp = _open_lammps(cmdargs)
+    if threads > 1:
+        try:
+            _check_openmp(lmp, threads)
+        except LammpsError:
+            _close(lmp)
+            raise
+    return lmp
+
+
 def _version_string(lmp: Any) -> str:
     num = int(lmp.version())
     try:
@@ -512,14 +538,8 @@ def run_lammps(
         extra.append(f"compute {damage_id} all damage/atom")
     extra.append(THERMO_STYLE)
 
-    cmdargs = list(QUIET_ARGS)
-    if threads > 1:
-        cmdargs += ["-sf", "omp", "-pk", "omp", str(threads)]
-
-    lmp = _open_lammps(cmdargs)
+    lmp = open_lammps(threads)
     try:
-        if threads > 1:
-            _check_openmp(lmp, threads)
         _commands_string(lmp, body)
         for cmd in extra:
             _command(lmp, cmd)
@@ -528,17 +548,7 @@ def run_lammps(
             if not style.endswith("/omp"):
                 raise LammpsError(f"-sf omp did not apply to pair style {style!r}")
         dt = float(lmp.extract_global("dt"))
-
-        _command(lmp, "run 0")  # full set-up: bonds, step-0 forces, thermo
-        samples = [_sample(lmp, damage_id)]
-        elapsed, done = 0.0, 0
-        while done < run_steps:
-            k = min(sample_every, run_steps - done)
-            t0 = time.perf_counter()
-            _command(lmp, f"run {k} pre no post no")
-            elapsed += time.perf_counter() - t0
-            done += k
-            samples.append(_sample(lmp, damage_id))
+        samples, elapsed = _sampled_run(lmp, damage_id, run_steps, sample_every)
         version = _version_string(lmp)
         nthreads = int(lmp.extract_setting("nthreads"))
     finally:
@@ -552,25 +562,25 @@ def run_lammps(
     def stack(key: str, dtype: Any = np.float64) -> NDArray[Any]:
         return np.stack([np.asarray(s[key], dtype=dtype) for s in samples])
 
-    x = stack("x")
-    v = stack("v")
-    return LammpsRun(
-        steps=stack("step", np.int64),
-        time=stack("time"),
-        x=x,
-        v=v,
-        damage=stack("damage"),
-        ke=stack("ke"),
-        press=stack("press"),
-        pe=stack("pe"),
-        volume=stack("vol"),
-        ids=ids,
-        x0=x[0].copy(),
-        v0=v[0].copy(),
-        ms_per_step=(elapsed / run_steps * 1e3) if run_steps else math.nan,
-        threads=nthreads,
-        lammps_version=version,
-        dt=dt,
-        damage_compute=damage_id,
-        bond_count=bond_count,
-    )
+    x, v = stack("x"), stack("v")
+    return LammpsRun(steps=stack("step", np.int64), time=stack("time"), x=x, v=v, damage=stack("damage"),
+                     ke=stack("ke"), press=stack("press"), pe=stack("pe"), volume=stack("vol"), ids=ids,
+                     x0=x[0].copy(), v0=v[0].copy(),
+                     ms_per_step=(elapsed / run_steps * 1e3) if run_steps else math.nan, threads=nthreads,
+                     lammps_version=version, dt=dt, damage_compute=damage_id, bond_count=bond_count)
+
+
+def _sampled_run(lmp: Any, damage_id: str, run_steps: int, sample_every: int) -> tuple[list[dict], float]:
+    """The set-up (``run 0``: bonds, step-0 forces, thermo) and ``run K pre no post no`` segments, sampled
+    at step 0 and after each: (samples, seconds spent stepping)."""
+    _command(lmp, "run 0")
+    samples = [_sample(lmp, damage_id)]
+    elapsed, done = 0.0, 0
+    while done < run_steps:
+        k = min(sample_every, run_steps - done)
+        t0 = time.perf_counter()
+        _command(lmp, f"run {k} pre no post no")
+        elapsed += time.perf_counter() - t0
+        done += k
+        samples.append(_sample(lmp, damage_id))
+    return samples, elapsed
