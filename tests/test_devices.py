@@ -33,7 +33,7 @@ CHECK = textwrap.dedent("""
                                                         "material.alpha=0.25", "damage.model=smooth",
                                                         "damage.width=0.3"]))
     speeds = (300.0, 320.0, 340.0)
-    one = make_forward(sim, steps=60, chunk=10, devices=None).sized_for([{"speed": v} for v in speeds])
+    one = make_forward(sim, steps=60, chunk=10, devices=None, deflection=True).sized_for([{"speed": v} for v in speeds])
     two = one.on("auto")
     assert one.mesh is None and two.mesh.size == 2
     batch = {"speed": jnp.asarray(speeds)}
