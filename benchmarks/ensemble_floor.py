@@ -141,7 +141,7 @@ def other_observables(fwd, out) -> dict:
     steps = np.unique(np.append(np.arange(fwd.chunk, fwd.steps + 1, fwd.chunk), fwd.steps))
     u = np.asarray(out.u, np.float64)
     dmg = np.asarray(out.damage, np.float64)
-    col = metrics._columns(x0, spacing, axis)
+    col = metrics.column_index(x0, spacing, axis)
     zone = [np.sqrt(np.unique(col[d >= 0.5 - metrics.DAMAGE_ROUNDOFF]).size * spacing ** 2 / np.pi) for d in dmg]
     return {"back_face_deflection": np.asarray(out.back_face_deflection, np.float64).tolist(),
             "ejected_fraction": [metrics.ejected_fraction(x0, x0 + ui.T, thickness, axis) for ui in u],

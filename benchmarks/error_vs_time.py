@@ -101,10 +101,10 @@ def damage_grid(x0: np.ndarray, damage: np.ndarray, spacing: float, center: np.n
     initial position relative to the impact point ``center``, smoothed by a Gaussian of width ``sigma``
     (normalised, so lattices of any spacing give the same field for the same damage) at the points of
     a square grid of ``step`` within ``radius`` of the impact point.  L1 distance: the mean |difference|."""
-    from pdjax.metrics import _columns  # the metrics' own grouping of nodes into lattice columns
+    from pdjax.metrics import column_index  # the metrics' own grouping of nodes into lattice columns
 
     across = [d for d in range(3) if d != axis]
-    col = _columns(x0, spacing, axis)
+    col = column_index(x0, spacing, axis)
     n = np.bincount(col)
     d_col = np.bincount(col, weights=damage) / n
     p_col = np.stack([np.bincount(col, weights=x0[:, k]) / n for k in across], axis=1) - np.asarray(center)[across]

@@ -708,7 +708,7 @@ def schema_markdown() -> str:
     """The calibration file's fields (`FIELDS`) as a Markdown reference: every table and field with its type
     or allowed values, default and description, and an example.  ``python -m inverse.spec`` prints it;
     docs/calibration-file.md holds it."""
-    from pdjax.scene import _default_markdown, _text_markdown
+    from pdjax.scene import default_markdown, text_markdown
 
     lines = ["# Calibration file reference", "",
              f"*Generated from the tables in `inverse/spec.py` (`inverse.spec.schema_markdown`); do not edit, "
@@ -727,8 +727,8 @@ def schema_markdown() -> str:
             lines += [SECTION_NOTES[name], ""]
         lines += ["| field | type | default | description |", "|---|---|---|---|"]
         for key, f in fields.items():
-            default = f.default if isinstance(f.default, Derived) else _default_markdown(f.default)
-            lines.append(f"| `{key}` | {_text_markdown(f.type)} | {default} | {_text_markdown(f.text)} |")
+            default = f.default if isinstance(f.default, Derived) else default_markdown(f.default)
+            lines.append(f"| `{key}` | {text_markdown(f.type)} | {default} | {text_markdown(f.text)} |")
     lines += ["", "## Example", "",
               "`examples/twin.toml` without its comments: a twin experiment with every default, nothing but the "
               "scene, the starting values, the true values and three measured radii "

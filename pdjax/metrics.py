@@ -33,7 +33,7 @@ def retained(x0: np.ndarray, x: np.ndarray, damage: np.ndarray, thickness: float
     return (damage < 0.5 - DAMAGE_ROUNDOFF) & (np.abs(x[:, axis] - x0[:, axis]) < thickness)
 
 
-def _columns(x0: np.ndarray, spacing: float, axis: int) -> np.ndarray:
+def column_index(x0: np.ndarray, spacing: float, axis: int) -> np.ndarray:
     across = [d for d in range(3) if d != axis]
     ij = np.rint(x0[:, across] / spacing).astype(np.int64)
     _, col = np.unique(ij, axis=0, return_inverse=True)
@@ -42,7 +42,7 @@ def _columns(x0: np.ndarray, spacing: float, axis: int) -> np.ndarray:
 
 def perforation_radius(x0, x, damage, spacing: float, thickness: float, axis: int = 1) -> float:
     """Radius (m) of a disc with the area of the open lattice columns."""
-    col = _columns(x0, spacing, axis)
+    col = column_index(x0, spacing, axis)
     kept = np.bincount(col, weights=retained(x0, x, damage, thickness, axis).astype(float))
     n_open = int(np.sum(kept == 0))
     return float(np.sqrt(n_open * spacing**2 / np.pi))

@@ -557,7 +557,7 @@ def _run(raw: dict) -> dict:
 
 def _output(raw: dict, run: dict) -> dict:
     output = _section("output", raw.get("output", {}), SCHEMA["output"])
-    from pdjax.output.dump import settings_error
+    from pdjax.output.dump_columns import settings_error
 
     if (dump_error := settings_error(output["dump_columns"], output["dump_format"])) is not None:
         raise SceneError(dump_error)
@@ -698,7 +698,7 @@ def _kind_markdown(kind: str) -> str:
     return _KIND_TEXT[kind]
 
 
-def _default_markdown(default: Any) -> str:
+def default_markdown(default: Any) -> str:
     if default is REQUIRED:
         return "**required**"
     if default is None:
@@ -712,7 +712,7 @@ def _default_markdown(default: Any) -> str:
     return f"`{default!r}`"
 
 
-def _text_markdown(text: str) -> str:
+def text_markdown(text: str) -> str:
     """``text`` in a Markdown table cell: ``|`` escaped, and ``<`` where it would open an HTML tag (<name>)."""
     import re
 
@@ -734,8 +734,8 @@ def schema_markdown() -> str:
     for title, fields in tables:
         lines += ["", f"## {title}", "", "| field | type | default | description |", "|---|---|---|---|"]
         for key, (kind, default, text) in fields.items():
-            lines.append(f"| `{key}` | {_text_markdown(_kind_markdown(kind))} | {_default_markdown(default)} | "
-                         f"{_text_markdown(text)} |")
+            lines.append(f"| `{key}` | {text_markdown(_kind_markdown(kind))} | {default_markdown(default)} | "
+                         f"{text_markdown(text)} |")
     return "\n".join(lines) + "\n"
 
 

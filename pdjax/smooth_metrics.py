@@ -43,7 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pdjax.metrics import DAMAGE_ROUNDOFF, _columns
+from pdjax.metrics import DAMAGE_ROUNDOFF, column_index
 
 MetricsFn = Callable[[jnp.ndarray, jnp.ndarray], dict]
 
@@ -148,7 +148,7 @@ def make_metrics(x0: np.ndarray, spacing: float, thickness: float, axis: int = 1
               else _check_temperature("deflection", temperatures.deflection))
 
     n = x0.shape[0]
-    table = jnp.asarray(_column_table(_columns(x0, spacing, axis)))
+    table = jnp.asarray(_column_table(column_index(x0, spacing, axis)))
     bottom = jnp.asarray(np.nonzero(x0[:, axis] <= x0[:, axis].min() + 0.5 * spacing)[0])
     y0 = jnp.asarray(x0[:, axis])
     cell = spacing**2

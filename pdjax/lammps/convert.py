@@ -31,7 +31,7 @@ from pdjax.lammps.deck import (
 )
 from pdjax.lammps.errors import LammpsInputError
 from pdjax.lammps.formula import Variable
-from pdjax.lammps.reader import _IGNORED, parse_lammps_script
+from pdjax.lammps.reader import IGNORED_COMMANDS, parse_lammps_script
 from pdjax.lattice import AXES, Region, RegionTooLarge, fill
 from pdjax.scene import (
     Scene,
@@ -50,7 +50,7 @@ DEFAULT_VOLUME = 1.0
 _TOL = 1e-9  # geometric tolerance in lattice spacings, as pdjax.lattice
 
 # Commands that may stand between two run commands: they change neither the physics nor the output frames.
-_BETWEEN_RUNS = frozenset(set(_IGNORED) | {"variable", "print", "label", "jump", "next", "if", "include", "region",
+_BETWEEN_RUNS = frozenset(set(IGNORED_COMMANDS) | {"variable", "print", "label", "jump", "next", "if", "include", "region",
                                            "group", "compute", "neighbor", "neigh_modify", "atom_modify", "run",
                                            "run_style"})
 _DUMP_COLUMNS = ("id", "type", "mass", "x", "y", "z", "xu", "yu", "zu", "vx", "vy", "vz", "fx", "fy", "fz")

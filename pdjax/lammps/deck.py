@@ -9,7 +9,7 @@ from typing import Union
 
 import numpy as np
 
-from pdjax.lammps.errors import LammpsInputError, _FormulaError
+from pdjax.lammps.errors import LammpsInputError, FormulaError
 from pdjax.lammps.formula import DEFAULT_TIMESTEP_SI, EvalContext, Variables
 from pdjax.lattice import AXES, Region
 
@@ -314,7 +314,7 @@ class LammpsDeck:
         name = value[2:] if value.startswith("v_") else value
         try:
             return self.variables.evaluate(name, self.context(step))
-        except _FormulaError as e:
+        except FormulaError as e:
             raise LammpsInputError(f"{self.source}: evaluating {value} at step {step}: {e}") from None
 
     def indenter_center(self, fix: IndentFix, step: int) -> tuple[float, ...]:

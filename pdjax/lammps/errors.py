@@ -1,5 +1,5 @@
 """The errors of :mod:`pdjax.lammps`: :class:`LammpsInputError` (a script pdjax cannot read or run) and the
-internal ``_FormulaError`` (a formula or variable failed; the reader adds the line and the command)."""
+internal ``FormulaError`` (a formula or variable failed; the reader adds the line and the command)."""
 
 from __future__ import annotations
 
@@ -23,5 +23,5 @@ class LammpsInputError(SceneError):
         self.issues = list(issues)
 
 
-class _FormulaError(Exception):
+class FormulaError(Exception):
     """A formula could not be evaluated; the caller adds the line and the command."""

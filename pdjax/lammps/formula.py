@@ -10,7 +10,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from pdjax.lammps.errors import LammpsInputError, _FormulaError
+from pdjax.lammps.errors import LammpsInputError, FormulaError
 
 # LAMMPS's default timestep (LAMMPS manual, `units` command: si has a default timestep of 1e-8 s).
 DEFAULT_TIMESTEP_SI = 1.0e-8
@@ -46,14 +46,14 @@ _THERMO_KEYWORDS = ("step", "elapsed", "elaplong", "dt", "time", "xlat", "ylat",
 
 def _f_sqrt(x: float) -> float:
     if x < 0.0:
-        raise _FormulaError("sqrt of a negative value")
+        raise FormulaError("sqrt of a negative value")
     return math.sqrt(x)
 
 
 def _f_log(base10: bool) -> Callable[[float], float]:
     def f(x: float) -> float:
         if x <= 0.0:
-            raise _FormulaError("log of a zero or negative value")
+            raise FormulaError("log of a zero or negative value")
         return math.log10(x) if base10 else math.log(x)
     return f
 
@@ -68,7 +68,7 @@ def _f_exp(x: float) -> float:
 def _f_arc(fn: Callable[[float], float], name: str) -> Callable[[float], float]:
     def f(x: float) -> float:
         if not -1.0 <= x <= 1.0:
-            raise _FormulaError(f"{name} of a value outside [-1, 1]")
+            raise FormulaError(f"{name} of a value outside [-1, 1]")
         return fn(x)
     return f
 
@@ -84,7 +84,7 @@ _FUNCTIONS: dict[str, tuple[int, Callable[..., float]]] = {
 
 def _power(a: float, b: float) -> float:
     if a == 0.0 and b < 0.0:
-        raise _FormulaError("invalid power expression (0 to a negative power)")
+        raise FormulaError("invalid power expression (0 to a negative power)")
     try:
         return math.pow(a, b)
     except ValueError:  # negative base, fractional exponent: LAMMPS gives nan
@@ -125,7 +125,7 @@ class _Formula:
                 break
             m = _FORMULA_TOKEN.match(text, pos)
             if m is None or m.end() == pos:
-                raise _FormulaError(f"invalid syntax at '{text[pos:].strip()}'")
+                raise FormulaError(f"invalid syntax at '{text[pos:].strip()}'")
             kind = m.lastgroup
             self.tokens.append((kind, m.group(kind)))
             pos = m.end()
@@ -134,10 +134,10 @@ class _Formula:
 
     def value(self) -> float:
         if not self.tokens:
-            raise _FormulaError("empty formula")
+            raise FormulaError("empty formula")
         v = self._or()
         if self.i != len(self.tokens):
-            raise _FormulaError(f"invalid syntax at '{self.tokens[self.i][1]}'")
+            raise FormulaError(f"invalid syntax at '{self.tokens[self.i][1]}'")
         return v
 
     # helpers ---------------------------------------------------------------------------------------
@@ -154,7 +154,7 @@ class _Formula:
     def _expect(self, op: str) -> None:
         if self._take(op) is None:
             got = self.tokens[self.i][1] if self.i < len(self.tokens) else "the end"
-            raise _FormulaError(f"expected '{op}' but found {got!r}")
+            raise FormulaError(f"expected '{op}' but found {got!r}")
 
     def _binary(self, sub: Callable[[], float], ops: dict[str, Callable[[float, float], float]]) -> float:
         v = sub()
@@ -182,12 +182,12 @@ class _Formula:
     def _mul(self) -> float:
         def div(a: float, b: float) -> float:
             if b == 0.0:
-                raise _FormulaError("divide by 0")
+                raise FormulaError("divide by 0")
             return a / b
 
         def mod(a: float, b: float) -> float:
             if b == 0.0:
-                raise _FormulaError("modulo 0")
+                raise FormulaError("modulo 0")
             return math.fmod(a, b)
 
         return self._binary(self._pow, {"*": lambda a, b: a * b, "/": div, "%": mod})
@@ -199,7 +199,7 @@ class _Formula:
         """``sub()`` one level deeper, refused past `MAX_NESTING` (before Python's recursion limit)."""
         self.depth += 1
         if self.depth > MAX_NESTING:
-            raise _FormulaError(f"nests more than {MAX_NESTING} levels of parentheses, function calls or signs; "
+            raise FormulaError(f"nests more than {MAX_NESTING} levels of parentheses, function calls or signs; "
                                 "split it into several variables")
         v = sub()
         self.depth -= 1
@@ -214,7 +214,7 @@ class _Formula:
 
     def _atom(self) -> float:
         if self.i >= len(self.tokens):
-            raise _FormulaError("the formula ends where a value is expected")
+            raise FormulaError("the formula ends where a value is expected")
         kind, tok = self.tokens[self.i]
         self.i += 1
         if kind == "num":
@@ -224,10 +224,10 @@ class _Formula:
                 v = self._nested(self._or)
                 self._expect(")")
                 return v
-            raise _FormulaError(f"invalid syntax at '{tok}'" + (" (LAMMPS has no unary +)" if tok == "+" else ""))
+            raise FormulaError(f"invalid syntax at '{tok}'" + (" (LAMMPS has no unary +)" if tok == "+" else ""))
         if self._peek() == "(":  # a function call
             if tok not in _FUNCTIONS:
-                raise _FormulaError(f"function {tok}() is not supported; supported functions: {', '.join(_FUNCTIONS)}")
+                raise FormulaError(f"function {tok}() is not supported; supported functions: {', '.join(_FUNCTIONS)}")
             nargs, fn = _FUNCTIONS[tok]
             self._expect("(")
             args = [self._nested(self._or)]
@@ -235,18 +235,18 @@ class _Formula:
                 args.append(self._nested(self._or))
             self._expect(")")
             if len(args) != nargs:
-                raise _FormulaError(f"function {tok}() takes {nargs} argument{'s' * (nargs > 1)}, got {len(args)}")
+                raise FormulaError(f"function {tok}() takes {nargs} argument{'s' * (nargs > 1)}, got {len(args)}")
             return float(fn(*args))
         if tok.startswith("v_"):
             if "[" in tok:
-                raise _FormulaError(f"{tok}: vector-style variable references are not supported")
+                raise FormulaError(f"{tok}: vector-style variable references are not supported")
             return self.resolve(tok[2:])
         if tok in _CONSTANTS:
             return _CONSTANTS[tok]
         if tok in _THERMO_KEYWORDS:
             c = self.ctx
             if not c.box:
-                raise _FormulaError(f"thermo keyword '{tok}' used before the simulation box is defined "
+                raise FormulaError(f"thermo keyword '{tok}' used before the simulation box is defined "
                                     "(LAMMPS: variable evaluation before simulation box is defined)")
             if tok in ("step", "elapsed", "elaplong"):  # one run from step 0: elapsed steps = step
                 return float(c.step)
@@ -255,11 +255,11 @@ class _Formula:
             if tok == "time":
                 return c.step * c.dt
             if c.lattice is None:
-                raise _FormulaError(f"thermo keyword '{tok}' needs a lattice command first")
+                raise FormulaError(f"thermo keyword '{tok}' needs a lattice command first")
             return c.lattice
         if tok[:2] in ("c_", "f_") or "[" in tok:
-            raise _FormulaError(f"{tok}: compute, fix and vector references are not supported in formulas")
-        raise _FormulaError(f"unknown word '{tok}' (pdjax formulas know numbers, v_name, the functions "
+            raise FormulaError(f"{tok}: compute, fix and vector references are not supported in formulas")
+        raise FormulaError(f"unknown word '{tok}' (pdjax formulas know numbers, v_name, the functions "
                             f"{', '.join(_FUNCTIONS)}, the constants {', '.join(_CONSTANTS)} and the thermo "
                             f"keywords {', '.join(_THERMO_KEYWORDS)})")
 
@@ -324,7 +324,7 @@ class Variables:
     def define(self, name: str, style: str, value: str, line: int, rest: Sequence[str] = (), order: int = 0) -> None:
         old = self._vars.get(name)
         if old is not None and old.style != style:
-            raise _FormulaError(f"variable '{name}' is {old.style}-style (line {old.line}); "
+            raise FormulaError(f"variable '{name}' is {old.style}-style (line {old.line}); "
                                 f"LAMMPS cannot redefine it as {style}-style")
         if old is not None and style in ("index", "loop"):
             return
@@ -335,10 +335,10 @@ class Variables:
         """LAMMPS ``next``: move an index or loop variable to its next value; False (and the variable
         deleted) when it had none left."""
         if name not in self._vars:
-            raise _FormulaError(f"next {name}: variable '{name}' is not defined (an exhausted loop variable is deleted)")
+            raise FormulaError(f"next {name}: variable '{name}' is not defined (an exhausted loop variable is deleted)")
         var = self._vars[name]
         if var.style not in ("index", "loop"):
-            raise _FormulaError(f"next {name}: variable '{name}' is {var.style}-style; next moves index and loop "
+            raise FormulaError(f"next {name}: variable '{name}' is {var.style}-style; next moves index and loop "
                                 "variables")
         if not var.rest:
             del self._vars[name]
@@ -352,25 +352,25 @@ class Variables:
     def evaluate(self, name: str, ctx: EvalContext, _active: tuple[str, ...] = ()) -> float:
         """The numeric value of variable ``name`` now (``ctx``); string and index values must be numbers."""
         if name not in self._vars:
-            raise _FormulaError(f"variable '{name}' is not defined")
+            raise FormulaError(f"variable '{name}' is not defined")
         var = self._vars[name]
         if var.style != "equal":
             try:
                 return float(var.value)
             except ValueError:
-                raise _FormulaError(f"{var.style}-style variable '{name}' = {var.value!r} is not a number") from None
+                raise FormulaError(f"{var.style}-style variable '{name}' = {var.value!r} is not a number") from None
         if name in _active:
-            raise _FormulaError(f"variable '{name}' refers to itself ({' -> '.join(_active + (name,))})")
+            raise FormulaError(f"variable '{name}' refers to itself ({' -> '.join(_active + (name,))})")
         try:
             return _Formula(var.value, lambda n: self.evaluate(n, ctx, _active + (name,)), ctx).value()
-        except _FormulaError as e:
+        except FormulaError as e:
             if str(e).startswith("variable '"):
                 raise
-            raise _FormulaError(f"variable '{name}' (line {var.line}) = '{_brief(var.value)}': {e}") from None
+            raise FormulaError(f"variable '{name}' (line {var.line}) = '{_brief(var.value)}': {e}") from None
         except RecursionError:  # variables that refer to variables, each nested within MAX_NESTING
             chain = _active + (name,)
             shown = chain if len(chain) <= 6 else chain[:3] + ("...",) + chain[-2:]
-            raise _FormulaError(f"variable '{name}' (line {var.line}) = '{_brief(var.value)}': a chain of "
+            raise FormulaError(f"variable '{name}' (line {var.line}) = '{_brief(var.value)}': a chain of "
                                 f"{len(chain)} variables referring to each other ({' -> '.join(shown)}) nests too "
                                 "deeply to evaluate; refer through fewer variables") from None
 
@@ -381,10 +381,10 @@ class Variables:
     def substitution(self, name: str, ctx: EvalContext) -> str:
         """The text ``${name}`` or ``$x`` is replaced by: equal style evaluated and written ``%.15g``."""
         if name not in self._vars:
-            raise _FormulaError(f"variable '{name}' is not defined (substitution of ${{{name}}})")
+            raise FormulaError(f"variable '{name}' is not defined (substitution of ${{{name}}})")
         var = self._vars[name]
         if var.style == "equal":
-            return _c_format("%.15g", self.evaluate(name, ctx))
+            return c_format("%.15g", self.evaluate(name, ctx))
         return var.value
 
 
@@ -393,10 +393,10 @@ def _brief(text: str, keep: int = 80) -> str:
     return text if len(text) <= keep else f"{text[:keep]}... ({len(text)} characters)"
 
 
-def _c_format(fmt: str, value: float) -> str:
+def c_format(fmt: str, value: float) -> str:
     """C printf of one double for the formats LAMMPS scripts use (%g %f %e with width/precision)."""
     if not re.fullmatch(r"%[-+ 0#]*\d*(\.\d+)?[gGfFeE]", fmt):
-        raise _FormulaError(f"format '{fmt}' is not supported (use %.Ng, %.Nf or %.Ne)")
+        raise FormulaError(f"format '{fmt}' is not supported (use %.Ng, %.Nf or %.Ne)")
     if math.isnan(value):
         return "nan"
     return fmt % value
@@ -413,5 +413,5 @@ def evaluate_formula(text: str, variables: Variables | dict[str, Any] | None = N
         variables = store
     try:
         return variables.formula(text, EvalContext(step=step, dt=dt, lattice=lattice))
-    except _FormulaError as e:
+    except FormulaError as e:
         raise LammpsInputError(f"formula '{text}': {e}") from None

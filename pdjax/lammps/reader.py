@@ -35,14 +35,14 @@ from pdjax.lammps.deck import (
     Value,
     VelocityCommand,
 )
-from pdjax.lammps.errors import LammpsInputError, _FormulaError
+from pdjax.lammps.errors import LammpsInputError, FormulaError
 from pdjax.lammps.formula import EvalContext, LoopValues
 from pdjax.lammps.script import (
     BOM,
-    _logical_lines,
-    _split_words,
-    _strip_comment,
-    _substitute,
+    logical_lines,
+    split_words,
+    strip_comment,
+    substitute,
     read_script,
     read_special,
 )
@@ -241,10 +241,10 @@ class _Reader:
             raise self.error(f"include {name}: that file is already being read ({chain}): an include cycle")
         if len(self.stack) >= _MAX_INCLUDE_DEPTH:
             raise self.error(f"include {name}: more than {_MAX_INCLUDE_DEPTH} nested include files")
-        entries = list(_logical_lines(text))
+        entries = list(logical_lines(text))
         labels: dict[str, int] = {}
         for k, (_, raw) in enumerate(entries):
-            w = _strip_comment(raw).split()
+            w = strip_comment(raw).split()
             if len(w) >= 2 and w[0] == "label":
                 labels.setdefault(w[1], k)
         outer = self.file
@@ -273,14 +273,14 @@ class _Reader:
 
     def _execute(self, line: int, raw: str) -> None:
         """Comment removal, substitution, word splitting and the command's handler, for one command line."""
-        body = _strip_comment(raw)
+        body = strip_comment(raw)
         if not body.strip():
             return
         source = " ".join(body.split())
         self.cmd = Command(line, body.split()[0], (), source, self.file, self.order)
         try:
-            words = _split_words(_substitute(body, self.deck.variables, self.ctx()))
-        except _FormulaError as e:
+            words = split_words(substitute(body, self.deck.variables, self.ctx()))
+        except FormulaError as e:
             raise self.error(str(e)) from None
         if not words:
             return
@@ -296,7 +296,7 @@ class _Reader:
         self.deck.commands.append(cmd)
         try:
             handler(cmd)
-        except _FormulaError as e:
+        except FormulaError as e:
             raise self.error(str(e)) from None
         self.cmd = cmd
 
@@ -392,7 +392,7 @@ class _Reader:
                 i += 1
         for cond, commands in branches:
             if cond is not None:
-                text = _substitute(cond, self.deck.variables, self.ctx())  # quotes kept it from the line's pass
+                text = substitute(cond, self.deck.variables, self.ctx())  # quotes kept it from the line's pass
                 if self.deck.variables.formula(text, self.ctx()) == 0.0:
                     continue
             for c in commands:
@@ -405,7 +405,7 @@ class _Reader:
         self.nargs(cmd, 1, usage='print "text" [file F] [append F] [screen yes|no] [universe yes|no]')
         kw = self.keywords(cmd.args[1:], {"file": None, "append": None, "screen": ("yes", "no"),
                                           "universe": ("yes", "no")}, "print")
-        text = _substitute(cmd.args[0], self.deck.variables, self.ctx())  # LAMMPS substitutes inside the quotes
+        text = substitute(cmd.args[0], self.deck.variables, self.ctx())  # LAMMPS substitutes inside the quotes
         for k in ("file", "append"):
             if k in kw:
                 self.notice(cmd, f"print {k} {kw[k]} ignored: pdjax prints the text and writes no file")
@@ -975,7 +975,7 @@ class _Reader:
         elif style == "string":
             if len(rest) != 1:
                 raise self.error("variable string takes one word; quote a text with spaces")
-            v.define(name, "string", _substitute(rest[0], v, self.ctx()), cmd.line, order=o)  # substituted now
+            v.define(name, "string", substitute(rest[0], v, self.ctx()), cmd.line, order=o)  # substituted now
         elif style == "index":
             v.define(name, "index", rest[0], cmd.line, rest[1:], order=o)  # next moves along the values
         else:

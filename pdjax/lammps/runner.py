@@ -124,6 +124,8 @@ from typing import Any, Iterator, Optional, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from pdjax.lammps.script import line_spans, strip_comment
+
 __all__ = [
     "LammpsError",
     "LammpsRun",
@@ -339,39 +341,13 @@ def lammps_available() -> bool:
 # --------------------------------------------------------------------------
 
 
-def _strip_comment(line: str) -> str:
-    """Drop a ``#`` comment that is not inside single/double quotes."""
-    quote: Optional[str] = None
-    for i, ch in enumerate(line):
-        if quote:
-            if ch == quote:
-                quote = None
-        elif ch in "'\"":
-            quote = ch
-        elif ch == "#":
-            return line[:i]
-    return line
-
-
 def _logical_commands(script: str) -> list[tuple[int, int, str]]:
-    """(first line, last line, command text) of each command; ``&`` joins lines."""
-    lines = script.splitlines()
-    out: list[tuple[int, int, str]] = []
-    i = 0
-    while i < len(lines):
-        start, parts = i, []
-        while True:
-            raw = lines[i].rstrip()
-            if raw.endswith("&") and i + 1 < len(lines):
-                parts.append(raw[:-1])
-                i += 1
-                continue
-            parts.append(raw)
-            break
-        text = _strip_comment(" ".join(parts)).strip()
+    """(first line, last line, command text) of each command, parsed as pdjax's reader parses a script."""
+    out = []
+    for first, last, text in line_spans(script):
+        text = strip_comment(text).strip()
         if text:
-            out.append((start, i, text))
-        i += 1
+            out.append((first, last, text))
     return out
 
 

@@ -11,8 +11,8 @@ import stat
 from collections.abc import Iterator
 from pathlib import Path
 
-from pdjax.lammps.errors import LammpsInputError, _FormulaError
-from pdjax.lammps.formula import EvalContext, Variables, _c_format
+from pdjax.lammps.errors import LammpsInputError, FormulaError
+from pdjax.lammps.formula import EvalContext, Variables, c_format
 
 # ==================================================================================================
 # reading the script: the file's text, lines, comments, substitution, words
@@ -68,12 +68,18 @@ def read_special(path: str | Path, name: str) -> str:
                            "files (and /dev/null, as an empty one)")
 
 
-def _logical_lines(text: str) -> Iterator[tuple[int, str]]:
+def logical_lines(text: str) -> Iterator[tuple[int, str]]:
     """(first line number, text) of each command line: '&' continuations joined, open \"\"\" quotes too."""
+    for first, _, buf in line_spans(text):
+        yield first + 1, buf
+
+
+def line_spans(text: str) -> Iterator[tuple[int, int, str]]:
+    """(first, last line index from 0, text) of each command line, as `logical_lines` joins them."""
     lines = text.splitlines()
     i = 0
     while i < len(lines):
-        start = i + 1
+        start = i
         buf = lines[i]
         i += 1
         while True:
@@ -89,7 +95,7 @@ def _logical_lines(text: str) -> Iterator[tuple[int, str]]:
                     i += 1
                     continue
             break
-        yield start, buf
+        yield start, i - 1, buf
 
 
 def _quoted_spans(text: str) -> Iterator[tuple[int, int, bool]]:
@@ -111,14 +117,14 @@ def _quoted_spans(text: str) -> Iterator[tuple[int, int, bool]]:
         yield start, n, False
 
 
-def _strip_comment(text: str) -> str:
+def strip_comment(text: str) -> str:
     for a, b, quoted in _quoted_spans(text):
         if not quoted and "#" in text[a:b]:
             return text[: a + text[a:b].index("#")]
     return text
 
 
-def _split_words(text: str) -> list[str]:
+def split_words(text: str) -> list[str]:
     words: list[str] = []
     i, n = 0, len(text)
     while i < n:
@@ -129,7 +135,7 @@ def _split_words(text: str) -> list[str]:
         if q is not None:
             j = text.find(q, i + len(q))
             if j < 0:
-                raise _FormulaError(f"unbalanced quote {q} in '{text.strip()}'")
+                raise FormulaError(f"unbalanced quote {q} in '{text.strip()}'")
             words.append(text[i + len(q): j])
             i = j + len(q)
             continue
@@ -150,10 +156,10 @@ def _matching_paren(text: str, open_at: int) -> int:
             depth -= 1
             if depth == 0:
                 return k
-    raise _FormulaError(f"unbalanced parentheses in immediate variable '{text[open_at - 1:]}'")
+    raise FormulaError(f"unbalanced parentheses in immediate variable '{text[open_at - 1:]}'")
 
 
-def _substitute(text: str, variables: Variables, ctx: EvalContext) -> str:
+def substitute(text: str, variables: Variables, ctx: EvalContext) -> str:
     """Replace $x, ${name} and $(expr) outside quotes, as LAMMPS does before splitting a line into words."""
     out: list[str] = []
     for a, b, quoted in _quoted_spans(text):
@@ -169,12 +175,12 @@ def _substitute(text: str, variables: Variables, ctx: EvalContext) -> str:
                 i += 1
                 continue
             if i + 1 >= len(piece):
-                raise _FormulaError("a '$' ends the line: expected $x, ${name} or $(expression)")
+                raise FormulaError("a '$' ends the line: expected $x, ${name} or $(expression)")
             nxt = piece[i + 1]
             if nxt == "{":
                 j = piece.find("}", i + 2)
                 if j < 0:
-                    raise _FormulaError(f"no closing '}}' in '{piece[i:]}'")
+                    raise FormulaError(f"no closing '}}' in '{piece[i:]}'")
                 out.append(variables.substitution(piece[i + 2: j], ctx))
                 i = j + 1
             elif nxt == "(":
@@ -182,10 +188,10 @@ def _substitute(text: str, variables: Variables, ctx: EvalContext) -> str:
                 expr, fmt = piece[i + 2: j], "%.20g"
                 if ":" in expr:
                     expr, fmt = expr.rsplit(":", 1)
-                out.append(_c_format(fmt, variables.formula(expr, ctx)))
+                out.append(c_format(fmt, variables.formula(expr, ctx)))
                 i = j + 1
             elif nxt.isspace():
-                raise _FormulaError("a '$' followed by a space: expected $x, ${name} or $(expression)")
+                raise FormulaError("a '$' followed by a space: expected $x, ${name} or $(expression)")
             else:
                 out.append(variables.substitution(nxt, ctx))
                 i += 2
@@ -215,8 +221,8 @@ def is_lammps_script(source: str | Path) -> bool:
             head = f.read(8192).decode("utf-8", errors="replace").removeprefix(BOM)
     except OSError:
         return False
-    for _, raw in _logical_lines(head):
-        words = _strip_comment(raw).split()
+    for _, raw in logical_lines(head):
+        words = strip_comment(raw).split()
         if words:
             return words[0] in _LAMMPS_WORDS and (len(words) < 2 or words[1] != "=")
     return False

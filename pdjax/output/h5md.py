@@ -566,7 +566,7 @@ def _check_series(p: h5py.Group, name: str, nodes: int, path: str | Path) -> Non
                          "program; rerun its scene")
 
 
-def _complete_frames(p: h5py.Group, path: str | Path = "") -> int:
+def complete_frames(p: h5py.Group, path: str | Path = "") -> int:
     """How many frames every particle series holds whole (0 without positions), each series checked to
     be as pdjax writes it (`_check_series`)."""
     if "position" not in p:
@@ -663,7 +663,7 @@ def read_checkpoint(path: str | Path) -> tuple[dict[str, Any], Checkpoint | None
     with open_file(path) as f, reading(path):
         p = particles_group(f, path)
         params = parameters(f, path, ("scene_toml",), check=())
-        n = _complete_frames(p, path)
+        n = complete_frames(p, path)
         c = _latest_state(f, path) if "resume" in f else None
         if c is None:
             if n:
@@ -703,7 +703,7 @@ def read_frame(path: str | Path, frame: int = -1) -> dict[str, Any]:
 def _read_frame(f: h5py.File, path: str | Path, frame: int) -> dict[str, Any]:
     p = particles_group(f, path)
     params = parameters(f, path, FRAME_PARAMETERS)
-    n = _complete_frames(p, path)
+    n = complete_frames(p, path)
     if n == 0:
         raise ValueError(f"{path}: holds no frame yet")
     if not -n <= frame < n:  # n: frames every particle series has complete

@@ -19,7 +19,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from pdjax.output.h5md import GROUP, _complete_frames, open_file, particles_group, reading
+from pdjax.output.h5md import GROUP, complete_frames, open_file, particles_group, reading
 
 _P = f"/particles/{GROUP}"
 
@@ -63,7 +63,7 @@ def xdmf_text(h5: str | Path, ref: str) -> str:
     """The XDMF document of the output file ``h5``, naming it ``ref`` (as the .xdmf will find it)."""
     with open_file(h5) as f, reading(h5):
         p = particles_group(f, h5)
-        frames = _complete_frames(p, h5)
+        frames = complete_frames(p, h5)
         if frames == 0:
             raise ValueError(f"{h5}: has no frame yet (the run is compiling, or was stopped before its first "
                              "frame); export it once it has one")
