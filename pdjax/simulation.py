@@ -45,6 +45,7 @@ class Simulation:
     clamped: np.ndarray
     reference_positions: np.ndarray  # [N, 3] float64, as in files and LAMMPS runs (model.x0 is [3, N])
     v0: np.ndarray | None = None  # [N, 3] initial velocities (None: at rest)
+    node_types: np.ndarray | None = None  # [N] each node's type (`pdjax.scene_setup.node_types`), derived once here
 
     @property
     def n_nodes(self) -> int:
@@ -132,8 +133,7 @@ def setup(scene: Scene) -> Simulation:
                   spacing=float(a), horizon=float(horizon), **typed)
     return Simulation(scene=scene, model=model, params=params_from_scene(scene, dtype, tables),
                       config=config_from_scene(scene, bool(clamped.any()), len(x0), tables), clamped=clamped,
-                      reference_positions=x0,
-                      v0=initial_velocity(scene, x0, clamped))
+                      reference_positions=x0, v0=initial_velocity(scene, x0, clamped), node_types=types)
 
 
 @dataclass
@@ -277,7 +277,7 @@ def _announce(sim: Simulation, limits: bool, say) -> StepLimits | None:
         for w in lim.warnings(scene.run.dt, sim.model.spacing):
             say("WARNING: " + w)
     if scene.output.warnings:
-        for w in sanity.warnings(scene, sim.reference_positions, np.unique(node_types(scene, sim.reference_positions))):
+        for w in sanity.warnings(scene, sim.reference_positions, np.unique(sim.node_types)):
             say("WARNING: " + w)
     return lim
 

@@ -11,49 +11,14 @@ and indenter, zero on clamped nodes) and ``c_NAME``, the damage, written under t
 from __future__ import annotations
 
 import os
-import re
 import zlib
 from typing import Any, Sequence, TextIO
 
 import numpy as np
 
+from pdjax.output.dump_columns import COLUMNS, DEFAULT_COLUMNS, default_format, settings_error  # noqa: F401
+
 __all__ = ["COLUMNS", "DEFAULT_COLUMNS", "frame_record", "mismatch", "settings_error", "write_frame", "write_state"]
-
-#: The column names a dump may hold besides ``c_NAME`` (the damage).
-COLUMNS = ("id", "type", "mass", "x", "y", "z", "xu", "yu", "zu", "vx", "vy", "vz", "fx", "fy", "fz")
-DEFAULT_COLUMNS = "id type x y z c_damage"
-_INT_COLUMNS = ("id", "type")
-_FORMAT = re.compile(r"%[-+ 0#]*\d*(?:\.\d+)?(?:l|ll)?[dieEfFgG]")
-_NAME = re.compile(r"c_[A-Za-z0-9_]+")
-
-
-def _default_format(col: str) -> str:
-    return "%d" if col in _INT_COLUMNS else "%.8g" if col.startswith("c_") else "%.10g"
-
-
-def settings_error(columns: str, fmt: str | None) -> str | None:
-    """What is wrong with ``output.dump_columns`` / ``output.dump_format`` (a message naming the field,
-    the value and what is allowed), or None."""
-    cols = columns.split()
-    if not cols:
-        return f"scene field 'output.dump_columns' = {columns!r}: must name at least one column"
-    bad = [c for c in cols if c not in COLUMNS and not _NAME.fullmatch(c)]
-    if bad:
-        return (f"scene field 'output.dump_columns' = {columns!r}: unknown column {bad[0]!r}; allowed: "
-                f"{', '.join(COLUMNS)} and c_NAME (the damage, written under that name)")
-    if len([c for c in cols if c.startswith("c_")]) > 1 or len(set(cols)) != len(cols):
-        return f"scene field 'output.dump_columns' = {columns!r}: a column is named twice (one c_NAME at most)"
-    if fmt is None:
-        return None
-    words = fmt.split()
-    if len(words) != len(cols):
-        return (f"scene field 'output.dump_format' = {fmt!r}: {len(words)} formats for the {len(cols)} columns "
-                f"{columns!r}; give one per column")
-    wrong = [w for w in words if not _FORMAT.fullmatch(w)]
-    if wrong:
-        return (f"scene field 'output.dump_format' = {fmt!r}: {wrong[0]!r} is not one C format; allowed: %d or %i "
-                "(integers), %g, %e, %f with optional flags, width and precision, e.g. %20.15g")
-    return None
 
 
 def _header(fh: TextIO, step: int, x: np.ndarray, names: Sequence[str]) -> None:
@@ -83,7 +48,7 @@ def write_frame(fh: TextIO, step: int, x: np.ndarray, damage: np.ndarray, *,
         if name in ("vx", "vy", "vz") and v is None or name in ("fx", "fy", "fz") and f is None:
             raise ValueError(f"dump column {name}: no {'velocities' if name[0] == 'v' else 'forces'} given")
     table = np.column_stack([damage if c.startswith("c_") else source[c]() for c in names]).astype(np.float64)
-    formats = fmt.split() if fmt else [_default_format(c) for c in names]
+    formats = fmt.split() if fmt else [default_format(c) for c in names]
     _header(fh, step, x, names)
     np.savetxt(fh, table, fmt=formats)
     fh.flush()
@@ -100,11 +65,7 @@ def write_state(fh: TextIO, sim, state, parts: dict) -> None:
     cols = set(names.split())
     n = sim.n_nodes  # a split plate's state has padding nodes after these (pdjax.partition)
     f = np.asarray(state.f, np.float64)[:, :n].T if cols & {"fx", "fy", "fz"} else None
-    types = None
-    if "type" in cols and sim.scene.types:
-        from pdjax.scene_setup import node_types
-
-        types = node_types(sim.scene, sim.reference_positions)
+    types = sim.node_types if "type" in cols and sim.scene.types else None
     write_frame(fh, step, parts["position"], parts["damage"], columns=names, fmt=out.dump_format,
                 v=parts["velocity"], f=f, types=types, mass=sim.scene.material.density)
 
