@@ -24,8 +24,9 @@ from pdjax import integrator, native
 from pdjax.runner import Runner
 from pdjax.scene import SceneError
 from pdjax.terms import bond_kernel
+from scenes import SMALL_PLATE
 
-REDUCED = ["target.radius=0.004", "clamp.0.radius=0.003"]
+REDUCED = SMALL_PLATE
 CALIBRATION = ["material.alpha=0.25", "indenter.velocity=[0,-200,0]"]
 
 pytestmark = pytest.mark.skipif(not native.available(), reason=f"compiled kernel not built: {native.load()}")

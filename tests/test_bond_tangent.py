@@ -24,8 +24,9 @@ import pytest
 import pdjax
 from pdjax import integrator, native
 from pdjax.runner import Runner
+from scenes import SMALL_PLATE
 
-REDUCED = ["target.radius=0.004", "clamp.0.radius=0.003"]
+REDUCED = SMALL_PLATE
 CALIBRATION = ["material.alpha=0.25", "indenter.velocity=[0,-200,0]"]
 SMOOTH = ["damage.model=smooth", "damage.width=0.3"]
 

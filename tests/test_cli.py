@@ -8,18 +8,9 @@ import pytest
 
 from pdjax import cli, metrics
 from pdjax.scene import dumps_toml, load_scene
+from scenes import A, disc
 
-A = 5e-4
-SCENE = {
-    "name": "cli-small",
-    "description": "147-node disc",
-    "material": {"density": 2700.0, "micromodulus": 7.8092e22, "horizon": 3.0001 * A, "s00": 0.00627},
-    "lattice": {"spacing": A},
-    "target": {"shape": "cylinder", "axis": "y", "center": [0.0, 0.0], "radius": 2e-3, "lo": -1e-3, "hi": 0.0},
-    "indenter": {"radius": 1e-3, "stiffness": 1e19, "center": [0.0, 0.95e-3, 0.0], "velocity": [0.0, -100.0, 0.0]},
-    "run": {"dt": 5e-8, "steps": 20, "output_every": 10},
-    "terms": {"contact": False},
-}
+SCENE = disc("cli-small", run={"dt": 5e-8, "steps": 20, "output_every": 10})  # the scene's own bond kernel
 
 
 @pytest.fixture(scope="module")

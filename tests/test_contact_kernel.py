@@ -21,8 +21,9 @@ import pdjax
 from pdjax import integrator, native, neighbor
 from pdjax.runner import Runner
 from pdjax.terms import contact, contact_kernel
+from scenes import SMALL_PLATE
 
-REDUCED = ["target.radius=0.004", "clamp.0.radius=0.003"]
+REDUCED = SMALL_PLATE
 CALIBRATION = ["material.alpha=0.25", "indenter.velocity=[0,-200,0]"]
 
 pytestmark = pytest.mark.skipif(not native.available(), reason=f"compiled kernel not built: {native.load()}")

@@ -13,6 +13,7 @@ from pdjax import integrator, neighbor
 from pdjax.scene import VelocitySection
 from pdjax.space import norm2
 from pdjax.terms import contact, pmb
+from scenes import SMALL_PLATE
 
 A = 0.0005
 HORIZON = 0.0015001
@@ -208,6 +209,6 @@ def test_grown_capacities_take_ladder_values_so_nearby_needs_share_programs():
     for n in range(1, 5000):
         m = integrator.ladder(n)
         assert n <= m < 1.5 * n + 1 and m == integrator.ladder(m)
-    sim = pdjax.setup(pdjax.load_scene("plate-impact", ["target.radius=0.004", "clamp.0.radius=0.003"]))
+    sim = pdjax.setup(pdjax.load_scene("plate-impact", SMALL_PLATE))
     grown = [integrator.grown_capacities(sim.config, [10, 20, need, 30, 5], 10**6) for need in (678 // 1.5, 681 // 1.5)]
     assert grown[0] == grown[1] and grown[0].capacities.contact_rows == integrator.ladder(grown[0].capacities.contact_rows)

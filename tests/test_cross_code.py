@@ -23,11 +23,12 @@ import pdjax
 from inverse.spec import SHARP_DEFAULTS
 from pdjax.forward import hole_steps, make_forward
 from pdjax.smooth_metrics import Temperatures
+from scenes import REDUCED_PLATE
 
 pytestmark = pytest.mark.slow  # minutes: the whole module runs the full plate or a calibration
 
 DATA = json.loads((Path(__file__).parent / "data" / "lammps_targets_reduced.json").read_text())
-PLATE = ["target.radius=0.006", "clamp.0.radius=0.005"]
+PLATE = REDUCED_PLATE
 SPEEDS = (200.0, 300.0, 400.0)
 SETS = {"A": {"s00": 0.0058, "alpha": 0.20}, "B": {"s00": 0.0068, "alpha": 0.30}}
 K = 4

@@ -15,10 +15,11 @@ from pdjax import cli, deflection, metrics
 from pdjax.output.h5md import read_frame
 from pdjax.simulation import resume
 from pdjax.smooth_metrics import Temperatures
+from scenes import REDUCED_PLATE
 
 pdjax.enable_x64()
 
-SMALL = ["target.radius=0.006", "clamp.0.radius=0.005", "run.steps=300"]  # the reduced plate: 2,205 nodes
+SMALL = REDUCED_PLATE + ["run.steps=300"]
 A, THICKNESS = 5e-4, 2e-3
 
 

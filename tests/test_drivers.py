@@ -16,6 +16,7 @@ import pdjax
 from pdjax.forward import make_forward
 from pdjax.lammps import load_lammps_script
 from pdjax.validation import compare
+from scenes import SMALL_PLATE
 
 SCRIPT = Path(__file__).parent / "data" / "in.plate-alpha0"
 STEPS = 150
@@ -90,7 +91,7 @@ def test_a_second_run_of_a_scene_compiles_nothing_and_clear_caches_frees_the_pro
     every program, and `pdjax.clear_caches` gives their mappings back."""
     from pdjax import runner
 
-    over = ["target.radius=0.004", "clamp.0.radius=0.003", "run.steps=40", "run.output_every=20"]
+    over = SMALL_PLATE + ["run.steps=40", "run.output_every=20"]
     pdjax.clear_caches()
     before = _code_mappings()
     first = pdjax.run(pdjax.setup(pdjax.load_scene("plate-impact", over)), output=None, progress=False, log=None)

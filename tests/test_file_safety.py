@@ -19,7 +19,7 @@ import pytest
 from pdjax.cli import main
 from pdjax.output.h5md import read_checkpoint, read_frame
 from pdjax.scene import dumps_toml
-from disc import disc
+from scenes import disc
 
 SCENE = disc("safety")
 ROOT = Path(__file__).resolve().parents[1]

@@ -23,10 +23,11 @@ import pytest
 import pdjax
 from pdjax import integrator
 from pdjax.forward import ForwardError, make_forward
+from scenes import SMALL_PLATE
 
 pytestmark = pytest.mark.slow  # minutes: the whole module runs the full plate or a calibration
 
-REDUCED = ["target.radius=0.004", "clamp.0.radius=0.003", "material.alpha=0.25", "damage.model=smooth",
+REDUCED = SMALL_PLATE + ["material.alpha=0.25", "damage.model=smooth",
            "damage.width=0.3", "run.steps=80"]
 S00, ALPHA = 0.00627, 0.25
 
@@ -116,8 +117,17 @@ def test_extreme_cases_give_finite_gradients(fwd, theta):
     f = lambda s00, a: fwd({**theta, "s00": s00, "alpha": a}).perforation_radius
     out = fwd.check(fwd(theta))
     assert bool(out.finite)
-    r, g = jax.jit(jax.value_and_grad(f, argnums=(0, 1)))(jnp.asarray(S00), jnp.asarray(ALPHA))
+    s00, a = jnp.asarray(S00), jnp.asarray(ALPHA)
+    r, g = jax.jit(jax.value_and_grad(f, argnums=(0, 1)))(s00, a)
     assert np.isfinite(float(r)) and all(np.isfinite(float(x)) for x in g)
+    # and right, not merely finite (a zero gradient is finite): central differences.  These runs are far
+    # more curved than at 300 m/s: the differences reach the derivative only at h = 1e-7 (k = 1e20:
+    # d/ds00 1.98368 against 1.98368, d/dalpha 0.0677 against 0.0674; at h = 1e-5 3.6 % and the other sign)
+    hs, ha = 1e-7 * S00, 1e-7
+    fd = ((f(s00 + hs, a) - f(s00 - hs, a)) / (2 * hs), (f(s00, a + ha) - f(s00, a - ha)) / (2 * ha))
+    assert abs(float(g[0])) > 1e-3 and abs(float(g[1])) > 1e-3
+    for got, want in zip(g, fd):
+        np.testing.assert_allclose(float(got), float(want), rtol=1e-2)
 
 
 def test_sharp_forward_is_the_integrator_run(sim):

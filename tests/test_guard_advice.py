@@ -8,8 +8,9 @@ import pytest
 
 from pdjax.cli import main
 from pdjax.stability import GuardContext, StepLimits, diagnose, penalty_dt, stiffness_for_dt, stiffness_to_hold
+from scenes import SMALL_PLATE
 
-REDUCED = ["target.radius=0.004", "clamp.0.radius=0.003"]  # plate-impact's plate, 2,400 nodes
+REDUCED = SMALL_PLATE
 
 
 def _run(sets, tmp_path, capsys):

@@ -17,7 +17,7 @@ import pytest
 from pdjax.cli import main
 from pdjax.output.h5md import read_checkpoint, read_frame
 from pdjax.scene import dumps_toml
-from disc import A, disc
+from scenes import A, disc
 
 SCENE = disc("hostile")
 P = "particles/target"

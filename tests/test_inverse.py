@@ -19,10 +19,11 @@ from inverse import transforms
 from pdjax.cli import main
 from pdjax.forward import make_forward
 from pdjax.smooth_metrics import Temperatures
+from scenes import SMALL_PLATE
 
 pytestmark = pytest.mark.slow  # minutes: the whole module runs the full plate or a calibration
 
-REDUCED = ["target.radius=0.004", "clamp.0.radius=0.003", "material.alpha=0.25", "damage.model=smooth",
+REDUCED = SMALL_PLATE + ["material.alpha=0.25", "damage.model=smooth",
            "damage.width=0.3"]
 S00, ALPHA = 0.00627, 0.25
 SPEEDS = (300.0, 320.0)

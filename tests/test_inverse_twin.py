@@ -23,10 +23,11 @@ import inverse
 import pdjax
 from pdjax.forward import hole_steps, make_forward
 from pdjax.smooth_metrics import Temperatures
+from scenes import REDUCED_PLATE
 
 pytestmark = pytest.mark.slow  # minutes: the whole module runs the full plate or a calibration
 
-PLATE = ["target.radius=0.006", "clamp.0.radius=0.005"]
+PLATE = REDUCED_PLATE
 TRUTH = {"s00": 0.00627, "alpha": 0.25}
 SPEEDS = (200.0, 300.0, 400.0)
 SCATTER = 1.2e-4  # m: the radius's roughness about its trend (noise_floor.py), the targets' sigma

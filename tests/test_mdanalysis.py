@@ -9,7 +9,7 @@ import pytest
 from pdjax.cli import main
 from pdjax.output.h5md import UNITS, read_frame
 from pdjax.scene import dumps_toml
-from disc import disc
+from scenes import disc
 
 SCENE = disc("mda", clamp=[{"shape": "cylinder", "axis": "y", "center": [0.0, 0.0], "radius": 1.6e-3,  # a ring held
                              "lo": -1e-3, "hi": 0.0, "side": "out"}])

@@ -13,8 +13,9 @@ nbclient = pytest.importorskip("nbclient")
 NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
 
 
-def test_there_are_notebooks():
-    assert NOTEBOOKS, "notebooks/ holds no notebook"
+def test_the_documented_notebooks_are_there():
+    """The three the README and docs name; the parametrised test below would pass on an empty folder."""
+    assert {p.stem for p in NOTEBOOKS} >= {"calibrate", "explore", "paper_figures"}, [p.name for p in NOTEBOOKS]
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)

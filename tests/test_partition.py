@@ -24,6 +24,7 @@ import pytest
 import pdjax
 from pdjax import partition
 from pdjax.devices import pick
+from scenes import SMALL_PLATE
 
 pytestmark = pytest.mark.slow  # minutes: the whole module runs the full plate or a calibration
 
@@ -145,7 +146,7 @@ def test_a_split_forward_and_its_gradient_are_the_one_device_ones(report):
 
 
 def test_padding_nodes_are_inert():
-    sim = pdjax.setup(pdjax.load_scene("plate-impact", ["target.radius=0.004", "clamp.0.radius=0.003"]))
+    sim = pdjax.setup(pdjax.load_scene("plate-impact", SMALL_PLATE))
     n = sim.n_nodes
     m = partition.pad_model(sim.model, n + 3)
     fam = m.family
@@ -164,7 +165,7 @@ def test_padding_nodes_are_inert():
 
 
 def test_one_device_is_no_split_and_bad_requests_are_named():
-    sim = pdjax.setup(pdjax.load_scene("plate-impact", ["target.radius=0.004", "clamp.0.radius=0.003"]))
+    sim = pdjax.setup(pdjax.load_scene("plate-impact", SMALL_PLATE))
     assert partition.split(sim, None) is sim
     assert partition.split(sim, "auto") is sim  # this process has one CPU device
     assert pick("1") is None and pick("all") is None

@@ -13,6 +13,7 @@ import pdjax  # noqa: E402
 from pdjax import metrics, plot  # noqa: E402
 from pdjax.cli import main  # noqa: E402
 from pdjax.output.h5md import read_frame  # noqa: E402
+from scenes import SMALL_PLATE
 
 A = 5e-4
 
@@ -21,7 +22,7 @@ A = 5e-4
 def run_file(tmp_path_factory):
     """The 985-node plate perforated at 300 m/s: 120 steps, frames every 40."""
     path = tmp_path_factory.mktemp("plot") / "small.h5"
-    over = ["target.radius=0.004", "clamp.0.radius=0.003", "run.steps=120", "run.output_every=40"]
+    over = SMALL_PLATE + ["run.steps=120", "run.output_every=40"]
     pdjax.run(pdjax.setup(pdjax.load_scene("plate-impact", over)), output=path, progress=False, log=None)
     return path
 

@@ -14,8 +14,9 @@ import pytest
 import pdjax
 from pdjax.output.h5md import read_checkpoint, read_frame
 from pdjax.simulation import resume
+from scenes import SMALL_PLATE
 
-SMALL = ["target.radius=0.004", "clamp.0.radius=0.003"]  # the plate-impact scene, 2,400 nodes
+SMALL = SMALL_PLATE
 SERIES = ["particles/target/position", "particles/target/velocity", "particles/target/damage",
           "observables/total_energy", "observables/broken_bonds", "observables/indenter_force"]
 

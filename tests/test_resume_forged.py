@@ -19,7 +19,7 @@ from pdjax.output.checkpoint import digest
 from pdjax.output.h5md import H5MDWriter, read_checkpoint
 from pdjax.scene import SceneError, dumps_toml
 from pdjax.simulation import resume_scene
-from disc import disc
+from scenes import disc
 
 SCENE = disc("forged")
 PRECIOUS = b"my precious results\n"

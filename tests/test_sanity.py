@@ -8,8 +8,9 @@ import pdjax
 from pdjax import sanity
 from pdjax.scene import apply_overrides, load_raw, scene_from_dict
 from pdjax.simulation import node_types
+from scenes import SMALL_PLATE
 
-SMALL = ["target.radius=0.004", "clamp.0.radius=0.003"]
+SMALL = SMALL_PLATE
 
 
 def _warnings(over, scene="plate-impact"):

@@ -12,10 +12,11 @@ import pytest
 import pdjax
 from pdjax.forward import hole_steps, make_forward
 from pdjax.smooth_metrics import Temperatures
+from scenes import REDUCED_PLATE
 
 pytestmark = pytest.mark.slow  # minutes: the whole module runs the full plate or a calibration
 
-PLATE = ["target.radius=0.006", "clamp.0.radius=0.005", "material.alpha=0.25"]
+PLATE = REDUCED_PLATE + ["material.alpha=0.25"]
 CAP = 600
 SPEED = 200.0
 

@@ -22,6 +22,7 @@ from pdjax.model import Config, Params
 from pdjax.terms import breakage, smooth_breakage
 
 from test_breakage import C, S00, VOL, _model, _u  # the three-node bar of the sharp tests
+from scenes import SMALL_PLATE
 
 
 def _params(alpha, width):
@@ -147,7 +148,7 @@ def test_smooth_eq8_uniform_stretch_and_sharp_limit():
     assert np.isfinite(float(g))
 
 
-REDUCED = ["target.radius=0.004", "clamp.0.radius=0.003", "run.steps=100", "material.alpha=0.25"]
+REDUCED = SMALL_PLATE + ["run.steps=100", "material.alpha=0.25"]
 
 
 def _damage_after(scene_over, steps=100):

@@ -19,11 +19,12 @@ import pytest
 import pdjax
 from pdjax.forward import ForwardError, make_forward
 from pdjax.stability import step_limits, suggested_dt
+from scenes import SMALL_PLATE
 
 pytestmark = pytest.mark.slow  # minutes: the whole module runs the full plate or a calibration
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-REDUCED = ["target.radius=0.004", "clamp.0.radius=0.003", "material.alpha=0.25"]
+REDUCED = SMALL_PLATE + ["material.alpha=0.25"]
 
 
 @pytest.fixture(scope="module")

@@ -92,10 +92,12 @@ def test_all_on_reads_every_parameter(sim):
     # the smooth damage width is the one parameter the (default) sharp model does not read
     assert not used["damage_width"]
     assert all(v for k, v in used.items() if k != "damage_width"), used
-    assert state.contact is not None and state.bonds.intact is not None and state.bonds.s0 is not None
+    n, m = sim.model.family.nbr.shape
+    assert state.contact is not None and np.shape(state.contact.x_ref) == (3, n)  # the list, over every node
+    assert state.bonds.intact.shape == (n, m) and state.bonds.s0.shape == (n,)
     state, used, _, _ = _trace(sim, damage="smooth")
     assert all(used.values()), used
-    assert isinstance(state.bonds, SmoothBonds) and state.bonds.history is not None
+    assert isinstance(state.bonds, SmoothBonds) and state.bonds.history.shape == (n, m)
 
 
 def test_contact_off(sim):
@@ -140,7 +142,7 @@ def test_s0_history_off(sim):
     n, m = sim.model.family.nbr.shape
     _, used_on, on, eq_on = _trace(sim, contact=False, indenter=False)
     state, used, off, eq_off = _trace(sim, contact=False, indenter=False, s0_history=False)
-    assert state.bonds.s0 is None and state.bonds.intact is not None
+    assert state.bonds.s0 is None and state.bonds.intact.shape == (n, m)
     assert used_on["alpha"] and not used["alpha"] and used["s00"]
     # s0[nbr] (a gather producing [N, M]) and the row maximum of s00 - alpha s (Eq. 8) are gone
     assert _nm_outputs(eq_off, "gather", (n, m)) == _nm_outputs(eq_on, "gather", (n, m)) - 1
