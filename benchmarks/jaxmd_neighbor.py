@@ -16,7 +16,8 @@ Times (median of ``--repeats`` after a warm-up, each one block_until_ready):
 - the bond family, once per scene: ``pdjax.bonds.build_family`` (NumPy) against jax-md's ``allocate``
   with r_cutoff = the horizon.
 Both at u = 0 and at the displacements of the scene after ``--steps`` steps.  Needs jax-md, which
-pdjax does not depend on (docs/architecture.md, "Why not jax-md"): ``pip install jax-md``.
+pdjax does not depend on (docs/architecture.md, "Why not jax-md"; the results in
+studies/jaxmd-neighbor/README.md): ``pip install jax-md``.
 """
 
 from __future__ import annotations

@@ -31,7 +31,7 @@ import numpy as np  # noqa: E402
 from pdjax import impact_points  # noqa: E402
 from vs_lammps import plate_script  # noqa: E402
 
-# (s00, alpha): never used to tune pdjax's calibration; C is issue 31's held-out set (docs/calibration.md)
+# (s00, alpha): never used to tune pdjax's calibration; C is issue 31's held-out set (studies/calibration-vs-lammps)
 SETS = {"A": (0.0058, 0.20), "B": (0.0068, 0.30), "C": (0.0045, 0.15)}
 SPEEDS = (200.0, 300.0, 400.0)
 SPACING, Y0 = 0.0005, 0.00155

@@ -38,7 +38,7 @@ METHODS = ("levenberg-marquardt", "adam", "sgd")
 GRADIENTS = ("frozen", "full")
 JACOBIANS = ("forward", "reverse")
 RESIDUALS = ("sharp", "smooth")
-DEFAULT_IMPACT_POINTS = 4  # benchmarks/ensemble_floor.py: precision per CPU-second (docs/calibration.md)
+DEFAULT_IMPACT_POINTS = 4  # benchmarks/ensemble_floor.py: precision per CPU-second (studies/impact-point-ensemble)
 MAX_IMPACT_POINTS = 64
 # The global stage runs its points in one batched call (each a run of every target): a typo such as
 # 10**9 would only find out from the memory it cannot allocate.  The default is 24 (inverse.survey).
@@ -364,7 +364,7 @@ def load_spec(path: str | Path, overrides: list[str] | None = None) -> Spec:
 
 def _check_steered(where: str, targets: list[Target], residuals: str) -> None:
     """With sharp residuals the walk is steered by the smooth slopes of PRIOR_METRICS only (the others'
-    are too far from the sharp model's: docs/calibration.md): a file measuring none of them has no slope."""
+    are too far from the sharp model's: studies/second-observable): a file measuring none of them has no slope."""
     if residuals == "sharp" and not any(getattr(t, m) is not None for t in targets for m in PRIOR_METRICS):
         raise SpecError(f"{where}: no target gives {' or '.join(PRIOR_METRICS)}: with residuals = 'sharp' the walk "
                         "is steered by the smooth model's slope of that metric alone (the other metrics' smooth "

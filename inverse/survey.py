@@ -206,7 +206,7 @@ def search(forward, targets, init: Mapping[str, float], optimizer=None, *, bound
     loss `misfit` questions); it is basin 1, it counts towards ``max_basins``, and the start is not fitted
     from again.  A survey point near its answer still is: from the corner s00 x 0.7, alpha 0.45 of
     examples/twin.toml the first fit stops at alpha 0.43, while a fit from the survey's best point
-    nearby (alpha 0.41) reaches the truth (docs/calibration.md)."""
+    nearby (alpha 0.41) reaches the truth (studies/calibration-survey/README.md)."""
     names = sorted(init)
     bnd = transforms.bounds_for(names, bounds)
     obj = objective if objective is not None else Objective(forward, targets, names, bnd, jacobian, reference,

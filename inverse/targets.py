@@ -12,7 +12,7 @@ the last two follow every node at every step (`pdjax.deflection`).  Besides the 
 deflections, a target can give the ejected fraction (of the plate's nodes,
 or mass, moved out of its thickness: a weighed plate), the mean damage (`pdjax.metrics`) and the
 absorbed energy (J: the indenter's work on the plate, `pdjax.forward.Outcome`; for a projectile, the
-kinetic energy it lost); benchmarks/ensemble_floor.py measures what each adds (docs/calibration.md).
+kinetic energy it lost); benchmarks/ensemble_floor.py measures what each adds (studies/impact-point-ensemble/README.md).
 
 A target can also give the absorbed energy as a series, ``absorbed_energy_history`` (J, the indenter's
 work so far at each of ``history_steps``, time steps of the scene's dt: t / dt for a record in
@@ -53,9 +53,10 @@ LENGTHS = ("perforation_radius",) + DEFLECTIONS  # metres
 ENERGIES = ("absorbed_energy",)  # joules; the others are fractions
 SERIES = ("absorbed_energy_history",)  # joules, one residual row per window of history_steps
 # with sharp residuals, the metrics whose smooth slope steers a fitted trend: the radius's follows the sharp one's
-# sign (docs/differentiable.md); the ejected fraction's is 12-140x too steep with the other sign at 300-400 m/s
-# (docs/calibration.md, "With a second observable"); the peak deflection's is 1.5-160x too flat and of the other
-# sign at s00 = 0.007 (studies/deflection/peak_slopes.py, 250 m/s on the reduced plate); the others are unmeasured
+# sign (docs/differentiable.md, studies/smooth-gradients/README.md); the ejected fraction's is 12-140x too steep
+# with the other sign at 300-400 m/s (studies/second-observable/README.md); the peak deflection's is 1.5-160x too
+# flat and of the other sign at s00 = 0.007 (studies/deflection/peak_slopes.py, 250 m/s on the reduced plate); the
+# others are unmeasured
 PRIOR_METRICS = ("perforation_radius",)
 HISTORY_SIGMA = 1e-3  # default sigma of a history window, relative to the series' largest |value|
 

@@ -7,7 +7,7 @@
   ``PDJAX_XLA_CACHE=off`` turns it off alone.  A crash inside its write or read comes from the
   process running out of memory mappings (the cause of all three examined), which crashes XLA
   without the cache too, so turning the cache off does not avoid it (`pdjax.clear_caches`;
-  docs/performance.md, start-up).
+  studies/memory-mappings/README.md).
 
 Both live in ``$PDJAX_CACHE_DIR`` (default ``~/.cache/pdjax``); ``PDJAX_CACHE_DIR=off`` turns them off.
 A cache that cannot be written (read-only home, full disk) is skipped silently: it only saves time.

@@ -27,7 +27,8 @@ How long a gradient stays useful.  Fracture is unstable: a bond in its breaking 
 its neighbours and pulls them into theirs, and the exact derivative of the smooth model follows that
 feedback.  It matches finite differences until the plate starts to perforate, then grows about tenfold
 every 50 steps and describes round-off-scale wiggles of a rough landscape, not its trend
-(docs/differentiable.md, benchmarks/gradient_horizon.py).  Two remedies, both here:
+(docs/differentiable.md; measured by benchmarks/gradient_horizon.py in studies/smooth-gradients/README.md).
+Two remedies, both here:
 - take the metric when the hole has formed, not at the end of a long run: `hole_steps` gives the steps
   the indenter needs to clear the plate, by which the perforation radius has settled;
 - ``gradient="frozen"``: breaking reads the stretch through ``stop_gradient``, so the derivative keeps

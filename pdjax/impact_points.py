@@ -2,8 +2,9 @@
 
 A sphere centred on a lattice column is a special case: the lattice around it is 8-fold symmetric,
 columns open in symmetric groups of 8, and on plate-impact its radius sits 7-22 % above the mean over
-impacts a fraction of a spacing away (docs/calibration.md).  Where the sphere hits within one lattice cell is
-not a physical parameter, so the model's answer is the mean over where it could hit.
+impacts a fraction of a spacing away (studies/impact-point-ensemble/README.md).  Where the sphere hits
+within one lattice cell is not a physical parameter, so the model's answer is the mean over where it
+could hit.
 
 The offsets are a fixed low-discrepancy set over the cell's fundamental domain: the square lattice
 seen from a column is symmetric under reflections of both in-plane axes and their swap, so every

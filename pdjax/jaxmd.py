@@ -1,8 +1,8 @@
 """pdjax's PMB material as a jax-md energy function (optional: ``pip install -e '.[jaxmd]'``).
 
 pdjax steps its own plates (`pdjax.integrator`): jax-md's neighbour lists measured 29-125x slower than
-pdjax's contact list (docs/architecture.md).  A jax-md user can still take the material into jax-md's
-integrators, or add it to jax-md potentials: `bond_energy` is the PMB strain energy of the intact bond
+pdjax's contact list (studies/jaxmd-neighbor/README.md).  A jax-md user can still take the material into
+jax-md's integrators, or add it to jax-md potentials: `bond_energy` is the PMB strain energy of the intact bond
 family as a function of positions ``R`` [N, 3], in jax-md's conventions (``displacement(Ra, Rb) = Ra -
 Rb``, from ``jax_md.space``), with no breakage, contact or indenter; `masses` are the nodes' masses
 (density x volume).  Stepped with ``jax_md.simulate.nve`` it is pdjax's elastic run: the force,

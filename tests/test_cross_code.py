@@ -75,7 +75,7 @@ def test_calibration_recovers_lammps_set_a(sharp):
     res = inverse.calibrate(smooth, targets, init, inverse.levenberg_marquardt(min_step=d["min_step"]),
                             max_iter=6, reference=sharp, jacobian_every=d["jacobian_every"],
                             roughness=d["roughness"], impact_points=K)
-    print(inverse.report.summary(res, SETS["A"]))  # shown with pytest -rP: the numbers docs/calibration.md quotes
+    print(inverse.report.summary(res, SETS["A"]))  # pytest -rP shows it: studies/calibration-vs-lammps
     assert res.loss < 0.2 * res.history[0].loss, [h.loss for h in res.history]
     for n, true in SETS["A"].items():
         assert abs(res.params[n] - true) < 2 * res.stderr[n], (n, res.params, res.stderr)

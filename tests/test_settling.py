@@ -4,7 +4,7 @@ Reduced plate (plate-impact with a 6 mm plate clamped beyond 5 mm, as tests/test
 sharp damage, alpha 0.25, float64.  What is tested is the mechanism: the stop rule, that the radii it
 reads are those of the run and of the pure forward over the horizon it returns, the sizing it does.
 Whether a hole that held for a while is final is a property of the scene, not of the rule: on the
-full plate it is not (docs/calibration.md), so calibrations default to the scene's end.
+full plate it is not (studies/settled-holes/README.md), so calibrations default to the scene's end.
 """
 
 import pytest

@@ -1,5 +1,6 @@
 """Stability on stiff and extreme cases (issue 13, part 2): the guard's verdict on the corners of the
-scan, and the failure modes the full scan found (benchmarks/stability_scan.py, docs/stability.md),
+scan, and the failure modes the full scan found (benchmarks/stability_scan.py,
+studies/stability-scan/README.md),
 each on a small case.
 
 The corners (reduced plate, 985 nodes, float64, alpha 0.25): indenter stiffness 1e17 and 1e22 x
