@@ -38,7 +38,7 @@ SPACING, Y0 = 0.0005, 0.00155
 
 CHILD = r"""
 import json, sys
-from pdjax.lammps import run_lammps
+from pdjax.validation.lammps_run import run_lammps
 from pdjax import metrics
 script, steps, threads = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 r = run_lammps(open(script).read(), run_steps=steps, sample_every=steps, threads=threads)

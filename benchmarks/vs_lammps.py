@@ -31,7 +31,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-EXAMPLE = ROOT / "tests/data/in.lammps-example"
+EXAMPLE = ROOT / "pdjax/validation/scripts/in.lammps-example"
 CASES = ["example", "200/0", "300/0", "400/0", "200/0.25", "300/0.25", "400/0.25"]
 
 PLATE = """units si
@@ -70,7 +70,7 @@ def plate_script(speed, alpha, *, s00=0.00627, radius=0.01, clamp=0.0085, cx=0.0
 # one LAMMPS process: run the script, print ms/step and the perforation radius as JSON
 LAMMPS_CHILD = r"""
 import json, sys, numpy as np
-from pdjax.lammps import run_lammps
+from pdjax.validation.lammps_run import run_lammps
 from pdjax import metrics
 script, steps, threads, thickness = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4])
 r = run_lammps(open(script).read(), run_steps=steps, sample_every=steps, threads=threads)
@@ -153,7 +153,7 @@ def main() -> int:
         ap.error(f"case {bad[0]!r}: use 'example' or SPEED/ALPHA such as 300/0.25")
     lammps = not args.skip_lammps
     if lammps:
-        from pdjax.lammps import lammps_available
+        from pdjax.validation.lammps_run import lammps_available
         if not lammps_available():
             print("LAMMPS not importable (pip install lammps mpich; export LD_LIBRARY_PATH=$VIRTUAL_ENV/lib): pdjax only")
             lammps = False

@@ -52,7 +52,7 @@ import numpy as np
 
 from jax.sharding import PartitionSpec as P
 
-from pdjax import integrator, neighbor, smooth_metrics, stability
+from pdjax import integrator, neighbor, sizing, smooth_metrics, stability
 from pdjax.devices import DEVICE_AXIS, batch_mesh, padded_size
 from pdjax.model import Config, Model, Params, State
 from pdjax.observers import make_observer
@@ -347,14 +347,14 @@ class Forward:
                              "can be split over devices only for an unsplit simulation")
         return self.replace(mesh=mesh)
 
-    def sized_for(self, thetas: Sequence[Mapping[str, Any]], margin: float = 1.5, *,
+    def sized_for(self, thetas: Sequence[Mapping[str, Any]], margin: float = sizing.MARGIN, *,
                   again: bool = False) -> "Forward":
         """A copy whose contact-list capacities hold the runs at every ``theta``, with ``margin`` times
         what they needed.  Each theta runs once through the run core of `pdjax run`
         (`pdjax.runner.Runner`, chunks of the same step), which reallocates a full list by redoing
         only the chunk that overflowed, so sizing costs about one run per theta.  With the scene's
         ``contact.fast = "auto"``, a run whose list rebuilds dominate switches the fast nodes' search
-        on there (`pdjax.integrator.fast_if_due`), and the forward then searches them from step 0:
+        on there (`pdjax.sizing.fast_if_due`), and the forward then searches them from step 0:
         before the switch every mobile node had a list row, so the rows, cells and partners measured
         then bound those of the fast search, and the fast nodes, not yet debris, had few partners.
         A forward sized for the same thetas and margin already (here or by `settle`) comes back as it
@@ -374,12 +374,12 @@ class Forward:
                 done += n
             cfg = runner.config
             needs.append(np.asarray(state.contact.need))
-        fwd = self.replace(config=integrator.grown_capacities(cfg, np.max(needs, axis=0), self.model.n, margin))
+        fwd = self.replace(config=sizing.grown_capacities(cfg, np.max(needs, axis=0), self.model.n, margin))
         return dataclasses.replace(fwd, _sized=_sizing_key(thetas, margin))
 
     def settle(self, thetas: Sequence[Mapping[str, Any]], *, every: int = SETTLE_EVERY, window: int = SETTLE_WINDOW,
                cap: int | None = None, earliest: int | Sequence[int] = 0,
-               margin: float = 1.5) -> tuple["Forward", "Settling"]:
+               margin: float = sizing.MARGIN) -> tuple["Forward", "Settling"]:
         """A copy that runs until the hole has settled at every ``theta``, with its contact list sized
         for those runs (what `sized_for` does, from the same runs).
 
@@ -431,7 +431,7 @@ class Forward:
                 needs.append(np.asarray(state.contact.need))
                 if runner.config.capacities.contact_fast:
                     cfg = cfg.replace(contact_fast=runner.config.capacities.contact_fast)
-            fwd = fwd.replace(config=integrator.grown_capacities(cfg, np.max(needs, axis=0), self.model.n, margin))
+            fwd = fwd.replace(config=sizing.grown_capacities(cfg, np.max(needs, axis=0), self.model.n, margin))
             fwd = dataclasses.replace(fwd, _sized=_sizing_key(thetas, margin))
         return fwd, Settling(steps=horizon, runs=runs, every=every, window=window, cap=cap)
 

@@ -11,7 +11,6 @@ Terms are chosen in Python while tracing, so a scene without contact (say) has n
 from __future__ import annotations
 
 import dataclasses
-import math
 from functools import partial
 from typing import Any, Callable, NamedTuple
 
@@ -37,45 +36,6 @@ def build_contact_list(model: Model, config: Config, u, x_prev=None) -> neighbor
     return neighbor.build(model.x0 + u, model.x0, reach, model.horizon, mobile, config.capacities.contact_rows,
                           config.capacities.contact_capacity, config.capacities.cell_capacity, config.capacities.contact_fast, x_prev,
                           config.capacities.contact_active, config.capacities.contact_fast_active)
-
-
-def ladder(n: int) -> int:
-    """The smallest of 1, 2, 3, 4, 6, 8, 12, 16, 24, ... (2^k and 3 x 2^k) that is >= n.
-
-    Grown capacities take these values only, so runs of one scene (the members of an ensemble, a sweep,
-    a notebook's reruns) that overflow at slightly different sizes ask for the same shapes, and find
-    their compiled programs in the cache instead of compiling 3-4 s per size (measured without the
-    ladder: 8 compilations, 31 s of a 47 s run at 0.5 mm).  A capacity only pads: the results are the
-    same bits."""
-    if n <= 2:
-        return max(n, 1)
-    p = 1 << (n - 1).bit_length()  # the power of 2 at or above n
-    return 3 * p // 4 if 3 * p // 4 >= n else p
-
-
-def grown_capacities(config: Config, need, n_nodes: int, margin: float = 1.5) -> Config:
-    """``config`` with every contact-list capacity at least ``margin`` times what ``need`` (a list's
-    `pdjax.neighbor.ContactNeed`, or its values in that order, the largest over a batch) asks for,
-    rounded up to the `ladder`; rows are capped at the node count.  The one rule every driver uses
-    when a list overflowed or is sized beforehand."""
-    need = neighbor.ContactNeed(*[int(v) for v in need])
-    grow = lambda have, want: max(have, ladder(int(math.ceil(want * margin)) + 1))  # noqa: E731
-    new = {k: grow(getattr(config.capacities, k), v) for k, v in need._asdict().items()}
-    cap = {"contact_rows": n_nodes, "contact_active": n_nodes, "contact_fast_active": config.capacities.contact_fast}
-    return config.replace(**{k: min(v, cap[k]) if k in cap else v for k, v in new.items()})
-
-
-def fast_if_due(config: Config, builds: int, steps: int, need) -> Config | None:
-    """The config with the fast nodes' search switched on, when the scene leaves it to pdjax ("auto")
-    and the last ``steps`` rebuilt the list ``builds`` times: more than one step in four, with more
-    than 512 mobile rows (then a build costs about two plain steps or more, measured on plate-impact,
-    while on lammps-example, 164 builds in 1000 steps of a few hundred rows, the search would cost
-    more than it saves).  None when nothing changes."""
-    cap = config.capacities
-    if cap.contact_fast or not cap.contact_fast_auto or 4 * builds <= steps or int(neighbor.ContactNeed(*need).contact_rows) <= 512:
-        return None
-    k = cap.contact_fast_auto
-    return config.replace(contact_fast=k, contact_fast_active=max(cap.contact_fast_active, k // 8))
 
 
 def bond_state(config: Config, x, u, fam):

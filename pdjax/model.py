@@ -32,7 +32,7 @@ class Capacities:
     contact_fast: int = 0  # fastest nodes searched at every step instead of rebuilding the list (pdjax.neighbor)
     contact_active: int = 64  # contact-list rows that found a partner (the rest are not kept)
     contact_fast_active: int = 16  # fast nodes with a partner at one step
-    contact_fast_auto: int = 0  # contact_fast to switch to once list rebuilds dominate (integrator.fast_if_due)
+    contact_fast_auto: int = 0  # contact_fast to switch to once list rebuilds dominate (pdjax.sizing.fast_if_due)
 
 
 @dataclass(frozen=True)

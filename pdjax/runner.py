@@ -3,8 +3,8 @@ comparison and the contact sizing of the pure forward.
 
 A `Runner` starts a state and advances it chunk by chunk.  Between chunks it does the only things
 that cannot be compiled: a contact list that overflowed is reallocated by the one growth rule
-(`integrator.grown_capacities`) and the chunk redone from its start, and with ``contact.fast = "auto"``
-the fast nodes' search is switched on once list rebuilds dominate (`integrator.fast_if_due`).  Drivers
+(`pdjax.sizing.grown_capacities`) and the chunk redone from its start, and with ``contact.fast = "auto"``
+the fast nodes' search is switched on once list rebuilds dominate (`pdjax.sizing.fast_if_due`).  Drivers
 do output, progress and checks around `Runner.advance`; the trajectory is the same in every driver
 (tests/test_drivers.py).
 """
@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pdjax import integrator, interrupt, neighbor, partition
+from pdjax import integrator, interrupt, neighbor, partition, sizing
 from pdjax.model import Config, Model, Params, State
 from pdjax.observers import make_observer
 from pdjax.terms import pmb
@@ -94,7 +94,7 @@ class Runner:
         start = lambda: jax.block_until_ready(integrator.initial_state(self.model, self.config, self.params, self.v0))
         state = interrupt.call(start)  # traced and compiled here: Ctrl-C must not wait for it
         if self.config.contact and bool(state.contact.overflow):
-            self.config = integrator.grown_capacities(self.config, np.asarray(state.contact.need), self.n_nodes)
+            self.config = sizing.grown_capacities(self.config, np.asarray(state.contact.need), self.n_nodes)
             self.reallocations += 1
             state = interrupt.call(start)
         return state
@@ -119,7 +119,7 @@ class Runner:
             self.step_s += time.perf_counter() - t0
             if not (self.config.contact and bool(new.contact.overflow)):
                 break
-            self.config = integrator.grown_capacities(self.config, np.asarray(new.contact.need), self.n_nodes)
+            self.config = sizing.grown_capacities(self.config, np.asarray(new.contact.need), self.n_nodes)
             state = self._rebuilt(state)
             self.reallocations += 1
             c = self.config
@@ -128,7 +128,7 @@ class Runner:
                      f"{c.capacities.cell_capacity} per cell row; redoing the chunk")
         if self.config.contact:
             builds = int(new.contact.builds) - int(state.contact.builds)
-            switched = integrator.fast_if_due(self.config, builds, n, np.asarray(new.contact.need))
+            switched = sizing.fast_if_due(self.config, builds, n, np.asarray(new.contact.need))
             if switched is not None:
                 self.config = switched
                 self.switched_at = int(new.step)

@@ -15,7 +15,7 @@ import numpy as np
 
 from pdjax.lattice import machine_memory
 from pdjax.scene import SCHEMA, IndenterSection, SceneError
-from pdjax.scene_setup import contact_capacities
+from pdjax.sizing import contact_capacities
 
 # The indenter pushes a node while the node lies inside it; moving more than this many lattice spacings
 # per step, it meets a node for fewer than 1 / FAST_FRACTION = 2 steps, so the penalty acts as a few

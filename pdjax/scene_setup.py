@@ -10,8 +10,9 @@ from typing import Sequence
 import jax.numpy as jnp
 import numpy as np
 
+from pdjax import sizing
 from pdjax.lattice import AXES
-from pdjax.model import Capacities, Config, Params
+from pdjax.model import Config, Params
 from pdjax.scene import Scene, VelocitySection
 from pdjax.terms import bond_kernel, contact_kernel
 
@@ -87,17 +88,6 @@ def initial_velocity(scene: Scene, x0: np.ndarray, clamped: np.ndarray) -> np.nd
     return v if np.any(v) else None
 
 
-def contact_capacities(scene: Scene, n_nodes: int) -> Capacities:
-    """The contact list's first array sizes for ``n_nodes`` nodes (`pdjax.neighbor`): the scene's
-    [contact] capacities, and rows for a sixteenth of the nodes."""
-    rows = min(max(64, n_nodes // 16), n_nodes)
-    auto = scene.contact.fast == "auto"
-    fast = 0 if auto else min(scene.contact.fast, n_nodes - 1)
-    return Capacities(contact_capacity=scene.contact.capacity, cell_capacity=scene.contact.cell_capacity,
-                      contact_rows=rows, contact_fast=fast, contact_active=max(16, rows // 4),
-                      contact_fast_active=max(8, fast // 8), contact_fast_auto=min(256, n_nodes // 16) if auto else 0)
-
-
 def config_from_scene(scene: Scene, has_clamps: bool, n_nodes: int, tables: dict | None = None) -> Config:
     t, ind = scene.terms, scene.indenter
     breakage = t.breakage and t.bonds
@@ -107,7 +97,7 @@ def config_from_scene(scene: Scene, has_clamps: bool, n_nodes: int, tables: dict
                  indenter_side=(1 if ind.side == "lo" else -1) if plane else -1)
     return Config(absolute_positions=scene.run.arithmetic == "lammps", bonds=t.bonds, breakage=breakage, s0_history=breakage and any_alpha,
                   contact=t.contact, indenter=t.indenter, clamp=has_clamps, dtype=scene.run.dtype,
-                  contact_skin=scene.contact.skin, capacities=contact_capacities(scene, n_nodes),
+                  contact_skin=scene.contact.skin, capacities=sizing.contact_capacities(scene, n_nodes),
                   damage=scene.damage.model, bond_gather=scene.run.gather,
                   bond_kernel=bond_kernel.choose(scene.run.bond_kernel, bonds=t.bonds, one_material=tables is None),
                   contact_kernel=contact_kernel.choose(scene.run.contact_kernel, used=t.contact,

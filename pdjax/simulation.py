@@ -603,11 +603,11 @@ def _stored_scene(path: str | Path, text: Any) -> dict:
 
 def _grown_error(sim: Simulation, ck: Checkpoint) -> str | None:
     """Why ``ck``'s contact-list capacities are more than ``sim``'s nodes can ever need, or None: the
-    run core grows them only to `integrator.grown_capacities`' rule, and a larger one only takes memory."""
-    from pdjax.integrator import ladder
+    run core grows them only by `pdjax.sizing`'s rules, and a larger one only takes memory."""
+    from pdjax import sizing
 
     nodes = int(sim.model.x0.shape[1])  # a split plate's padding nodes too
-    most = ladder(math.ceil(1.5 * nodes) + 1)  # what a need of every node grows to
+    most = sizing.largest(nodes)  # what a need of every node grows to
     for k, v in ck.grown.items():
         top = max(int(getattr(sim.config.capacities, k)), most)
         if v > top:

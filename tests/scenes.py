@@ -2,7 +2,7 @@
 
 - ``SMALL_PLATE``: plate-impact's plate cut to radius 4 mm, clamped beyond 3 mm (985 nodes), the size most
   tests run;
-- ``REDUCED_PLATE``: radius 6 mm, clamped beyond 5 mm (2,205 nodes, the plate of tests/data/in.plate-alpha0
+- ``REDUCED_PLATE``: radius 6 mm, clamped beyond 5 mm (2,205 nodes, the plate of pdjax/validation/scripts/in.plate-alpha0
   and of the reduced calibration benchmarks);
 - `disc`: the 147-node disc the command-line and file tests run: no contact, the JAX bond kernel (no
   compiled kernels to build), 20 steps with a frame every 10, a few seconds a run.

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import pdjax
-from pdjax import integrator, neighbor
+from pdjax import integrator, neighbor, sizing
 from pdjax.scene import VelocitySection
 from pdjax.space import norm2
 from pdjax.terms import contact, pmb
@@ -205,10 +205,10 @@ def test_debris_run_compiled_search_never_misses_a_pair():
 def test_grown_capacities_take_ladder_values_so_nearby_needs_share_programs():
     """Members of an ensemble overflow at slightly different sizes (681 and 678 rows were seen); on the
     ladder they ask for the same shapes, so the second finds its programs compiled."""
-    assert [integrator.ladder(n) for n in range(1, 14)] == [1, 2, 3, 4, 6, 6, 8, 8, 12, 12, 12, 12, 16]
+    assert [sizing.ladder(n) for n in range(1, 14)] == [1, 2, 3, 4, 6, 6, 8, 8, 12, 12, 12, 12, 16]
     for n in range(1, 5000):
-        m = integrator.ladder(n)
-        assert n <= m < 1.5 * n + 1 and m == integrator.ladder(m)
+        m = sizing.ladder(n)
+        assert n <= m < 1.5 * n + 1 and m == sizing.ladder(m)
     sim = pdjax.setup(pdjax.load_scene("plate-impact", SMALL_PLATE))
-    grown = [integrator.grown_capacities(sim.config, [10, 20, need, 30, 5], 10**6) for need in (678 // 1.5, 681 // 1.5)]
-    assert grown[0] == grown[1] and grown[0].capacities.contact_rows == integrator.ladder(grown[0].capacities.contact_rows)
+    grown = [sizing.grown_capacities(sim.config, [10, 20, need, 30, 5], 10**6) for need in (678 // 1.5, 681 // 1.5)]
+    assert grown[0] == grown[1] and grown[0].capacities.contact_rows == sizing.ladder(grown[0].capacities.contact_rows)

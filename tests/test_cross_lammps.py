@@ -1,7 +1,7 @@
 """pdjax against LAMMPS on the same input scripts (float64): LAMMPS compatibility, parts 2 and 3.
 
-Scenes: ``tests/data/in.lammps-example`` (LAMMPS's ``examples/peri/in.peri.pmb``, 1000 steps,
-alpha = 0.25) and ``tests/data/in.plate-alpha0`` (clamped plate, sphere at 300 m/s, alpha = 0, 600
+Scenes: ``pdjax/validation/scripts/in.lammps-example`` (LAMMPS's ``examples/peri/in.peri.pmb``, 1000 steps,
+alpha = 0.25) and ``pdjax/validation/scripts/in.plate-alpha0`` (clamped plate, sphere at 300 m/s, alpha = 0, 600
 steps).  Each is run once per module (fixtures) by :func:`pdjax.validation.compare.study`: LAMMPS with
 1 thread (the reference, with bond counts), 2 threads and 1 thread with a 1e-18 m jitter (the
 round-off spread), and pdjax.  ``python -m pdjax.validation.report`` prints the same numbers as a table
@@ -14,20 +14,18 @@ engine as of this file; the full-run tolerances are ``max(4 x spread, floor)``
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from pdjax.validation import compare as C  # first: sets OMP_WAIT_POLICY before LAMMPS loads OpenMP
-from pdjax.lammps import lammps_available
+from pdjax.validation.lammps_run import lammps_available
 from pdjax.validation.report import scenes
 
 pytestmark = [pytest.mark.slow,  # every test shares LAMMPS and pdjax runs of several minutes
               pytest.mark.skipif(not lammps_available(),
                                  reason="LAMMPS (Python module with the PERI package) is not installed")]
 
-SPEC = {s.name: s for s in scenes(Path(__file__).parent / "data")}
+SPEC = {s.name: s for s in scenes()}
 
 @pytest.fixture(scope="module")
 def example() -> C.Study:

@@ -1,6 +1,6 @@
 """pdjax's peak and permanent back-face deflections against LAMMPS's, computed the same way.
 
-Scene ``tests/data/in.plate-alpha0`` (clamped plate r 6 mm, 2 mm, 2205 nodes, sphere at 300 m/s,
+Scene ``pdjax/validation/scripts/in.plate-alpha0`` (clamped plate r 6 mm, 2 mm, 2205 nodes, sphere at 300 m/s,
 alpha = 0, 600 steps).  pdjax runs the script itself (float64, its LAMMPS arithmetic, the scene's
 output_every of 100 from ``thermo 100``); LAMMPS runs it through
 :func:`pdjax.validation.deflection.lammps_deflections`, one ``run 600`` with the bottom layer dumped at
@@ -21,19 +21,18 @@ is the one-time g++ build of pdjax's compiled kernels that the rest of the suite
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 
 from pdjax.validation.deflection import lammps_deflections  # first: sets OMP_WAIT_POLICY before LAMMPS
-from pdjax.lammps import lammps_available
+from pdjax.validation.lammps_run import lammps_available
+from pdjax.validation.report import SCRIPTS
 from pdjax.validation.tolerances import EARLY_BOUND
 
 pytestmark = [pytest.mark.slow,
               pytest.mark.skipif(not lammps_available(),
                                  reason="LAMMPS (Python module with the PERI package) is not installed")]
 
-SCRIPT = Path(__file__).parent / "data" / "in.plate-alpha0"
+SCRIPT = SCRIPTS / "in.plate-alpha0"
 PEAK_RTOL = EARLY_BOUND  # 1e-8
 PERMANENT_RTOL = 2e-2
 

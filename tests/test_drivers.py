@@ -2,7 +2,7 @@
 and the LAMMPS comparison driver (`pdjax.validation.compare.run_pdjax`) step the same scene with the
 same `pdjax.integrator.make_step`, so they give the same trajectory for the same scene and arithmetic.
 
-The scene is the LAMMPS cross-check plate (tests/data/in.plate-alpha0: sphere at 300 m/s, perforating
+The scene is the LAMMPS cross-check plate (pdjax/validation/scripts/in.plate-alpha0: sphere at 300 m/s, perforating
 by step ~100), run for 150 steps in float64, once with LAMMPS's arithmetic (the float64 default) and
 once with the displacement form.
 """
@@ -16,9 +16,10 @@ import pdjax
 from pdjax.forward import make_forward
 from pdjax.lammps import load_lammps_script
 from pdjax.validation import compare
+from pdjax.validation.report import SCRIPTS
 from scenes import SMALL_PLATE
 
-SCRIPT = Path(__file__).parent / "data" / "in.plate-alpha0"
+SCRIPT = SCRIPTS / "in.plate-alpha0"
 STEPS = 150
 
 

@@ -24,8 +24,9 @@ import numpy as np
 import pytest
 
 from pdjax import cli
-from pdjax.lammps import (IGNORED_COMMANDS, LammpsInputError, deck_to_scene_dict, lammps_available, load_lammps_script,
+from pdjax.lammps import (IGNORED_COMMANDS, LammpsInputError, deck_to_scene_dict, load_lammps_script,
                           parse_lammps_script, parse_lammps_text)
+from pdjax.validation.lammps_run import lammps_available
 from pdjax.output import dump as dump_io
 from pdjax.scene import SceneError, scene_from_dict
 
@@ -371,11 +372,11 @@ def _read_dump(path: Path) -> list[tuple[int, list[str], np.ndarray]]:
 
 
 def _lammps(folder: Path, script: str) -> None:
-    from pdjax.lammps.runner import _open_lammps
+    from pdjax.validation.lammps_run import open_lammps
 
     cwd = os.getcwd()
     os.chdir(folder)  # LAMMPS opens include and dump files relative to its working folder
-    lmp = _open_lammps(["-log", "none", "-screen", "none", "-nocite"])
+    lmp = open_lammps()
     try:
         lmp.file(script)
     finally:

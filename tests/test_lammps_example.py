@@ -1,6 +1,6 @@
 """The LAMMPS example: node/bond counts and the first 50 steps against a LAMMPS reference.
 
-tests/data/lammps_example_ref.npz was produced by LAMMPS 22 Jul 2025 running tests/data/in.lammps-example
+tests/data/lammps_example_ref.npz was produced by LAMMPS 22 Jul 2025 running pdjax/validation/scripts/in.lammps-example
 (the unchanged examples/peri/in.peri.pmb) serially; tests/data/make_lammps_reference.py regenerates it.
 """
 

@@ -1,6 +1,6 @@
 """LAMMPS input scripts (`pdjax.lammps`): reading, formulas, conversion to scenes, `pdjax run SCRIPT`.
 
-tests/data/in.lammps-example is LAMMPS's examples/peri/in.peri.pmb unchanged; tests/data/in.notched-block is
+pdjax/validation/scripts/in.lammps-example is LAMMPS's examples/peri/in.peri.pmb unchanged; tests/data/in.notched-block is
 LAMMPS's bench/POTENTIALS/in.peri unchanged (crack growth in a notched block: three atom types and a 2-3 pair
 with horizon 0, which pdjax cannot run yet).  Tests marked "against LAMMPS" run the LAMMPS Python module and
 are skipped when it is not available.
@@ -15,10 +15,12 @@ import pytest
 import pdjax
 from pdjax import cli
 from pdjax.lammps import (SUPPORTED_COMMANDS, LammpsInputError, deck_to_scene_dict, evaluate_formula, is_lammps_script,
-                          lammps_available, load_lammps_script, parse_lammps_script, parse_lammps_text)
+                          load_lammps_script, parse_lammps_script, parse_lammps_text)
+from pdjax.validation.lammps_run import lammps_available
+from pdjax.validation.report import SCRIPTS
 from pdjax.scene import SceneError
 
-EXAMPLE = "tests/data/in.lammps-example"
+EXAMPLE = str(SCRIPTS / "in.lammps-example")
 NOTCHED = "tests/data/in.notched-block"
 needs_lammps = pytest.mark.skipif(not lammps_available(), reason="LAMMPS Python module not available")
 
@@ -59,7 +61,7 @@ def _run_both(text: str, steps: int):
     """The same script in LAMMPS and in pdjax for ``steps`` steps: (sim, pdjax state, LAMMPS run, LAMMPS
     u and v at the end in pdjax's node order)."""
     from pdjax import integrator
-    from pdjax.lammps import run_lammps
+    from pdjax.validation.lammps_run import run_lammps
 
     ref = run_lammps(text, run_steps=steps, sample_every=steps)
     sim = pdjax.setup(_scene(text))
@@ -174,7 +176,7 @@ def test_notched_block_against_lammps():
     per-node bond counts equal; displacements 7.9e-13 and velocities 1.4e-11 relative (measured);
     damage per node equal."""
     from pdjax import integrator, observers
-    from pdjax.lammps import run_lammps
+    from pdjax.validation.lammps_run import run_lammps
 
     ref = run_lammps(open(NOTCHED).read(), run_steps=100, sample_every=100, with_bonds=True)
     sim = pdjax.setup(load_lammps_script(NOTCHED))
@@ -237,12 +239,12 @@ def test_formula_circular_reference():
 @needs_lammps
 def test_formulas_against_lammps():
     """Each formula evaluated by LAMMPS itself (equal-style variables read back through its library)."""
-    from pdjax.lammps.runner import _open_lammps
+    from pdjax.validation.lammps_run import open_lammps
 
     exprs = ["2^3^2", "-2^2", "2^-2^2", "1+2*3^2", "10/4*2", "3-2-1", "log(100)", "round(-2.5)", "round(2.5)",
              "-7%3", "2>1>0.5", "!-1", "1e-7*3", "ceil(-1.5)", "floor(2.7)", "sqrt(2)*PI", "exp(1.5)/ln(3)",
              "(-8)^3", "2*-3^2", "atan2(1,2)", "1&&0||1", "3==3.0", "2 * (3 + 1)"]
-    lmp = _open_lammps(["-log", "none", "-screen", "none", "-nocite"])
+    lmp = open_lammps()
     try:
         lmp.commands_string("\n".join(f'variable e{i} equal "{e}"' for i, e in enumerate(exprs)))
         for i, e in enumerate(exprs):
@@ -425,12 +427,12 @@ group low region e
 @needs_lammps
 @pytest.mark.parametrize("case", list(COUNT_CASES))
 def test_node_and_group_counts_against_lammps(case):
-    from pdjax.lammps.runner import _open_lammps
+    from pdjax.validation.lammps_run import open_lammps
 
     text = COUNT_CASES[case]
     body = text.split("pair_style")[0]
     group = "rim" if "group rim" in body else "low"
-    lmp = _open_lammps(["-log", "none", "-screen", "none", "-nocite"])
+    lmp = open_lammps()
     try:
         lmp.commands_string(body + f"variable n equal count({group})\n")
         natoms, ngroup = lmp.get_natoms(), lmp.extract_variable("n")

@@ -42,8 +42,8 @@ there is no unary ``+``.
 Modules: :mod:`~pdjax.lammps.script` (lines, comments, quoted words, ``$`` substitution),
 :mod:`~pdjax.lammps.formula` (formulas and variables), :mod:`~pdjax.lammps.deck` (the records),
 :mod:`~pdjax.lammps.reader` (the command reader), :mod:`~pdjax.lammps.convert` (deck to scene),
-:mod:`~pdjax.lammps.errors`, and :mod:`~pdjax.lammps.runner`, which runs LAMMPS itself through its Python
-module (:func:`run_lammps`, :func:`lammps_available`) for the validation against LAMMPS.
+:mod:`~pdjax.lammps.errors`.  Running LAMMPS itself, for the validation against it, is
+:mod:`pdjax.validation.lammps_run` (``run_lammps``, ``lammps_available``).
 """
 
 from __future__ import annotations
@@ -58,18 +58,10 @@ from pdjax.lammps.reader import (
     parse_lammps_script,
     parse_lammps_text,
 )
-from pdjax.lammps.runner import (
-    LammpsError,
-    LammpsRun,
-    lammps_available,
-    run_lammps,
-    strip_final_run,
-)
 from pdjax.lammps.script import is_lammps_script
 
 __all__ = [
     "LammpsInputError", "LammpsDeck", "EvalContext", "Variables", "SUPPORTED_COMMANDS", "IGNORED_COMMANDS",
     "parse_lammps_script", "parse_lammps_text", "deck_to_scene_dict", "load_lammps_script",
     "is_lammps_script", "evaluate_formula", "scene_from_deck",
-    "LammpsError", "LammpsRun", "lammps_available", "run_lammps", "strip_final_run",
 ]

@@ -11,7 +11,7 @@ with :func:`pdjax.setup`, starts from :func:`pdjax.integrator.initial_state` (LA
 set-up force call) and advances it with :func:`pdjax.integrator.make_chunk` one sample interval at a
 time, recording displacements ``u``, velocities ``v``, damage and the LAMMPS thermo ``ke`` and
 ``press`` of :func:`pdjax.observers.make_observer` at every sample.  :func:`run_lammps_script` runs
-the same script with :func:`pdjax.lammps.run_lammps`, sampled at the same steps (LAMMPS's
+the same script with :func:`pdjax.validation.lammps_run.run_lammps`, sampled at the same steps (LAMMPS's
 absolute positions become displacements ``x - x(step 0)``).  Both return a :class:`Trajectory`.
 Sampling does not change LAMMPS's trajectory on the two validation scenes: 1000 (600) steps sampled
 every 10 or every 100 steps give bit-identical velocities, damage and thermo (measured).
@@ -223,12 +223,13 @@ def run_pdjax(script: str | Path, steps: int, sample_every: int, overrides: list
 def run_lammps_script(script: str | Path, steps: int, sample_every: int, threads: int = 1,
                       with_bonds: bool = False, jitter: float = 0.0, seed: int = 48271) -> Trajectory:
     """Run a LAMMPS input script in LAMMPS (its final ``run`` replaced by ``steps`` steps), sampled
-    every ``sample_every`` steps (:func:`pdjax.lammps.run_lammps`).
+    every ``sample_every`` steps (:func:`pdjax.validation.lammps_run.run_lammps`).
 
     ``jitter`` > 0 displaces every atom by a uniform random amount in [-jitter, jitter] per coordinate
     (``displace_atoms all random``, before the bonds are made) for the round-off spread.
     """
-    from pdjax.lammps import parse_lammps_script, run_lammps, strip_final_run  # noqa: PLC0415
+    from pdjax.lammps import parse_lammps_script  # noqa: PLC0415
+    from pdjax.validation.lammps_run import run_lammps, strip_final_run
 
     t0 = time.perf_counter()
     text = Path(script).read_text()

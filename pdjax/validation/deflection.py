@@ -11,7 +11,7 @@ node's mean of d over steps start+1..k, ``start`` = :func:`pdjax.deflection.wind
 
 The steps are ONE ``run N``: LAMMPS's set-up at the start of every ``run`` (``pre no`` included)
 re-applies PMB's bond-breaking test and its ``s0`` update, which changes the trajectory when alpha > 0,
-so the segmented sampling of :func:`pdjax.lammps.run_lammps` would not give the plain run's history.
+so the segmented sampling of :func:`pdjax.validation.lammps_run.run_lammps` would not give the plain run's history.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pdjax import deflection, metrics
-from pdjax.lammps.runner import (
+from pdjax.validation.lammps_run import (
     DEFAULT_DAMAGE_ID,
     LammpsError,
     damage_compute_id,

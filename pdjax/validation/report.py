@@ -23,9 +23,13 @@ from pdjax.validation import compare as C
 from pdjax.validation import tables as T
 
 
-def scenes(data: str | Path) -> list[C.SceneSpec]:
-    """The validation scenes: LAMMPS input scripts in the folder ``data`` (the repository's ``tests/data``)
-    run by both codes for their own ``run N``."""
+#: The validation scenes' LAMMPS input scripts, installed with pdjax (package data).
+SCRIPTS = Path(__file__).with_name("scripts")
+
+
+def scenes(data: str | Path = SCRIPTS) -> list[C.SceneSpec]:
+    """The validation scenes: LAMMPS input scripts in the folder ``data`` (default `SCRIPTS`) run by both
+    codes for their own ``run N``."""
     data = Path(data)
     return [
         C.SceneSpec("lammps-example", data / "in.lammps-example", steps=1000),
@@ -111,19 +115,19 @@ def render_markdown(studies: Sequence[C.Study], wall_s: float) -> str:
         "",
         "| scene | input | steps | nodes | what |",
         "| --- | --- | --- | --- | --- |",
-        "| lammps-example | `tests/data/in.lammps-example` | 1000 | {} | LAMMPS `examples/peri/in.peri.pmb` "
+        "| lammps-example | `pdjax/validation/scripts/in.lammps-example` | 1000 | {} | LAMMPS `examples/peri/in.peri.pmb` "
         "unchanged: 5 mm puck, sphere at 100 m/s, alpha = 0.25 |".format(studies[0].n_nodes),
-        *(["| plate-alpha0 | `tests/data/in.plate-alpha0` | {} | {} | clamped aluminium plate (r 6 mm, 2 mm, "
+        *(["| plate-alpha0 | `pdjax/validation/scripts/in.plate-alpha0` | {} | {} | clamped aluminium plate (r 6 mm, 2 mm, "
            "rim beyond 5 mm held by fix setforce), sphere at 300 m/s, alpha = 0 |".format(
                studies[1].spec.steps, studies[1].n_nodes)] if len(studies) > 1 else []),
-        *(["| block-plane | `tests/data/in.block-plane` | {} | {} | block crushed by a plane indenter (fix indent "
+        *(["| block-plane | `pdjax/validation/scripts/in.block-plane` | {} | {} | block crushed by a plane indenter (fix indent "
            "plane y v_p hi, 50 m/s, K = 1e19), bottom layer held, brittle material, alpha = 0.25 |".format(
                studies[2].spec.steps, studies[2].n_nodes)] if len(studies) > 2 else []),
         "",
         "## Method",
         "",
         "Both codes run the same input script in float64, sampled every 10 steps (LAMMPS through its "
-        "Python module, `pdjax.lammps.run_lammps`; pdjax through `load_lammps_script`, `setup`, "
+        "Python module, `pdjax.validation.lammps_run.run_lammps`; pdjax through `load_lammps_script`, `setup`, "
         "`initial_state` and `make_chunk`).  Nodes are matched by reference position.  Field differences are "
         "`|a - b| / |b|` over all nodes, b = LAMMPS (1 thread).  The first break is located at single-step "
         "resolution in both codes; LAMMPS exposes no bond list, so \"the same bonds break first\" is checked as "
@@ -171,13 +175,13 @@ def render_markdown(studies: Sequence[C.Study], wall_s: float) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pdjax.validation.report", description=__doc__.splitlines()[0])
     ap.add_argument("--write", metavar="PATH", help="also write the report as markdown to PATH")
-    ap.add_argument("--data", metavar="DIR", type=Path, default=Path(__file__).resolve().parents[2] / "tests" / "data",
-                    help="the folder of the validation scenes' LAMMPS scripts (default: the repository's tests/data)")
+    ap.add_argument("--data", metavar="DIR", type=Path, default=SCRIPTS,
+                    help="the folder of the validation scenes' LAMMPS scripts (default: pdjax's own, pdjax/validation/scripts)")
     args = ap.parse_args(argv)
     import pdjax  # noqa: PLC0415
 
     pdjax.enable_x64()  # the validation runs float64
-    from pdjax.lammps import lammps_available  # noqa: PLC0415
+    from pdjax.validation.lammps_run import lammps_available  # noqa: PLC0415
 
     if not lammps_available():
         print("LAMMPS (Python module with the PERI package) is not available", file=sys.stderr)

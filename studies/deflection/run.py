@@ -8,7 +8,7 @@ m/s by the sphere with the paper's indenter stiffness k = 1e20, alpha 0 and 0.25
 (the unsupported 5 mm puck of LAMMPS's example) with k = 1e20, alpha 0 and 0.25.  2000 steps, frames every
 20 steps, float64 (pdjax's LAMMPS arithmetic).  pdjax runs the scene (`pdjax.run`); LAMMPS runs the same
 scene written as a LAMMPS input (plate: `benchmarks/vs_lammps.py`'s ``plate_script``; puck:
-``tests/data/in.lammps-example`` with Table 1's numbers), checked to be the same scene by reading it back
+``pdjax/validation/scripts/in.lammps-example`` with Table 1's numbers), checked to be the same scene by reading it back
 with pdjax's LAMMPS reader; its deflections come from `pdjax.validation.deflection.lammps_deflections`,
 computed as pdjax computes them.  With the spread runs (default) LAMMPS also runs with 2 OpenMP threads
 and with every atom displaced by <= 1e-18 m: how far round-off alone moves each number.
@@ -48,7 +48,7 @@ from vs_lammps import plate_script  # noqa: E402
 STIFFNESS, SPEED, STEPS, EVERY = 1e20, 300.0, 2000, 20
 CASES = ["plate-impact/0", "plate-impact/0.25", "paper-table1/0", "paper-table1/0.25"]
 QUANTITIES = ["back_face_deflection", "peak_deflection", "permanent_deflection", "perforation_radius"]
-EXAMPLE = ROOT / "tests/data/in.lammps-example"
+EXAMPLE = ROOT / "pdjax/validation/scripts/in.lammps-example"
 OUT = Path(__file__).with_name("results.json")
 
 

@@ -3,14 +3,14 @@
 README
 ------
 ``lammps_example_ref.npz`` is the LAMMPS reference for the example
-``tests/data/in.lammps-example`` (an exact copy of LAMMPS'
+``pdjax/validation/scripts/in.lammps-example`` (an exact copy of LAMMPS'
 ``examples/peri/in.peri.pmb``: PMB cylinder hit by a spherical indenter).
 To regenerate it you need the ``lammps`` Python module with the PERI package
 (e.g. the project's venv) and then run, from the repository root::
 
     python tests/data/make_lammps_reference.py
 
-(``export LD_LIBRARY_PATH=<venv>/lib`` is not required: pdjax.lammps.runner
+(``export LD_LIBRARY_PATH=<venv>/lib`` is not required: pdjax.validation.lammps_run
 pre-loads ``libmpi`` itself.)  The script runs LAMMPS serially (1 thread):
 
 * 50 steps sampled every 10 steps (steps 0, 10, ..., 50), storing
@@ -23,7 +23,7 @@ pre-loads ``libmpi`` itself.)  The script runs LAMMPS serially (1 thread):
   (``first_break_ids``, ``first_break_damage``).
 
 Per-atom arrays are sorted by atom id; the thermo quantities are documented in
-``pdjax/lammps/runner.py`` (ke is a sum of kinetic energy densities; press
+``pdjax/validation/lammps_run.py`` (ke is a sum of kinetic energy densities; press
 includes the kinetic term and the pair virial only, over the shrink-wrapped box
 volume).  The result is deterministic: rerunning gives a bit-identical file
 content with the same LAMMPS build.
@@ -44,7 +44,7 @@ except ImportError:  # pdjax not installed: use the checkout
     sys.path.insert(0, str(ROOT))
     import pdjax.lammps as lmpval
 
-INPUT = HERE / "in.lammps-example"
+INPUT = HERE.parents[1] / "pdjax" / "validation" / "scripts" / "in.lammps-example"
 OUTPUT = HERE / "lammps_example_ref.npz"
 RUN_STEPS = 50
 SAMPLE_EVERY = 10
