@@ -451,13 +451,38 @@ def map_uncertainty(result: Result, objective: Objective, callback: Callable[[It
                    wall_s=result.wall_s + mapped["wall_s"])
 
 
+class BestPoint(NamedTuple):
+    """The best point of a walk: its loss computed, its optimiser coordinates ``z`` (a dict), the slope
+    ``jacobian`` and the ``model_residuals`` the steps use there (the derivative run's or a fitted
+    trend's), its computed ``residuals`` and ``predictions``."""
+
+    loss: float
+    z: dict
+    jacobian: np.ndarray
+    residuals: np.ndarray
+    predictions: np.ndarray
+    model_residuals: np.ndarray
+
+
+class Point(NamedTuple):
+    """A finite evaluation of a walk: ``flat`` (z as one vector), its residuals, z, predictions, the
+    ensemble members' predictions and the loss."""
+
+    flat: np.ndarray
+    residuals: np.ndarray
+    z: dict
+    predictions: np.ndarray
+    members: np.ndarray
+    loss: float
+
+
 @dataclass
 class _Walk:
     """A local fit's walk so far (`_walk`)."""
     reason: str  # why it stopped
     converged: bool = False
-    best: tuple | None = None  # (loss, z, J, r, pred, r_model): J and r_model the Jacobian and residuals the steps use
-    points: list = field(default_factory=list)  # (z flat, r, z, pred, members, loss) of every finite evaluation
+    best: BestPoint | None = None
+    points: list = field(default_factory=list)  # a Point per finite evaluation
     prior: np.ndarray | None = None  # the last finite derivative run's Jacobian: the trend's prior
     history: list = field(default_factory=list)  # an Iteration per evaluation
     trend_loss: float = math.nan  # the trend's loss at the best point (trend ranking)
@@ -487,19 +512,20 @@ def _walk(obj: Objective, opt, z, bnd, names, *, max_iter, tol, loss_tol, jacobi
             J = ranked.newest_jacobian if finite else J
             notes.append(ranked.note)
         else:
-            improved = walk.best is None or loss < walk.best[0]
+            improved = walk.best is None or loss < walk.best.loss
             if improved:
-                walk.best, walk.members = (loss, dict(z), J, r, np.asarray(ev.predictions), r), np.asarray(ev.members)
+                walk.best = BestPoint(loss, dict(z), J, r, np.asarray(ev.predictions), r)
+                walk.members = np.asarray(ev.members)
         if fitted and not by_trend:  # the trend through every point seen near the best one, for the steps
             walk.best, note = _trend_at_best(walk.best, walk.points, walk.prior, roughness)
-            J = walk.best[2]
+            J = walk.best.jacobian
             notes.append(note)
         best, g = walk.best, J.T @ r
         h = Iteration(iteration=it, params=theta, loss=loss, grad_norm=float(np.linalg.norm(g)),
                       predictions=[float(p) for p in np.asarray(ev.predictions)], improved=bool(improved),
                       wall_s=time.perf_counter() - t0, note="; ".join(notes),
                       jacobian="automatic differentiation" if fresh else "fitted",
-                      best_params={n: float(v) for n, v in transforms.to_physical(best[1], bnd).items()})
+                      best_params={n: float(v) for n, v in transforms.to_physical(best.z, bnd).items()})
         walk.history.append(h)
         if callback is not None:
             callback(h)
@@ -515,12 +541,13 @@ def _walk(obj: Objective, opt, z, bnd, names, *, max_iter, tol, loss_tol, jacobi
             prev_best_theta = theta
         if it == max_iter:
             return walk
-        rr = best[5] if improved else r  # with a fitted trend: its value at the (new) best point
-        extra = {"best_params": best[1]} if by_trend else {}
+        rr = best.model_residuals if improved else r  # with a fitted trend: its value at the (new) best point
+        extra = {"best_params": best.z} if by_trend else {}
         upd, state = update(obj._unravel(jnp.asarray(g)), state, z,
                             value=jnp.asarray(ranked.value if by_trend and finite else loss),
                             jacobian=jnp.asarray(J), residuals=jnp.asarray(rr),
-                            best_jacobian=jnp.asarray(best[2]), best_residuals=jnp.asarray(best[5]), **extra)
+                            best_jacobian=jnp.asarray(best.jacobian),
+                            best_residuals=jnp.asarray(best.model_residuals), **extra)
         z = optax.apply_updates(z, upd)
 
 
@@ -543,10 +570,10 @@ def _take(walk: _Walk, ev: Evaluation, z, fresh: bool, runaway: float, theta, no
                                    f"at {vmax:.3g} m/s, over {runaway:.3g} = 100 x (wave speed + indenter "
                                    "speed)): reduce run.dt or the indenter stiffness, or start elsewhere")
         notes.append(f"run blew up (node speed {vmax:.3g} m/s): step rejected")
-        return np.zeros_like(r), walk.best[2], math.inf, False
+        return np.zeros_like(r), walk.best.jacobian, math.inf, False
     loss = 0.5 * float(r @ r)
-    walk.points.append((np.asarray(ravel_pytree(z)[0]), r, dict(z), np.asarray(ev.predictions),
-                        np.asarray(ev.members), loss))
+    walk.points.append(Point(np.asarray(ravel_pytree(z)[0]), r, dict(z), np.asarray(ev.predictions),
+                             np.asarray(ev.members), loss))
     walk.prior = J  # only a finite run's derivative becomes the trend's prior
     return r, J, loss, True
 
@@ -574,7 +601,7 @@ def _evaluate(obj: Objective, z, theta, it: int, fresh: bool, size_contact: bool
 class _Ranked(NamedTuple):
     """The points ranked by their local trends (`_rank_by_trend`)."""
     improved: bool  # the newest point is the best-ranked
-    best: tuple  # (loss, z, J, r, pred, c): its loss computed, the trend's slope J and residuals c there
+    best: BestPoint  # its loss computed, the trend's slope and residuals there
     members: np.ndarray  # the best point's ensemble members
     trend_loss: float  # the trend's loss at the best point
     value: float  # the trend's loss at the newest point
@@ -587,26 +614,27 @@ class _Ranked(NamedTuple):
 
 def _rank_by_trend(points, prior, roughness: float, finite: bool, n: int) -> _Ranked:
     """Every point seen ranked by the trend's loss there (`local_trends`, the derivative run as prior)."""
-    Z = np.stack([q[0] for q in points])
-    C, Js = local_trends(Z, np.stack([q[1] for q in points]), prior, roughness)
+    Z = np.stack([q.flat for q in points])
+    C, Js = local_trends(Z, np.stack([q.residuals for q in points]), prior, roughness)
     tl = 0.5 * np.sum(C ** 2, axis=1)
     b = int(np.argmin(tl))
-    zb, rb, z_b, pb, mb, lb = points[b]
+    zb, rb, z_b, pb, mb, lb = points[b]  # a Point
     near = int(np.sum(np.sum((Z - zb) ** 2, axis=1) < (3.0 * roughness) ** 2))
     remaining, fits = _step_sigmas(Js[b], C[b]), _fits_the_sigmas(C[b], n)
     note = (f"trend loss {tl[-1]:.4g} here, best {float(tl[b]):.4g} at point {b} of {len(points)} ({near} within "
             f"3 x roughness), its least-squares point {remaining:.2g} sigma away")
-    return _Ranked(finite and b == len(points) - 1, (lb, z_b, Js[b], rb, pb, C[b]), mb, float(tl[b]),
+    return _Ranked(finite and b == len(points) - 1, BestPoint(lb, z_b, Js[b], rb, pb, C[b]), mb, float(tl[b]),
                    float(tl[-1]), Js[-1], near, remaining, fits, note)
 
 
-def _trend_at_best(best: tuple, points, prior, roughness: float) -> tuple[tuple, str]:
+def _trend_at_best(best: BestPoint, points, prior, roughness: float) -> tuple[BestPoint, str]:
     """``best`` with the trend through every point seen near it (`fit_trend`) as its slope and residuals."""
-    zb = np.asarray(ravel_pytree(best[1])[0])
-    dz = np.stack([q[0] - zb for q in points])
+    zb = np.asarray(ravel_pytree(best.z)[0])
+    dz = np.stack([q.flat - zb for q in points])
     w = np.exp(-0.5 * np.sum(dz ** 2, axis=1) / (3.0 * roughness) ** 2)
-    c, J = fit_trend(dz, np.stack([q[1] for q in points]), w, prior, roughness ** 2)
-    return (best[0], best[1], J, best[3], best[4], c), f"trend through {int(np.sum(w > 0.01))} of {len(points)} points"
+    c, J = fit_trend(dz, np.stack([q.residuals for q in points]), w, prior, roughness ** 2)
+    note = f"trend through {int(np.sum(w > 0.01))} of {len(points)} points"
+    return best._replace(jacobian=J, model_residuals=c), note
 
 
 STALL = 3  # improving steps in a row under tol that end a fit whose trend misfits
@@ -747,10 +775,10 @@ def _ensemble(obj: Objective, points, zb, J, radius: float, bnd, names) -> dict 
     if obj.k < 2 or not points:
         return None
     zf = np.asarray(ravel_pytree(zb)[0])
-    near = [q for q in points if np.sum((q[0] - zf) ** 2) <= radius ** 2 + 1e-30] or \
-        [min(points, key=lambda q: np.sum((q[0] - zf) ** 2))]
+    near = [q for q in points if np.sum((q.flat - zf) ** 2) <= radius ** 2 + 1e-30] or \
+        [min(points, key=lambda q: np.sum((q.flat - zf) ** 2))]
     sig = obj.sigmas
-    dev = np.stack([(q[4] - q[4].mean(axis=1, keepdims=True)) / sig[:, None] for q in near])
+    dev = np.stack([(q.members - q.members.mean(axis=1, keepdims=True)) / sig[:, None] for q in near])
     cz = ensemble_covariance(J, dev, obj.k, ~obj.given, (obj.sigma / sig) ** 2)
     if cz is None:
         return None

@@ -203,6 +203,16 @@ def _map(fwd: "Forward", theta, batch, vectorize: bool) -> Outcome:
     return fwd._map(theta, batch, vectorize)
 
 
+class PlateGeometry(NamedTuple):
+    """What the metrics read of the plate: reference positions [N, 3], lattice spacing (m), thickness (m)
+    and the impact axis."""
+
+    x0: np.ndarray
+    spacing: float
+    thickness: float
+    axis: int
+
+
 class _Host:
     """Host-side data carried as static metadata, compared by identity (NumPy arrays do not hash)."""
 
@@ -300,7 +310,8 @@ class Forward:
         from the lattice column nearest the scene's centre, in the plane across the impact axis."""
         from pdjax import impact_points  # noqa: PLC0415
 
-        _, spacing, _, axis = self._geometry.value
+        g = self._geometry.value
+        spacing, axis = g.spacing, g.axis
         return impact_points.centers(np.asarray(self.params.indenter_center, np.float64), spacing, axis, k)
 
     def full_params(self, theta: Mapping[str, Any]) -> Params:
@@ -400,7 +411,8 @@ class Forward:
             raise ValueError(f"cap = {cap!r}: must be an integer >= every = {every}")
         from pdjax import metrics  # noqa: PLC0415
 
-        x0, spacing, thickness, axis = self._geometry.value
+        g = self._geometry.value
+        x0, spacing, thickness, axis = g.x0, g.spacing, g.thickness, g.axis
         thetas = list(thetas) or [{}]
         firsts = [int(earliest)] * len(thetas) if np.ndim(earliest) == 0 else [int(e) for e in earliest]
         if len(firsts) != len(thetas):
@@ -530,8 +542,8 @@ def _build(model, params, direction, v0, geometry, *, config, steps, chunk, rema
         raise ValueError(f"steps = {steps!r}: must be a positive integer")
     if not (isinstance(chunk, int) and chunk > 0):
         raise ValueError(f"chunk = {chunk!r}: must be a positive integer (steps per checkpointed chunk)")
-    x0, spacing, thickness, axis = geometry.value
-    metric = smooth_metrics.make_metrics(x0, spacing, thickness, axis, temperatures)
+    g = geometry.value
+    metric = smooth_metrics.make_metrics(g.x0, g.spacing, g.thickness, g.axis, temperatures)
     def compiled(cfg):
         return jax.jit(lambda m, p, v: _simulate(m, p, v, config=cfg, steps=steps, chunk=min(chunk, steps),
                                                  remat=remat, metric=metric))
@@ -590,7 +602,8 @@ def make_forward(sim, *, steps: int | None = None, chunk: int | None = None, rem
     v0 = sim.initial_velocities
     temperatures = smooth_metrics.Temperatures(**{k: getattr(scene.metrics, f"{k}_temperature") for k in
                                                   smooth_metrics.Temperatures._fields}) if temperatures is None else temperatures
-    geometry = _Host((sim.reference_positions, float(sim.model.spacing), float(scene.thickness), int(scene.impact_axis)))
+    geometry = _Host(PlateGeometry(sim.reference_positions, float(sim.model.spacing), float(scene.thickness),
+                                   int(scene.impact_axis)))
     mesh = batch_mesh(devices)
     if sim.config.parallel.nodes is not None:  # the devices hold this plate's nodes already (pdjax.partition.split)
         if mesh is not None and not isinstance(devices, str):
