@@ -19,7 +19,7 @@ from pdjax import cache as _cache
 
 _cache.enable_compilation_cache()
 
-__version__ = "0.1.0"
+from pdjax.version import __version__  # noqa: E402
 
 from pdjax.precision import enable_x64  # noqa: E402
 from pdjax.scene import Scene, SceneError, load_scene  # noqa: E402

@@ -16,11 +16,13 @@ the result does not depend on how the batch was split.  The devices may span pro
 from __future__ import annotations
 
 import os
-from typing import Any, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh
+from jax.sharding import PartitionSpec as P
 
 DEVICE_AXIS = "pdjax_devices"  # the mesh axis the batch is split over
 
@@ -53,6 +55,19 @@ def padded_size(n: int, mesh: Mesh | None) -> int:
     """The batch size ``n`` rounded up to a multiple of the mesh's device count."""
     k = 1 if mesh is None else mesh.size
     return -(-n // k) * k
+
+
+def split_map(local: Callable, mesh: Mesh, whole: tuple, batch: Mapping[str, Any]) -> Any:
+    """``local(*whole, batch)`` with ``batch`` (arrays with a leading batch axis) split over ``mesh``'s
+    devices, ``whole`` given to every device: the batch is padded with copies of its last member to a
+    multiple of the device count and the padding's results dropped, so ``local`` must treat members
+    independently (under vmap the copies repeat the last member's rebuild decisions: they change nothing)."""
+    n = len(next(iter(batch.values())))
+    pad = padded_size(n, mesh) - n
+    batch = {k: jnp.concatenate([v, jnp.repeat(v[-1:], pad, axis=0)]) for k, v in batch.items()}
+    run = jax.shard_map(local, mesh=mesh, in_specs=(P(),) * len(whole) + (P(DEVICE_AXIS),),
+                        out_specs=P(DEVICE_AXIS), check_vma=False)
+    return jax.tree_util.tree_map(lambda x: x[:n], run(*whole, batch))
 
 
 def pick(count: int | str) -> list | None:

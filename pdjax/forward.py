@@ -27,7 +27,7 @@ How long a gradient stays useful.  Fracture is unstable: a bond in its breaking 
 its neighbours and pulls them into theirs, and the exact derivative of the smooth model follows that
 feedback.  It matches finite differences until the plate starts to perforate, then grows about tenfold
 every 50 steps and describes round-off-scale wiggles of a rough landscape, not its trend
-(docs/differentiable.md; measured by benchmarks/gradient_horizon.py in studies/smooth-gradients/README.md).
+(docs/differentiable.md; measured by studies/smooth-gradients/gradient_horizon.py in studies/smooth-gradients/README.md).
 Two remedies, both here:
 - take the metric when the hole has formed, not at the end of a long run: `hole_steps` gives the steps
   the indenter needs to clear the plate, by which the perforation radius has settled;
@@ -50,20 +50,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jax.sharding import PartitionSpec as P
-
-from pdjax import integrator, neighbor, sizing, smooth_metrics, stability
-from pdjax.devices import DEVICE_AXIS, batch_mesh, padded_size
+from pdjax import forward_sizing, integrator, neighbor, sanity, settling, sizing, smooth_metrics, stability
+from pdjax.devices import DEVICE_AXIS, batch_mesh, split_map
 from pdjax.model import Config, Model, Params, State
 from pdjax.observers import make_observer
-from pdjax.precision import require_x64
-from pdjax.runner import Runner
 from pdjax.terms import breakage
+
+# re-exported: studies, tests and users' scripts take them from here, beside make_forward
+from pdjax.settling import SETTLE_EVERY, SETTLE_WINDOW, SettledRun, Settling, settled_at  # noqa: F401
+from pdjax.transit import hole_steps  # noqa: F401
 
 PARAMETERS = Params._fields + ("speed",)
 BATCH_AXIS = "pdjax_batch"  # the vmap axis of Forward.map
-SETTLE_EVERY = 50  # steps between radius checks of Forward.settle
-SETTLE_WINDOW = 2  # checks the radius must hold for
 
 
 class Outcome(NamedTuple):
@@ -243,7 +241,7 @@ class Forward:
     _fn: Callable = dataclasses.field(repr=False, compare=False)
     _geometry: _Host = dataclasses.field(repr=False, compare=False)
     _fn_batched: Callable = dataclasses.field(repr=False, compare=False, default=None)
-    _sized: Any = dataclasses.field(repr=False, compare=False, default=None)  # _sizing_key of the last sizing
+    sized_key: Any = dataclasses.field(repr=False, compare=False, default=None)  # forward_sizing.sizing_key of its sizing
     mesh: Any = None  # `pdjax.devices.batch_mesh`: the devices map splits its batch over (None: one device)
 
     def __call__(self, theta: Mapping[str, Any] | None = None) -> Outcome:
@@ -273,18 +271,10 @@ class Forward:
         return _map(self, theta, {k: jnp.asarray(v) for k, v in batch.items()}, bool(vectorize))
 
     def _map(self, theta, batch, vectorize: bool) -> Outcome:
+        local = lambda m, p, v0, th, b: self._local(m, p, v0, th, b, vectorize)
         if self.mesh is None:
-            return self._local(self.model, self.params, self.v0, theta, batch, vectorize)
-        # split over the devices: pad with copies of the last member (their runs are dropped; under vmap
-        # they repeat its rebuild decisions, so they change nothing) and run each share there
-        n = len(next(iter(batch.values())))
-        pad = padded_size(n, self.mesh) - n
-        batch = {k: jnp.concatenate([v, jnp.repeat(v[-1:], pad, axis=0)]) for k, v in batch.items()}
-        shard, whole = P(DEVICE_AXIS), P()
-        run = jax.shard_map(lambda m, p, v0, th, b: self._local(m, p, v0, th, b, vectorize), mesh=self.mesh,
-                            in_specs=(whole, whole, whole, whole, shard), out_specs=shard, check_vma=False)
-        out = run(self.model, self.params, self.v0, theta, batch)
-        return jax.tree_util.tree_map(lambda x: x[:n], out)
+            return local(self.model, self.params, self.v0, theta, batch)
+        return split_map(local, self.mesh, (self.model, self.params, self.v0, theta), batch)
 
     def _local(self, model, params, v0, theta, batch, vectorize: bool) -> Outcome:
         """The runs of ``batch`` on one device: side by side (vmap, sharing rebuild decisions) or one
@@ -310,9 +300,13 @@ class Forward:
         from the lattice column nearest the scene's centre, in the plane across the impact axis."""
         from pdjax import impact_points  # noqa: PLC0415
 
-        g = self._geometry.value
-        spacing, axis = g.spacing, g.axis
-        return impact_points.centers(np.asarray(self.params.indenter_center, np.float64), spacing, axis, k)
+        g = self.geometry
+        return impact_points.centers(np.asarray(self.params.indenter_center, np.float64), g.spacing, g.axis, k)
+
+    @property
+    def geometry(self) -> PlateGeometry:
+        """What the metrics read of the plate (`PlateGeometry`)."""
+        return self._geometry.value
 
     def full_params(self, theta: Mapping[str, Any]) -> Params:
         """The scene's parameters with ``theta`` put in."""
@@ -371,26 +365,11 @@ class Forward:
         A forward sized for the same thetas and margin already (here or by `settle`) comes back as it
         is, unless ``again`` (its own run overflowed all the same: sized again from its capacities).
         The compiled contact kernel (``run.contact_kernel``) keeps no list: nothing to size, no runs."""
-        if not self.config.contact or self.config.contact_kernel == "compiled" or (self._sized == _sizing_key(thetas, margin) and not again):
-            return self  # sized for these runs already (by sized_for or settle)
-        cfg = self.config
-        needs = []
-        for theta in list(thetas) or [{}]:
-            runner = Runner(self.model, cfg, self.full_params(theta), self.v0)
-            state = runner.start()
-            done = 0
-            while done < self.steps:
-                n = min(SIZING_CHUNK, self.steps - done)
-                state = runner.advance(state, n)
-                done += n
-            cfg = runner.config
-            needs.append(np.asarray(state.contact.need))
-        fwd = self.replace(config=sizing.grown_capacities(cfg, np.max(needs, axis=0), self.model.n, margin))
-        return dataclasses.replace(fwd, _sized=_sizing_key(thetas, margin))
+        return forward_sizing.size_for(self, thetas, margin, again=again)
 
     def settle(self, thetas: Sequence[Mapping[str, Any]], *, every: int = SETTLE_EVERY, window: int = SETTLE_WINDOW,
                cap: int | None = None, earliest: int | Sequence[int] = 0,
-               margin: float = sizing.MARGIN) -> tuple["Forward", "Settling"]:
+               margin: float = sizing.MARGIN) -> tuple["Forward", Settling]:
         """A copy that runs until the hole has settled at every ``theta``, with its contact list sized
         for those runs (what `sized_for` does, from the same runs).
 
@@ -403,145 +382,12 @@ class Forward:
         scene's run.steps unless given).  The copy's ``steps`` is the largest stop: every theta's
         radius is then one that held for ``window`` chunks, and other parameters near these get that
         many steps of slack.  A plate that is not perforated runs to the cap."""
-        if not (isinstance(every, int) and every > 0 and isinstance(window, int) and window > 0):
-            raise ValueError(f"every = {every!r}, window = {window!r}: must be positive integers (steps per check, "
-                             "checks the radius must hold for)")
-        cap = self.steps if cap is None else cap
-        if not (isinstance(cap, int) and cap >= every):
-            raise ValueError(f"cap = {cap!r}: must be an integer >= every = {every}")
-        from pdjax import metrics  # noqa: PLC0415
-
-        g = self._geometry.value
-        x0, spacing, thickness, axis = g.x0, g.spacing, g.thickness, g.axis
-        thetas = list(thetas) or [{}]
-        firsts = [int(earliest)] * len(thetas) if np.ndim(earliest) == 0 else [int(e) for e in earliest]
-        if len(firsts) != len(thetas):
-            raise ValueError(f"earliest has {len(firsts)} steps for {len(thetas)} thetas: give one, or one per theta")
-        cfg, live, runs = self.config, [], []
-        for theta, first in zip(thetas, firsts):
-            runner = Runner(self.model, cfg, self.full_params(theta), self.v0)
-            state = runner.start()
-            steps, radii = [], []
-            held = False
-            while int(state.step) < cap and not held:
-                state = runner.advance(state, min(every, cap - int(state.step)))
-                dmg = np.asarray(runner.observe(state)["damage"], np.float64)
-                x = x0 + np.asarray(state.u, np.float64).T
-                steps.append(int(state.step))
-                radii.append(metrics.perforation_radius(x0, x, dmg, spacing, thickness, axis))
-                held = settled_at(steps[-window - 1:], radii[-window - 1:], window, first) is not None
-            cfg = runner.config  # the next run starts with the capacities this one grew to
-            live.append((runner, state))
-            runs.append(SettledRun(dict(theta), steps[-window - 1] if held else None, steps[-1], steps, radii))
-        horizon = max(r.stop for r in runs)
-        fwd = self.replace(steps=horizon, chunk=max(1, int(round(math.sqrt(horizon)))))
-        if self.config.contact:  # runs that settled sooner go on to the horizon, for the contact list's size
-            needs = []
-            for runner, state in live:
-                while int(state.step) < horizon:
-                    state = runner.advance(state, min(SIZING_CHUNK, horizon - int(state.step)))
-                needs.append(np.asarray(state.contact.need))
-                if runner.config.capacities.contact_fast:
-                    cfg = cfg.replace(contact_fast=runner.config.capacities.contact_fast)
-            fwd = fwd.replace(config=sizing.grown_capacities(cfg, np.max(needs, axis=0), self.model.n, margin))
-            fwd = dataclasses.replace(fwd, _sized=_sizing_key(thetas, margin))
-        return fwd, Settling(steps=horizon, runs=runs, every=every, window=window, cap=cap)
-
-
-def settled_at(steps: Sequence[int], radii: Sequence[float], window: int = SETTLE_WINDOW,
-               earliest: int = 0) -> int | None:
-    """The first check ``steps[i]`` (>= ``earliest``) whose radius, not 0, is also that of the next
-    ``window`` checks: the rule of `Forward.settle`, which stops ``window`` checks later; None if none."""
-    for i in range(len(radii) - window):
-        if steps[i] >= earliest and radii[i] > 0 and len(set(radii[i:i + window + 1])) == 1:
-            return int(steps[i])
-    return None
-
-
-def _sizing_key(thetas, margin) -> tuple:
-    """What a sizing depends on besides the forward: the parameter sets, in any order, and the margin."""
-    return (tuple(sorted(tuple(sorted((k, tuple(np.ravel(np.asarray(v, np.float64)).tolist())) for k, v in t.items()))
-                         for t in list(thetas) or [{}])), float(margin))
-
-
-class SettledRun(NamedTuple):
-    """One theta's settling run: ``settled_at`` (the step from which the radius held, None when it
-    still changed at the cap), ``stop`` (the step the run ended at), and the radius (m) after each
-    chunk at ``steps``."""
-
-    theta: dict
-    settled_at: int | None
-    stop: int
-    steps: list
-    radii: list
-
-
-@dataclass(frozen=True)
-class Settling:
-    """What `Forward.settle` found: the horizon ``steps`` and each theta's `SettledRun`."""
-
-    steps: int
-    runs: list
-    every: int
-    window: int
-    cap: int
-
-    @property
-    def settled(self) -> bool:
-        """Every run settled before the cap."""
-        return all(r.settled_at is not None for r in self.runs)
-
-    def describe(self) -> str:
-        parts = []
-        for r in self.runs:
-            what = ", ".join(f"{k} {_fmt(v)}" for k, v in r.theta.items()) or "the scene"
-            when = (f"settled at step {r.settled_at} ({1e3 * r.radii[-1]:.3f} mm)" if r.settled_at is not None
-                    else f"still changing at the cap, step {r.stop} ({1e3 * r.radii[-1]:.3f} mm)")
-            parts.append(f"{what}: {when}")
-        return (f"{self.steps} steps (the radius checked every {self.every} steps, settled when it holds for "
-                f"{self.window} checks, cap {self.cap}): " + "; ".join(parts))
-
-
-def _fmt(v) -> str:
-    v = np.asarray(v, np.float64)
-    return f"{float(v):g}" if v.ndim == 0 else "(" + ", ".join(f"{x:g}" for x in v.ravel()) + ")"
-
-
-SIZING_CHUNK = 50  # steps per chunk of the sizing runs (those of pdjax run's default output_every)
-
-
-def hole_steps(scene, speed: float | None = None, margin: float = 1.25) -> int:
-    """Steps for the sphere indenter to pass through the plate (its top clears the back face), times
-    ``margin``: by then the perforation radius has (nearly) stopped changing.  ``speed`` defaults to
-    the scene's; pass the slowest of a batch."""
-    ind = scene.indenter
-    if ind is None or ind.shape != "sphere":
-        raise ValueError("hole_steps needs a scene with a sphere indenter")
-    ax = scene.impact_axis
-    v = np.asarray(ind.velocity, float)
-    speed = float(np.linalg.norm(v)) if speed is None else float(speed)
-    if speed <= 0:
-        raise ValueError(f"speed = {speed!r}: must be > 0")
-    lo, hi = _extent(scene, ax)
-    top = ind.center[ax] + ind.radius
-    travel = (top - lo) if v[ax] <= 0 else (hi - (ind.center[ax] - ind.radius))
-    return int(math.ceil(margin * travel / (speed * scene.run.dt)))
-
-
-def _extent(scene, ax: int) -> tuple[float, float]:
-    from pdjax import lattice
-    x0 = lattice.fill(scene.target, scene.lattice.spacing)
-    return float(x0[:, ax].min()), float(x0[:, ax].max())
+        return settling.settle(self, thetas, every=every, window=window, cap=cap, earliest=earliest, margin=margin)
 
 
 def _build(model, params, direction, v0, geometry, *, config, steps, chunk, remat, temperatures,
            mesh=None) -> Forward:
-    if remat not in ("nested", "chunk", "none"):
-        raise ValueError(f"remat = {remat!r}: must be 'nested' (chunks and steps checkpointed), 'chunk' or 'none'")
-    if not (isinstance(steps, int) and steps > 0):
-        raise ValueError(f"steps = {steps!r}: must be a positive integer")
-    if not (isinstance(chunk, int) and chunk > 0):
-        raise ValueError(f"chunk = {chunk!r}: must be a positive integer (steps per checkpointed chunk)")
+    sanity.forward_settings(steps=steps, chunk=chunk, remat=remat)
     g = geometry.value
     metric = smooth_metrics.make_metrics(g.x0, g.spacing, g.thickness, g.axis, temperatures)
     def compiled(cfg):
@@ -558,7 +404,7 @@ def _build(model, params, direction, v0, geometry, *, config, steps, chunk, rema
 
 jax.tree_util.register_dataclass(Forward, data_fields=["model", "params", "v0"],
                                  meta_fields=["config", "steps", "chunk", "remat", "direction", "temperatures", "_fn",
-                                              "_geometry", "_fn_batched", "_sized", "mesh"])
+                                              "_geometry", "_fn_batched", "sized_key", "mesh"])
 
 
 def make_forward(sim, *, steps: int | None = None, chunk: int | None = None, remat: str = "nested",
@@ -582,17 +428,10 @@ def make_forward(sim, *, steps: int | None = None, chunk: int | None = None, rem
     SceneError (a ValueError) when JAX is in 32-bit mode and the scene runs float64 or has contact
     (`pdjax.enable_x64`)."""
     scene = sim.scene
-    require_x64(scene.run.dtype, contact=sim.config.contact)
+    damage = scene.damage.model if damage is None else damage
+    sanity.forward_errors(scene, contact=sim.config.contact, damage=damage, gradient=gradient)
     steps = scene.run.steps if steps is None else steps
     chunk = max(1, int(round(math.sqrt(steps)))) if chunk is None else chunk
-    damage = scene.damage.model if damage is None else damage
-    if damage not in ("sharp", "smooth"):
-        raise ValueError(f"damage = {damage!r}: must be 'sharp' or 'smooth'")
-    if gradient not in ("full", "frozen"):
-        raise ValueError(f"gradient = {gradient!r}: must be 'full' (exact) or 'frozen' (breaking at a frozen stretch)")
-    if scene.run.setup_at:
-        raise ValueError(f"scene field 'run.setup_at' = {list(scene.run.setup_at)!r}: the differentiable forward "
-                         "runs the scene as one LAMMPS run; join the script's run commands, or use pdjax.run")
     history = sim.config.s0_history if alpha is None else bool(alpha) and sim.config.breakage
     config = sim.config.replace(damage=damage, s0_history=history, damage_gradient=gradient,
                                 deflection_axis=int(scene.impact_axis) if deflection else None)

@@ -10,7 +10,6 @@ Terms are chosen in Python while tracing, so a scene without contact (say) has n
 
 from __future__ import annotations
 
-import dataclasses
 from functools import partial
 from typing import Any, Callable, NamedTuple
 
@@ -20,7 +19,7 @@ import jax.numpy as jnp
 from pdjax import deflection, material, neighbor
 from pdjax.partition import constrain_state
 from pdjax.model import Config, Model, Params, State
-from pdjax.terms import bond_kernel, breakage, contact, indenter, pmb, smooth_breakage
+from pdjax.terms import bond_kernel, breakage, contact, contact_kernel, indenter, pmb, smooth_breakage
 from pdjax.terms.term import Frame, Term
 
 
@@ -63,8 +62,9 @@ def enabled_terms(config: Config) -> tuple[Term, ...]:
     if config.bonds:
         terms.append(pmb.term(breakage_model(config), breaks=config.breakage))
     if config.contact:
+        outside = contact_kernel if config.contact_kernel == "compiled" else None
         terms.append(contact.term(config.contact_skin, config.capacities.contact_rows, config.capacities.cell_capacity,
-                                  config.parallel.rebuild_axis, config.contact_kernel))
+                                  config.parallel.rebuild_axis, outside))
     if config.indenter:
         terms.append(indenter.term(config.indenter_shape, config.indenter_axis, config.indenter_side))
     return tuple(terms)

@@ -14,7 +14,7 @@ partners across the cut, so the positions and s0 are all-gathered (4 values per 
 the contact list's rebuild test is all-reduced.  Each node's sums run along its own row in the same
 order as on one device, so a split run reproduces the single-device trajectory bit for bit
 (tests/test_partition.py); only sums to scalars (energies, the indenter's force) change order.
-benchmarks/plate_devices.py measures what the split costs, and a halo exchange against it.
+studies/devices/plate_devices.py measures what the split costs, and a halo exchange against it.
 
 The node count is padded to a multiple of the device count with inert nodes: no bonds, no volume
 (so they exert no contact force and add nothing to any sum), clamped (no force moves them), placed

@@ -11,6 +11,8 @@ from __future__ import annotations
 import jax
 import numpy as np
 
+from pdjax.errors import SceneError
+
 _FIX = ('call pdjax.enable_x64() (or jax.config.update("jax_enable_x64", True), or set JAX_ENABLE_X64=1) before '
         'creating any JAX arrays')
 
@@ -25,8 +27,6 @@ def require_x64(dtype, *, contact: bool = False) -> None:
     mode: ``dtype`` (the scene's run.dtype) is float64, or ``contact`` (terms.contact) is on."""
     if jax.config.jax_enable_x64:
         return
-    from pdjax.scene import SceneError
-
     if np.dtype(dtype) == np.float64:
         other = ('run.dtype = "float32" would not do, since the contact search (terms.contact = true) keys its '
                  'cells with 64-bit integers' if contact else 'or set run.dtype = "float32"')

@@ -103,7 +103,6 @@ class Runner:
                 switched_at: int | None = None) -> State:
         """``state`` (NumPy arrays, as `pdjax.output.checkpoint` reads it) made the state to advance,
         with the capacities and counters of the run it was saved from."""
-        import dataclasses
 
         self.config = self.config.replace(**grown)
         self.reallocations, self.switched_at = reallocations, switched_at

@@ -1,9 +1,13 @@
-"""Physics sanity of a discretised scene, checked before it runs.
+"""The checks a scene passes before it runs, beyond its file's schema (`pdjax.scene`), in the order
+they apply.
 
-`errors` raises `SceneError` for what makes a run meaningless whatever the user meant: a clamp region
-that holds no node, a time step that float32 cannot represent, a contact list larger than the machine's
-memory; `limits_errors` for stability limits that come out NaN or zero, and a time step far above
-them. `warnings` returns what a user may mean but should know (LAMMPS would run it too): an indenter
+`before_setup` raises `SceneError` before anything is built: JAX in 32-bit mode for a run that needs
+64-bit (`pdjax.precision.require_x64`), bonds that would not fit in the machine's memory.  `errors`,
+once the lattice is filled, for what makes a run meaningless whatever the user meant: a clamp region
+that holds no node, clamps that hold every node, a time step that float32 cannot represent, a contact
+list larger than the machine's memory; `limits_errors` for stability limits that come out NaN or zero,
+and a time step far above them.  `forward_errors` and `forward_settings` for what the differentiable
+forward (`pdjax.forward.make_forward`) cannot run. `warnings` returns what a user may mean but should know (LAMMPS would run it too): an indenter
 that starts inside the target, one that crosses more than half a lattice spacing per step, [[pair]]
 coefficients for node types no node has. `pdjax run` prints the warnings; ``output.warnings = false``
 silences them.
@@ -11,16 +15,16 @@ silences them.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from pdjax.lattice import machine_memory
-from pdjax.scene import SCHEMA, IndenterSection, SceneError
+from pdjax.precision import require_x64
+from pdjax.scene import SCHEMA, IndenterSection, Scene, SceneError
 from pdjax.sizing import contact_capacities
+from pdjax.stability import FAST_FRACTION, suggested_dt  # FAST_FRACTION: of a lattice spacing per step
 
-# The indenter pushes a node while the node lies inside it; moving more than this many lattice spacings
-# per step, it meets a node for fewer than 1 / FAST_FRACTION = 2 steps, so the penalty acts as a few
-# kicks rather than a force the integrator follows, and the sphere can pass through a thin plate.
-FAST_FRACTION = 0.5
 # A time step above the sharp limit only warns: the energy guard stops such a run and names a step that
 # runs.  This far above it (run.dt = 1 s, not 1e-7) every mode of the bond network would grow a
 # millionfold a step, and an indenter can jump through the target between two steps and leave nothing
@@ -31,8 +35,44 @@ FAR_ABOVE_LIMIT = 1000.0
 CONTACT_ENTRY_BYTES = 13
 
 
+# Setting up plate-impact at 0.25 mm (45225 nodes, 29.5 M bond ends) peaks at 2.7 GB resident: about
+# 85 bytes per bond end; a run adds its own arrays, so 100 is the estimate's figure.
+BYTES_PER_BOND_END = 100
+
+
+def memory_estimate(scene: Scene) -> tuple[float, float, float]:
+    """About how many nodes, bond ends and bytes discretising ``scene`` takes, from the target's volume
+    (a block's, a cylinder's or a sphere's own) and the widest horizon, before anything is built."""
+    a = scene.lattice.spacing
+    h = max([scene.material.horizon] + [t.horizon for t in scene.pairs])
+    reg = scene.target
+    if reg.side != "in":  # no finite target: lattice.fill refuses it with its own message
+        return 0.0, 0.0, 0.0
+    box = reg.bounding_box()
+    size = box[:, 1] - box[:, 0]
+    fraction = {"cylinder": math.pi / 4, "sphere": math.pi / 6}.get(reg.shape, 1.0)  # of the box it fills
+    nodes = fraction * float(np.prod(np.floor(size / a) + 1))
+    ends = nodes * min(4.0 / 3.0 * math.pi * (h / a) ** 3, nodes)  # a horizon wider than the target: everyone
+    return nodes, ends, (ends + nodes) * BYTES_PER_BOND_END
+
+
+def before_setup(scene: Scene) -> None:
+    """Raise SceneError for what stops a scene before it is discretised: JAX in 32-bit mode for a
+    float64 or contact run, or a lattice and horizon whose bonds would not fit in this machine's memory."""
+    require_x64(scene.run.dtype, contact=scene.terms.contact)
+    nodes, ends, need = memory_estimate(scene)
+    have = machine_memory()
+    if have is not None and need > have:
+        raise SceneError(f"scene fields 'lattice.spacing' = {scene.lattice.spacing!r} and 'material.horizon' = "
+                         f"{scene.material.horizon!r}: about "
+                         f"{nodes:.3g} nodes with {ends / max(nodes, 1):.3g} bonds each ({ends:.3g} bond ends), "
+                         f"about {need / 2**30:.3g} GiB, more than this machine's {have / 2**30:.3g} GiB; use a "
+                         "coarser spacing, a smaller horizon or a smaller target")
+
+
 def errors(scene, x0: np.ndarray, clamped_by_region: list[np.ndarray]) -> None:
-    """Raise SceneError for a clamp region that selects nothing or a dt float32 cannot hold."""
+    """Raise SceneError for a clamp region that selects nothing, clamps that hold every node, a dt
+    float32 cannot hold, or a contact list larger than the machine's memory."""
     for i, sel in enumerate(clamped_by_region):
         if not sel.any():
             raise SceneError(f"scene field 'clamp.{i}': the region selects none of the {len(x0)} target nodes, so it "
@@ -43,6 +83,9 @@ def errors(scene, x0: np.ndarray, clamped_by_region: list[np.ndarray]) -> None:
                          f"({np.finfo(np.float32).tiny:.3g}), so every step rounds it; use run.dtype = 'float64'")
     if scene.terms.contact:
         _contact_memory(scene, len(x0))
+    if clamped_by_region and np.logical_or.reduce(clamped_by_region).all():
+        raise SceneError(f"scene field 'clamp': the [[clamp]] regions hold every one of the {len(x0)} target nodes, "
+                         "so nothing can move (side = 'out' selects the outside of a region)")
 
 
 def _contact_memory(scene, n_nodes: int) -> None:
@@ -74,11 +117,34 @@ def limits_errors(lim, scene) -> None:
                              "time step can be checked; give physical values (aluminium: 2700 kg/m^3, 7.8e22 N/m^6)")
     dt = scene.run.dt
     if dt > FAR_ABOVE_LIMIT * lim.sharp:
-        from pdjax.stability import suggested_dt  # stability imports this module
-
         raise SceneError(f"scene field 'run.dt' = {dt!r}: more than {FAR_ABOVE_LIMIT:g} times the sharp stability "
                          f"limit {lim.sharp:.3g} s of this bond network (2/omega_max), so no step of the run would "
                          f"mean anything; use run.dt <= {suggested_dt(dt, lim.sharp, lim.indenter_dt):.3g} s")
+
+
+def forward_errors(scene: Scene, *, contact: bool, damage: str, gradient: str) -> None:
+    """Raise for what `pdjax.forward.make_forward` cannot run: 32-bit JAX for a float64 or contact
+    run (SceneError), a damage model or gradient it does not know, or a scene whose script runs in
+    several LAMMPS runs (``run.setup_at``)."""
+    require_x64(scene.run.dtype, contact=contact)
+    if damage not in ("sharp", "smooth"):
+        raise ValueError(f"damage = {damage!r}: must be 'sharp' or 'smooth'")
+    if gradient not in ("full", "frozen"):
+        raise ValueError(f"gradient = {gradient!r}: must be 'full' (exact) or 'frozen' (breaking at a frozen stretch)")
+    if scene.run.setup_at:
+        raise ValueError(f"scene field 'run.setup_at' = {list(scene.run.setup_at)!r}: the differentiable forward "
+                         "runs the scene as one LAMMPS run; join the script's run commands, or use pdjax.run")
+
+
+def forward_settings(*, steps: object, chunk: object, remat: str) -> None:
+    """Raise ValueError for a differentiable forward's run length, checkpointed chunk or remat mode
+    that it cannot take (`pdjax.forward.make_forward`, `Forward.replace`)."""
+    if remat not in ("nested", "chunk", "none"):
+        raise ValueError(f"remat = {remat!r}: must be 'nested' (chunks and steps checkpointed), 'chunk' or 'none'")
+    if not (isinstance(steps, int) and steps > 0):
+        raise ValueError(f"steps = {steps!r}: must be a positive integer")
+    if not (isinstance(chunk, int) and chunk > 0):
+        raise ValueError(f"chunk = {chunk!r}: must be a positive integer (steps per checkpointed chunk)")
 
 
 def warnings(scene, x0: np.ndarray, present_types: np.ndarray) -> list[str]:

@@ -21,11 +21,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from pdjax.errors import SceneError
 from pdjax.lattice import AXES, Region
-
-
-class SceneError(ValueError):
-    """A scene field has a value pdjax cannot use; the message names the field."""
 
 
 # Node types index tables of every pair of types ((T+1)^2 entries each), so a type of 1e12 would ask for
@@ -330,6 +327,13 @@ def region_from_table(name: str, raw: dict) -> Region:
                   radius=r["radius"] or 0.0, axis=r["axis"], lo=r["lo"] or 0.0, hi=r["hi"] or 0.0)
 
 
+def micromodulus(bulk_modulus: float, horizon: float) -> float:
+    """PMB's micromodulus c = 18 K / (pi horizon^4) (N/m^6) of the bulk modulus K (Pa) and the
+    horizon (m), LAMMPS's peri/pmb with the bond force's partial volumes (what a scene without
+    material.micromodulus uses)."""
+    return 18.0 * bulk_modulus / (math.pi * horizon ** 4)
+
+
 @dataclass(frozen=True)
 class Scene:
     """A validated scene.  ``raw`` keeps the table it was made from (stored with every output file)."""
@@ -357,7 +361,7 @@ class Scene:
         m = self.material
         if m.micromodulus is not None:
             return m.micromodulus
-        return 18.0 * m.bulk_modulus / (math.pi * m.horizon ** 4)
+        return micromodulus(m.bulk_modulus, m.horizon)
 
     @property
     def node_volume(self) -> float:

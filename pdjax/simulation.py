@@ -9,7 +9,6 @@ chunks); around it, this loop only writes output, updates the progress bar and c
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 import time
 from contextlib import ExitStack
@@ -64,44 +63,14 @@ class Simulation:
         return partition.pad_velocity(jnp.asarray(self.v0.T, self.model.x0.dtype), self.config.parallel.nodes)
 
 
-# Setting up plate-impact at 0.25 mm (45225 nodes, 29.5 M bond ends) peaks at 2.7 GB resident: about
-# 85 bytes per bond end; a run adds its own arrays, so 100 is the estimate's figure.
-BYTES_PER_BOND_END = 100
-
-
-def memory_estimate(scene: Scene) -> tuple[float, float, float]:
-    """About how many nodes, bond ends and bytes discretising ``scene`` takes, from the target's volume
-    (a block's, a cylinder's or a sphere's own) and the widest horizon, before anything is built."""
-    a = scene.lattice.spacing
-    h = max([scene.material.horizon] + [t.horizon for t in scene.pairs])
-    reg = scene.target
-    if reg.side != "in":  # no finite target: lattice.fill refuses it with its own message
-        return 0.0, 0.0, 0.0
-    box = reg.bounding_box()
-    size = box[:, 1] - box[:, 0]
-    fraction = {"cylinder": math.pi / 4, "sphere": math.pi / 6}.get(reg.shape, 1.0)  # of the box it fills
-    nodes = fraction * float(np.prod(np.floor(size / a) + 1))
-    ends = nodes * min(4.0 / 3.0 * math.pi * (h / a) ** 3, nodes)  # a horizon wider than the target: everyone
-    return nodes, ends, (ends + nodes) * BYTES_PER_BOND_END
-
-
 def setup(scene: Scene) -> Simulation:
     """Discretise ``scene``: nodes, bonds, clamped nodes, parameters and static configuration.
 
     SceneError when JAX is in 32-bit mode and the scene needs 64-bit mode: float64, or contact (see
     `pdjax.enable_x64`)."""
-    from pdjax.precision import require_x64
-
-    require_x64(scene.run.dtype, contact=scene.terms.contact)
+    sanity.before_setup(scene)
     a = scene.lattice.spacing
     horizon = scene.material.horizon
-    nodes, ends, need = memory_estimate(scene)
-    have = lattice.machine_memory()
-    if have is not None and need > have:
-        raise SceneError(f"scene fields 'lattice.spacing' = {a!r} and 'material.horizon' = {horizon!r}: about "
-                         f"{nodes:.3g} nodes with {ends / max(nodes, 1):.3g} bonds each ({ends:.3g} bond ends), "
-                         f"about {need / 2**30:.3g} GiB, more than this machine's {have / 2**30:.3g} GiB; use a "
-                         "coarser spacing, a smaller horizon or a smaller target")
     try:
         x0 = lattice.fill(scene.target, a)
     except ValueError as e:
@@ -117,9 +86,6 @@ def setup(scene: Scene) -> Simulation:
     by_region = [lattice.select(x0, [r], a) for r in scene.clamps]
     sanity.errors(scene, x0, by_region)
     clamped = np.logical_or.reduce(by_region) if by_region else np.zeros(len(x0), bool)
-    if clamped.all():
-        raise SceneError(f"scene field 'clamp': the [[clamp]] regions hold every one of the {len(x0)} target nodes, "
-                         "so nothing can move (side = 'out' selects the outside of a region)")
     dtype = jnp.dtype(scene.run.dtype)
     cast = lambda arr: arr.astype(dtype) if arr is not None and jnp.issubdtype(arr.dtype, jnp.floating) else arr
     typed = {}

@@ -30,8 +30,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from pdjax import cache, material
-from pdjax.sanity import FAST_FRACTION  # of a lattice spacing per step
 from pdjax.model import Model, Params
+
+# The indenter pushes a node while the node lies inside it; moving more than this many lattice spacings
+# per step, it meets a node for fewer than 1 / FAST_FRACTION = 2 steps, so the penalty acts as a few
+# kicks rather than a force the integrator follows, and the sphere can pass through a thin plate.
+FAST_FRACTION = 0.5
 
 
 class UnstableRunError(RuntimeError):
@@ -150,7 +154,8 @@ def expected_penetration(density: float, stiffness: float, speed: float, radius:
     """How deep the indenter's penalty (energy k p^3 / 3 per volume) lets a node in at ``speed``:
     twice the depth at which it stops a free node, (3 rho v^2 / 2k)^(1/3), capped at the sphere's
     radius (0: a plane, no cap).  Twice, since the plate behind the node holds it: measured on the
-    reduced plate at k = 1e22, 300 m/s, 7.0e-5 m against 3.3e-5 (benchmarks/stability_scan.py)."""
+    reduced plate at k = 1e22, 300 m/s, 7.0e-5 m against 3.3e-5
+    (studies/stability-scan/stability_scan.py)."""
     if stiffness <= 0 or speed <= 0:
         return 0.0
     p = 2.0 * (1.5 * density * speed**2 / stiffness) ** (1.0 / 3.0)
@@ -168,10 +173,10 @@ def energy_floor(model: Model, p: Params) -> float:
 def suggested_dt(dt: float, sharp: float | None, indenter_dt: float | None = None) -> float:
     """The time step an unstable run's message suggests: half the step, at most half the sharp limit
     and 0.8 of what the indenter's penalty needs (`StepLimits.indenter_dt`).  0.9 of the sharp limit
-    is not enough (benchmarks/stability_scan.py): Verlet's energy error at omega dt = 1.8 exceeds the
-    small budget of a light impact, so a run started at 2x the limit and rerun at 0.9 of it is stopped
-    again; and at k = 1e22 half the sharp limit alone leaves the penalty at its own limit, energy 46 %
-    off, unstopped."""
+    is not enough (studies/stability-scan/stability_scan.py): Verlet's energy error at omega dt = 1.8
+    exceeds the small budget of a light impact, so a run started at 2x the limit and rerun at 0.9 of
+    it is stopped again; and at k = 1e22 half the sharp limit alone leaves the penalty at its own
+    limit, energy 46 % off, unstopped."""
     out = 0.5 * dt if sharp is None else min(0.5 * dt, 0.5 * sharp)
     return out if indenter_dt is None else min(out, 0.8 * indenter_dt)
 

@@ -70,6 +70,9 @@ def _assert_close(a, b, rtol):
         x, y = np.asarray(x), np.asarray(y)
         if x.dtype == jax.dtypes.float0:
             continue
+        if not np.issubdtype(x.dtype, np.floating):  # the bonds' intact flags: exactly the same
+            np.testing.assert_array_equal(x, y)
+            continue
         scale = np.max(np.abs(x))
         assert np.max(np.abs(x - y)) <= rtol * scale, (x.shape, np.max(np.abs(x - y)) / scale)
 
@@ -114,6 +117,7 @@ def test_one_call_tangent_and_adjoint_are_the_jax_kernels(variant):
     rtol = 1e-4 if cfg.dtype == "float32" else 1e-12
     jvp = lambda f: jax.jit(lambda t: jax.jvp(f, primals, t))(tangents)  # noqa: E731
     (out_a, tan_a), (out_b, tan_b) = jvp(ref), jvp(fast)
+    _assert_close(out_a, out_b, rtol)
     _assert_close(tan_a, tan_b, rtol)
     cts = _random_like(out_a, rng)
     vjp = lambda f: jax.jit(lambda c: jax.vjp(f, *primals)[1](c))(cts)  # noqa: E731

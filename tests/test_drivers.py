@@ -59,7 +59,6 @@ def test_float32_cannot_take_lammps_arithmetic():
 def test_reallocation_redoes_only_the_chunk_and_keeps_the_trajectory():
     """A run core started with a contact list far too small (one row of one partner) grows it and redoes
     the chunks that overflowed; it must end where a run with room from the start ends."""
-    import dataclasses
 
     from pdjax.runner import Runner
 

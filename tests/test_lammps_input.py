@@ -18,7 +18,6 @@ from pdjax.lammps import (SUPPORTED_COMMANDS, LammpsInputError, deck_to_scene_di
                           load_lammps_script, parse_lammps_script, parse_lammps_text)
 from pdjax.validation.lammps_run import lammps_available
 from pdjax.validation.report import SCRIPTS
-from pdjax.scene import SceneError
 
 EXAMPLE = str(SCRIPTS / "in.lammps-example")
 NOTCHED = "tests/data/in.notched-block"

@@ -9,11 +9,9 @@ round-off (measured: 4e-16 and 7e-16 relative to sum |m v| and sum |x x m v|).
 """
 
 import numpy as np
-import jax.numpy as jnp
 
 import pdjax
 from pdjax import integrator, observers
-from pdjax.scene import scene_from_dict
 
 A = 5e-4
 

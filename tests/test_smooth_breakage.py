@@ -9,7 +9,6 @@ three-node bar of test_breakage (bonds 0-1 and 1-2) and on a small plate impact.
 - as w -> 0 a whole impact run reproduces the sharp model's damage field.
 """
 
-import dataclasses
 
 import jax
 import jax.numpy as jnp

@@ -8,10 +8,8 @@ term on and for the same configuration with one term off.  Checks:
 """
 
 import collections
-import dataclasses
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 

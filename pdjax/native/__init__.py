@@ -21,6 +21,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from pdjax.errors import SceneError
+
 SOURCES = [Path(__file__).with_name(name) for name in ("bond_family.cc", "bond_tangent.cc", "contact.cc")]
 HEADERS = [Path(__file__).with_name("bond_common.h")]
 # kernel -> dtype -> (XLA target name, the library's symbol)
@@ -178,7 +180,5 @@ def choose(field: str, requested: str, *, used: bool, one_material: bool) -> str
             _said.add(why)
             print(f"pdjax: the compiled kernels are not available ({why}); running the JAX kernels", file=sys.stderr)
     if requested == "compiled":
-        from pdjax.scene import SceneError
-
         raise SceneError(f'scene field run.{field} = "compiled": {why}; set run.{field} = "jax" or "auto"')
     return "jax"

@@ -38,6 +38,7 @@ import h5py
 import numpy as np
 
 from pdjax.output.checkpoint import Checkpoint, digest, pack, unpack
+from pdjax.version import __version__
 
 GROUP = "target"
 _SLOTS = ("a", "b")
@@ -52,8 +53,6 @@ UNITS = {"position": "m", "velocity": "m s-1", "reference_position": "m", "kinet
 
 
 def _version() -> str:
-    from pdjax import __version__
-
     return __version__
 
 

@@ -10,6 +10,8 @@ they come from a Verlet list (`pdjax.neighbor`) whose cutoff is 1.35 a, not the 
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 
@@ -89,15 +91,13 @@ def reach(spacing: float, horizon: float, skin: float) -> tuple[float, float, fl
     return rc + skin, skin, neighbor.mobile_threshold(horizon, rc, skin)
 
 
-def term(skin: float, rows: int, cell_capacity: int, rebuild_axis=None, kernel: str = "jax") -> Term:
-    """The contact term.  With ``kernel="jax"`` it owns the Verlet list (`pdjax.neighbor`) of the
-    pairs outside the bond family: its ``skin`` in lattice spacings, ``rows`` and ``cell_capacity`` its
-    capacities, ``rebuild_axis`` the vmap or device axes sharing rebuilds.  With "compiled" those
-    pairs are searched at every force call (`pdjax.terms.contact_kernel`) and the list is left alone."""
-    if kernel == "compiled":
-        from pdjax.terms import contact_kernel as outside  # here: it imports this module's constants
-    else:
-        outside = None
+def term(skin: float, rows: int, cell_capacity: int, rebuild_axis=None, outside: Any = None) -> Term:
+    """The contact term.  Without ``outside`` it owns the Verlet list (`pdjax.neighbor`) of the pairs
+    outside the bond family: its ``skin`` in lattice spacings, ``rows`` and ``cell_capacity`` its
+    capacities, ``rebuild_axis`` the vmap or device axes sharing rebuilds.  With ``outside`` (the
+    compiled search, `pdjax.terms.contact_kernel`: its ``force(model, p, x)`` and
+    ``energy_virial(model, p, x)``) those pairs are searched at every force call and the list is left
+    alone; the caller passes it, since that module builds on this one's constants."""
 
     def weight(fr: Frame, clist):
         d = family_distance(fr.family, fr.model.spacing)

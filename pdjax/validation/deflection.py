@@ -27,12 +27,12 @@ from numpy.typing import NDArray
 
 from pdjax import deflection, metrics
 from pdjax.validation.lammps_run import (
-    DEFAULT_DAMAGE_ID,
     LammpsError,
-    damage_compute_id,
+    close_lammps,
     lammps_available,
+    lammps_command,
     open_lammps,
-    strip_final_run,
+    start_script,
 )
 
 # LAMMPS's OpenMP threads busy-wait by default, which slows a 2-thread run on a loaded 2-core machine
@@ -69,34 +69,11 @@ def read_dump(path: Path, columns: int, n_atoms: int) -> NDArray[np.float64]:
     return values.reshape(-1, n_atoms, columns)
 
 
-def _command(lmp: Any, cmd: str) -> None:
-    try:
-        lmp.command(cmd)
-    except Exception as exc:  # LAMMPS raises plain Exception
-        raise LammpsError(f"LAMMPS command {cmd!r} failed: {exc}") from exc
-
-
-def _start(lmp: Any, script: str, threads: int) -> str:
-    """Execute the script (its final ``run`` removed); the ID of its damage compute (added if missing)."""
-    body = strip_final_run(script)
-    try:
-        lmp.commands_string(body)
-    except Exception as exc:
-        raise LammpsError(f"LAMMPS input failed: {exc}") from exc
-    damage_id = damage_compute_id(body)
-    if damage_id is None:
-        damage_id = DEFAULT_DAMAGE_ID
-        _command(lmp, f"compute {damage_id} all damage/atom")
-    if threads > 1 and not str(lmp.extract_global("pair_style")).endswith("/omp"):
-        raise LammpsError("-sf omp did not apply to the pair style")  # no silent serial run
-    return damage_id
-
-
 def _run(script: str, steps: int, spacing: float, axis: int, threads: int, folder: Path) -> dict[str, Any]:
     """Run the script for ``steps`` steps with the two dumps in ``folder``; the bottom-layer ids and timing."""
     lmp = open_lammps(threads)
     try:
-        damage_id = _start(lmp, script, threads)
+        damage_id = start_script(lmp, script, threads)
         n = int(lmp.extract_setting("nlocal"))
         if n != int(lmp.get_natoms()):
             raise LammpsError("atoms on several MPI ranks: lammps_deflections runs one process")
@@ -109,18 +86,15 @@ def _run(script: str, steps: int, spacing: float, axis: int, threads: int, folde
         for cmd in (f"group {_GROUP} id {_id_ranges(bottom)}",
                     f"dump {_DUMP_BOTTOM} {_GROUP} custom 1 {folder / 'bottom.dump'} id {coord}",
                     f"dump {_DUMP_ALL} all custom {steps} {folder / 'all.dump'} id x y z c_{damage_id}"):
-            _command(lmp, cmd)
+            lammps_command(lmp, cmd)
         for dump in (_DUMP_BOTTOM, _DUMP_ALL):  # sorted by id, round-trip precision, numbers only
-            _command(lmp, f"dump_modify {dump} sort id format float %.17g header no")
+            lammps_command(lmp, f"dump_modify {dump} sort id format float %.17g header no")
         t0 = time.perf_counter()
-        _command(lmp, f"run {steps}")  # one run: see the module docstring
+        lammps_command(lmp, f"run {steps}")  # one run: see the module docstring
         elapsed = time.perf_counter() - t0
         version, nthreads = int(lmp.version()), int(lmp.extract_setting("nthreads"))
     finally:
-        try:
-            lmp.close()
-        except Exception:
-            pass
+        close_lammps(lmp)
     return {"bottom": bottom, "n_atoms": n, "ms_per_step": elapsed / steps * 1e3, "threads": nthreads,
             "lammps_version": version}
 

@@ -129,10 +129,14 @@ from pdjax.lammps.script import line_spans, strip_comment
 __all__ = [
     "LammpsError",
     "LammpsRun",
+    "close_lammps",
     "damage_compute_id",
     "lammps_available",
+    "lammps_command",
+    "lammps_input",
     "open_lammps",
     "run_lammps",
+    "start_script",
     "strip_final_run",
 ]
 
@@ -275,7 +279,7 @@ def _open_lammps(cmdargs: Sequence[str]) -> Any:
             raise LammpsError(f"cannot create a LAMMPS instance: {exc}") from exc
 
 
-def _close(lmp: Any) -> None:
+def close_lammps(lmp: Any) -> None:
     """Close an instance, never raising (MPI is left initialised for reuse)."""
     try:
         lmp.close()
@@ -283,18 +287,36 @@ def _close(lmp: Any) -> None:
         pass
 
 
-def _command(lmp: Any, cmd: str) -> None:
+def lammps_command(lmp: Any, cmd: str) -> None:
+    """One LAMMPS command; its failure (LAMMPS raises plain Exception) as a `LammpsError` naming it."""
     try:
         lmp.command(cmd)
     except Exception as exc:
         raise LammpsError(f"LAMMPS command {cmd!r} failed: {exc}") from exc
 
 
-def _commands_string(lmp: Any, text: str) -> None:
+def lammps_input(lmp: Any, text: str) -> None:
+    """A block of LAMMPS input; its failure as a `LammpsError`."""
     try:
         lmp.commands_string(text)
     except Exception as exc:
         raise LammpsError(f"LAMMPS input failed: {exc}") from exc
+
+
+def start_script(lmp: Any, script: str, threads: int) -> str:
+    """Execute ``script`` without its final ``run``, add a damage/atom compute when it leaves none, and
+    check that ``-sf omp`` applied when ``threads > 1`` (no silent serial run); the damage compute's ID."""
+    body = strip_final_run(script)
+    lammps_input(lmp, body)
+    damage_id = _damage_compute(body)
+    if damage_id is None:
+        damage_id = DEFAULT_DAMAGE_ID
+        lammps_command(lmp, f"compute {damage_id} all damage/atom")
+    if threads > 1:
+        style = str(lmp.extract_global("pair_style"))
+        if not style.endswith("/omp"):
+            raise LammpsError(f"-sf omp did not apply to pair style {style!r}")
+    return damage_id
 
 
 _PROBE = """\
@@ -333,7 +355,7 @@ def lammps_available() -> bool:
     except Exception:
         return False
     finally:
-        _close(lmp)
+        close_lammps(lmp)
 
 
 # --------------------------------------------------------------------------
@@ -394,7 +416,7 @@ def open_lammps(threads: int = 1) -> Any:
         try:
             _check_openmp(lmp, threads)
         except LammpsError:
-            _close(lmp)
+            close_lammps(lmp)
             raise
     return lmp
 
@@ -452,14 +474,14 @@ def _bond_counts(body: str, cmdargs: Sequence[str]) -> NDArray[np.int64]:
         args[args.index("-log") + 1] = str(log)
         lmp = _open_lammps(args)
         try:
-            _commands_string(lmp, body)
-            _command(lmp, "compute pdjax_bond_pairs all property/local patom1 patom2")
-            _command(lmp, "run 0 post no")
+            lammps_input(lmp, body)
+            lammps_command(lmp, "compute pdjax_bond_pairs all property/local patom1 patom2")
+            lammps_command(lmp, "run 0 post no")
             ids, _, _ = _sorted_ids(lmp)
             pairs = lmp.numpy.extract_compute("pdjax_bond_pairs", _LMP_STYLE_LOCAL, _LMP_TYPE_ARRAY)
             pairs = np.zeros((0, 2)) if pairs is None else np.array(pairs, dtype=np.float64)
         finally:
-            _close(lmp)
+            close_lammps(lmp)
         text = log.read_text(errors="replace") if log.exists() else ""
     idx = np.searchsorted(ids, np.rint(pairs).astype(np.int64).ravel())
     counts = np.bincount(idx, minlength=ids.shape[0]).astype(np.int64)
@@ -506,34 +528,21 @@ def run_lammps(
     if threads < 1:
         raise ValueError("threads must be >= 1")
 
-    body = strip_final_run(script)
-    damage_id = _damage_compute(body)
-    extra: list[str] = []
-    if damage_id is None:
-        damage_id = DEFAULT_DAMAGE_ID
-        extra.append(f"compute {damage_id} all damage/atom")
-    extra.append(THERMO_STYLE)
-
     lmp = open_lammps(threads)
     try:
-        _commands_string(lmp, body)
-        for cmd in extra:
-            _command(lmp, cmd)
-        if threads > 1:
-            style = str(lmp.extract_global("pair_style"))
-            if not style.endswith("/omp"):
-                raise LammpsError(f"-sf omp did not apply to pair style {style!r}")
+        damage_id = start_script(lmp, script, threads)
+        lammps_command(lmp, THERMO_STYLE)
         dt = float(lmp.extract_global("dt"))
         samples, elapsed = _sampled_run(lmp, damage_id, run_steps, sample_every)
         version = _version_string(lmp)
         nthreads = int(lmp.extract_setting("nthreads"))
     finally:
-        _close(lmp)
+        close_lammps(lmp)
 
     ids = samples[0]["ids"]
     if any(not np.array_equal(s["ids"], ids) for s in samples[1:]):
         raise LammpsError("the set of atom ids changed during the run")
-    bond_count = _bond_counts(body, QUIET_ARGS) if with_bonds else None
+    bond_count = _bond_counts(strip_final_run(script), QUIET_ARGS) if with_bonds else None
 
     def stack(key: str, dtype: Any = np.float64) -> NDArray[Any]:
         return np.stack([np.asarray(s[key], dtype=dtype) for s in samples])
@@ -549,13 +558,13 @@ def run_lammps(
 def _sampled_run(lmp: Any, damage_id: str, run_steps: int, sample_every: int) -> tuple[list[dict], float]:
     """The set-up (``run 0``: bonds, step-0 forces, thermo) and ``run K pre no post no`` segments, sampled
     at step 0 and after each: (samples, seconds spent stepping)."""
-    _command(lmp, "run 0")
+    lammps_command(lmp, "run 0")
     samples = [_sample(lmp, damage_id)]
     elapsed, done = 0.0, 0
     while done < run_steps:
         k = min(sample_every, run_steps - done)
         t0 = time.perf_counter()
-        _command(lmp, f"run {k} pre no post no")
+        lammps_command(lmp, f"run {k} pre no post no")
         elapsed += time.perf_counter() - t0
         done += k
         samples.append(_sample(lmp, damage_id))
