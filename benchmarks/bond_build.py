@@ -12,15 +12,12 @@ import argparse
 import resource
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-import pdjax  # noqa: E402
-from pdjax.bonds import build_family  # noqa: E402
-from pdjax.lattice import Region, fill  # noqa: E402
+import pdjax
+from pdjax.bonds import build_family
+from pdjax.lattice import Region, fill
 
 pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
 

@@ -19,17 +19,14 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-import pdjax  # noqa: E402
-from pdjax import integrator  # noqa: E402
-from pdjax.runner import Runner  # noqa: E402
+import pdjax
+from pdjax import integrator
+from pdjax.runner import Runner
 
 pdjax.enable_x64()
 

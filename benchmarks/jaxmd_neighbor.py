@@ -23,22 +23,17 @@ studies/jaxmd-neighbor/README.md): ``pip install jax-md``.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import statistics
-import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-import pdjax  # noqa: E402
-from pdjax import integrator  # noqa: E402
-from pdjax.bonds import build_family  # noqa: E402
-from pdjax.terms import contact  # noqa: E402
+import pdjax
+from pdjax import integrator
+from pdjax.bonds import build_family
+from pdjax.terms import contact
 
 pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
 

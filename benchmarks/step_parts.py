@@ -13,19 +13,15 @@ variants follow different trajectories after the first step, so their builds dif
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import jax
+import jax.numpy as jnp
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-
-import pdjax  # noqa: E402
-from pdjax import integrator  # noqa: E402
-from pdjax.runner import Runner  # noqa: E402
+import pdjax
+from pdjax import integrator
+from pdjax.runner import Runner
 
 pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
 

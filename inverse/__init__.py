@@ -13,6 +13,8 @@ A calibration file (docs/calibration-file.md), as ``pdjax calibrate`` runs it:
 The same from Python objects:
 
     res = inverse.calibrate(fwd, targets, {"s00": 0.0044, "alpha": 0.175})
+
+Twin experiments, whose targets the sharp model made at a known truth: `inverse.twin`.
 """
 
 from inverse.calibrate import CalibrationError, Evaluation, Iteration, Objective, Result, calibrate, map_uncertainty

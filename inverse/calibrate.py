@@ -379,7 +379,7 @@ def calibrate(forward: Forward, targets: Sequence[Target], init: Mapping[str, fl
     exp(-|dz|^2 / (2 (3 roughness)^2)) around the best point, with the last derivative as the prior of
     J (it weighs like one point at distance ``roughness``): `fit_trend`.  ``roughness`` is the scale in
     the optimiser's coordinates below which the objective is rough rather than smooth; the sharp radius
-    changes by whole symmetric groups of lattice columns within 1 % of s00 (benchmarks/noise_floor.py),
+    changes by whole symmetric groups of lattice columns within 1 % of s00 (studies/noise-floor/noise_floor.py),
     so a derivative or a secant over one short step measures that roughness, while a fit through
     several points follows the trend.  With ``rank="trend"`` (``"auto"``, default: when the model is
     the mean over an impact-point ensemble) the points are ranked by the trend's loss, 0.5 |c|^2 with c
@@ -443,7 +443,8 @@ def map_uncertainty(result: Result, objective: Objective, callback: Callable[[It
     names = result.names
     bnd = transforms.bounds_for(names, {n: tuple(b) for n, b in result.settings["bounds"].items()})
     zb = transforms.to_unconstrained(result.params, bnd)
-    mapped = _map(objective, zb, np.asarray(result.covariance), result.loss, bnd, names, callback, result.params)
+    mapped = map_covariance(objective, zb, np.asarray(result.covariance), result.loss, bnd, names, callback,
+                            result.params)
     cov = mapped.pop("covariance")
     kept = {k: unc[k] for k in ("linear_stderr", "ensemble") if k in unc}
     settings = dict(result.settings, uncertainty=dict(mapped, **kept))
@@ -724,7 +725,7 @@ def _uncertainty(obj, points, best, by_trend, roughness, uncertainty, bnd, names
     of every impact point a ring, each direction's sigma read where its loss has risen by 4.5; it finds
     valleys the probes miss, and other points that fit as well) or "auto" (default: "map" where a trend
     is fitted, i.e. on a rough loss such as the sharp model's, where the linearised covariance covered
-    14-16 of 20 twins' truths and the map 18-20; benchmarks/twin_coverage.py; else "linear").
+    14-16 of 20 twins' truths and the map 18-20; studies/twin-coverage/twin_coverage.py; else "linear").
     ``settings["uncertainty"]`` records the probes or the map.  With an
     impact-point ensemble, the covariance is first widened wherever the members' own noise says the
     fit knows less (`inverse.uncertainty.ensemble_covariance`: the rows' noise with its correlations,
@@ -734,17 +735,17 @@ def _uncertainty(obj, points, best, by_trend, roughness, uncertainty, bnd, names
     loss, zb, J, r, _, rm = best
     deferred = uncertainty == "map" and not loss <= map_below
     uncertainty = "linear" if deferred else uncertainty
-    cov = _covariance(J, rm if by_trend else r, zb, bnd, names)
+    cov = gauss_newton_covariance(J, rm if by_trend else r, zb, bnd, names)
     linear = _stderr(cov, names)
     ens = _ensemble(obj, points, zb, J, roughness if by_trend else 0.0, bnd, names)
     if ens is not None:  # the members' correlated noise, where it says the fit knows less
         cov = wider(cov, ens["covariance"])
     probed = {"rule": "linear"}
     if uncertainty == "map":
-        probed = _map(obj, zb, cov, loss, bnd, names, callback, theta)
+        probed = map_covariance(obj, zb, cov, loss, bnd, names, callback, theta)
         cov = probed.pop("covariance")
     elif uncertainty == "probe":
-        probed = _probe(obj, zb, cov, loss, bnd, names, size_contact, callback, theta)
+        probed = probe_covariance(obj, zb, cov, loss, bnd, names, size_contact, callback, theta)
         cov = probed.pop("covariance")
     probed["linear_stderr"] = linear
     if deferred:
@@ -789,12 +790,16 @@ def _ensemble(obj: Objective, points, zb, J, radius: float, bnd, names) -> dict 
             "dof": len(near) * (obj.k - 1)}
 
 
-def _probe(obj: Objective, zb, cov, best_loss: float, bnd, names, size_contact: bool, callback=None,
-           best_params=None) -> dict:
-    """`inverse.uncertainty.probe_long_axis` on ``cov`` (physical units) at the best point ``zb``, with
-    the residual-only sharp runs of ``obj``: the covariance it gives and what the probes saw.  Each probe
-    is reported to ``callback`` as an `Iteration` with ``jacobian="probe"`` and iteration -1 (it is not
-    one of the fit's iterations, and not in its history)."""
+def probe_covariance(obj: Objective, zb: Mapping[str, float], cov: np.ndarray, best_loss: float,
+                     bnd: Mapping[str, tuple], names: Sequence[str], size_contact: bool,
+                     callback: Callable[[Iteration], None] | None = None,
+                     best_params: Mapping[str, float] | None = None) -> dict:
+    """What ``uncertainty = "probe"`` does at the end of a fit: `inverse.uncertainty.probe_long_axis` on
+    ``cov`` (physical units) at the best point ``zb`` (optimiser coordinates, within bounds ``bnd``, loss
+    ``best_loss``), with the residual-only sharp runs of ``obj`` (its contact lists resized on an
+    overflow with ``size_contact``).  Returns the covariance it gives (``"covariance"``) and what the
+    probes saw.  Each probe is reported to ``callback`` as an `Iteration` with ``jacobian="probe"`` and
+    iteration -1 (it is not one of the fit's iterations, and not in its history)."""
     d = transforms.jacobian_diag(zb, bnd)
     D = np.array([float(d[k]) for k in names])
     zf = np.array([float(zb[k]) for k in names])
@@ -828,11 +833,16 @@ def _probe(obj: Objective, zb, cov, best_loss: float, bnd, names, size_contact: 
             "wall_s": time.perf_counter() - t0}
 
 
-def _map(obj: Objective, zb, cov, best_loss: float, bnd, names, callback=None, best_params=None) -> dict:
-    """`inverse.uncertainty.posterior_map` of ``cov`` (physical units) at the best point ``zb``: the loss of
-    ``obj``'s residual model (every impact point) in rings around it, one batched call a ring, each ring
-    reported to ``callback`` as an `Iteration` with ``jacobian="map"`` and iteration -1.  A fit the chi^2
-    test rejects reads the loss in units of its misfit (`inverse.uncertainty.misfit_scale`)."""
+def map_covariance(obj: Objective, zb: Mapping[str, float], cov: np.ndarray, best_loss: float,
+                   bnd: Mapping[str, tuple], names: Sequence[str], callback: Callable[[Iteration], None] | None = None,
+                   best_params: Mapping[str, float] | None = None) -> dict:
+    """What ``uncertainty = "map"`` does at the end of a fit: `inverse.uncertainty.posterior_map` of ``cov``
+    (physical units) at the best point ``zb`` (optimiser coordinates, within bounds ``bnd``, loss
+    ``best_loss``), the loss of ``obj``'s residual model (every impact point) in rings around it, one
+    batched call a ring, each ring reported to ``callback`` as an `Iteration` with ``jacobian="map"`` and
+    iteration -1.  A fit the chi^2 test rejects reads the loss in units of its misfit
+    (`inverse.uncertainty.misfit_scale`).  Returns the covariance it gives (``"covariance"``), the one
+    it started from and the points it mapped."""
     scale = misfit_scale(best_loss, len(obj.rows), len(names))
     d = transforms.jacobian_diag(zb, bnd)
     D = np.array([float(d[k]) for k in names])
@@ -892,7 +902,12 @@ def _fits_the_sigmas(r, n: int) -> bool:
     return float(r @ r) <= (chi2.ppf(0.95, m - n) if m > n else 0.04)
 
 
-def _covariance(J, r, z, bnd, names) -> np.ndarray:
+def gauss_newton_covariance(J: np.ndarray, r: np.ndarray, z: Mapping[str, float], bnd: Mapping[str, tuple],
+                            names: Sequence[str]) -> np.ndarray:
+    """The Gauss-Newton covariance (J^T J)^-1 of weighted residuals ``r`` [m] with Jacobian ``J`` [m, n] in
+    the optimiser's coordinates at ``z`` (within bounds ``bnd``), inflated by chi^2 / (m - n) when that
+    exceeds 1, and carried to the physical parameters ``names`` by the transform's derivative.  Not
+    finite (nan: its inf carried by the transform) where J^T J is singular (condition number 1e14 or more)."""
     m, n = J.shape
     jtj = J.T @ J
     try:

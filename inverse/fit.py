@@ -1,5 +1,5 @@
 """A calibration file, fitted: the one entry point that ``pdjax calibrate``, the notebooks and the
-benchmarks share, so that each of them honours every field of the file.
+studies' scripts share, so that each of them honours every field of the file.
 
     spec = inverse.load_spec("examples/twin.toml")
     result = inverse.fit(spec, log=print)       # what `pdjax calibrate examples/twin.toml` runs

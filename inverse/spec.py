@@ -38,7 +38,7 @@ METHODS = ("levenberg-marquardt", "adam", "sgd")
 GRADIENTS = ("frozen", "full")
 JACOBIANS = ("forward", "reverse")
 RESIDUALS = ("sharp", "smooth")
-DEFAULT_IMPACT_POINTS = 4  # benchmarks/ensemble_floor.py: precision per CPU-second (studies/impact-point-ensemble)
+DEFAULT_IMPACT_POINTS = 4  # precision per CPU-second: studies/impact-point-ensemble/ensemble_floor.py
 MAX_IMPACT_POINTS = 64
 # The global stage runs its points in one batched call (each a run of every target): a typo such as
 # 10**9 would only find out from the memory it cannot allocate.  The default is 24 (inverse.survey).
@@ -504,8 +504,8 @@ def _optimizer(raw: dict, where: str, residuals: str) -> dict[str, Any]:
     opt.setdefault("method", OPTIMIZER_TABLE["method"].default)
     if opt["method"] not in METHODS:
         raise SpecError(f"{where}: optimizer.method = {opt['method']!r}: must be one of {', '.join(METHODS)}")
-    # Sharp residuals are rough below ~1 % of s00 (benchmarks/noise_floor.py): one derivative at the start,
-    # then a trend through the points seen, and a trust radius kept wider than that roughness; smooth
+    # Sharp residuals are rough below ~1 % of s00 (studies/noise-floor/noise_floor.py): one derivative at the
+    # start, then a trend through the points seen, and a trust radius kept wider than that roughness; smooth
     # residuals are smooth, so a fresh derivative every iteration.  docs/calibration.md, "Defaults".
     rough_defaults = SHARP_DEFAULTS if residuals == "sharp" else SMOOTH_DEFAULTS
     for k, v in rough_defaults.items():

@@ -12,7 +12,8 @@ the last two follow every node at every step (`pdjax.deflection`).  Besides the 
 deflections, a target can give the ejected fraction (of the plate's nodes,
 or mass, moved out of its thickness: a weighed plate), the mean damage (`pdjax.metrics`) and the
 absorbed energy (J: the indenter's work on the plate, `pdjax.forward.Outcome`; for a projectile, the
-kinetic energy it lost); benchmarks/ensemble_floor.py measures what each adds (studies/impact-point-ensemble/README.md).
+kinetic energy it lost); studies/impact-point-ensemble/ensemble_floor.py measures what each adds (its
+README.md).
 
 A target can also give the absorbed energy as a series, ``absorbed_energy_history`` (J, the indenter's
 work so far at each of ``history_steps``, time steps of the scene's dt: t / dt for a record in
@@ -28,8 +29,8 @@ An omitted radius uncertainty defaults to the metric's resolution on the lattice
 uncertainty defaults to 5 % of the measured value (so does an energy's), that of a fraction to one
 node in N, that of a window of the energy history to 0.1 % of the series' largest value (the members
 of an ensemble agree to 2e-5 of it on the elastic loading, and their spread, which joins it, is
-0.3-1.5 % of it in the windows of breaking: benchmarks/ensemble_floor.json).  With an impact-point
-ensemble, an omitted sigma is at least the ensemble's standard error
+0.3-1.5 % of it in the windows of breaking: studies/impact-point-ensemble/ensemble_floor.json).  With an
+impact-point ensemble, an omitted sigma is at least the ensemble's standard error
 (`inverse.calibrate.Objective.set_model_scatter`).  They weight the residuals (r_pred - r_meas) / sigma.
 """
 

@@ -4,8 +4,8 @@ A calibration's covariance is the Gauss-Newton one, (J^T J)^-1 from a trend fitt
 optimiser visited.  Along a curved, flat valley (three radii pin one combination of s00 and alpha far
 better than the other) that linearisation can be far too short: on the reduced plate, twins whose
 truth lies 4-5 linearised sigmas away have as low a loss at the truth as at the estimate
-(benchmarks/twin_coverage.py).  `probe_long_axis` asks the loss: it evaluates the model at the estimate
-+- 2 sigma along the long axis, and where the loss has not risen by 2 (0.5 x 2^2, what a 2-sigma step
+(studies/twin-coverage/twin_coverage.py).  `probe_long_axis` asks the loss: it evaluates the model at the
+estimate +- 2 sigma along the long axis, and where the loss has not risen by 2 (0.5 x 2^2, what a 2-sigma step
 costs if the covariance is right) it doubles the step until it has or a cap is reached, then widens that
 axis to the farther of the two crossings.  It only widens: a covariance the probes confirm is kept.
 

@@ -1,7 +1,8 @@
 """Calibration against LAMMPS (issue 11, cross-code), on a reduced plate, float64.
 
-tests/data/lammps_targets_reduced.json holds LAMMPS peri/pmb radii (`python benchmarks/lammps_targets.py
---reduced --steps 400 --threads 1 --out tests/data/lammps_targets_reduced.json`): plate-impact with a
+tests/data/lammps_targets_reduced.json holds LAMMPS peri/pmb radii (`python
+studies/calibration-vs-lammps/lammps_targets.py --reduced --steps 400 --threads 1 --out
+tests/data/lammps_targets_reduced.json`): plate-impact with a
 6 mm plate clamped beyond 5 mm, 400 steps, at two parameter sets pdjax's calibration was never tuned on
 (A: s00 0.0058, alpha 0.20; B: s00 0.0068, alpha 0.30), 200, 300 and 400 m/s, the sphere centred on a
 lattice column and at the first 4 impact points of `pdjax.impact_points`.

@@ -1,16 +1,13 @@
-"""The error-against-run-time study (benchmarks/error_vs_time.py): its measuring pieces, and a quick study."""
+"""The error-against-run-time study (`pdjax.validation.error_vs_time`): its measuring pieces, and a quick study."""
 
 import json
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-
-import error_vs_time as evt  # noqa: E402
+from pdjax.validation import error_vs_time as evt
 
 
 @pytest.mark.parametrize("factor", [0.25, 0.65, 1.0])
@@ -65,10 +62,20 @@ def test_the_m3_path_holds_the_fracture_energy_and_the_paper_micromodulus():
 
     assert evt.micromodulus(evt.HORIZON) == pytest.approx(pdjax.load_scene("plate-impact").material.micromodulus,
                                                           rel=1e-4)
-    g0 = [9 / 5 * evt.BULK * h * evt.fixed_g0_s00(h) ** 2 for h in (1.5e-3, 7.5e-4, 5e-4)]
+    horizons = (1.5e-3, 7.5e-4, 5e-4)  # the library's micromodulus: 18 K / (pi horizon^4), to the bit
+    assert [evt.micromodulus(h) for h in horizons] == [18.0 * evt.BULK / (math.pi * h**4) for h in horizons]
+    g0 = [9 / 5 * evt.BULK * h * evt.fixed_g0_s00(h) ** 2 for h in horizons]
     assert g0 == pytest.approx([g0[0]] * 3, rel=1e-12)
     sets = dict(s.split("=") for s in evt.lattice_sets(2.5e-4, 1.5e-3))
     assert float(sets["material.horizon"]) / 2.5e-4 == pytest.approx(6.0002)  # catches 6 whole spacings
+
+
+def test_the_runs_are_kept_with_the_study():
+    """Run from the repository, the study reads and writes its record in studies/error-vs-time."""
+    study = Path(__file__).resolve().parents[1] / "studies" / "error-vs-time"
+    assert evt.OUT == study / "error_vs_time.json"
+    rows, fields = evt.load(evt.OUT)
+    assert sorted(r["name"] for r in rows) == sorted(c.name for c in evt.cases(False)) and "base/15" in fields
 
 
 def test_pareto_keeps_what_nothing_beats():
@@ -78,7 +85,7 @@ def test_pareto_keeps_what_nothing_beats():
 
 @pytest.mark.slow
 def test_quick_study(tmp_path):
-    """Three cases on the 985-node plate through the script: the reference compares to 0 with itself, the
+    """Three cases on the 985-node plate through the command line: the reference compares to 0 with itself, the
     base case reads what `pdjax.run` gives for its first member, and a rerun redoes nothing."""
     import pdjax
 

@@ -19,6 +19,7 @@ import pytest
 from pdjax.cli import main
 from pdjax.output.h5md import read_checkpoint, read_frame
 from pdjax.scene import dumps_toml
+import kill_resume  # tests/kill_resume.py (tests/ is on sys.path under pytest, as for scenes)
 from scenes import disc
 
 SCENE = disc("safety")
@@ -348,15 +349,10 @@ class _At:
 
 @pytest.mark.slow
 def test_killed_runs_resume_bit_for_bit(scene, tmp_path, capsys):
-    """benchmarks/kill_resume.py in its smallest form, three kills counted from the moment the killed
+    """tests/kill_resume.py in its smallest form, three kills counted from the moment the killed
     run makes its file: SIGINT at once (while it compiles: the file must remember its dump), SIGTERM
     during the frames, SIGKILL while it compiles and then its resume half-way.  Each must resume bit
     for bit."""
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        import kill_resume
-    finally:
-        sys.path.pop(0)
     sets = ["run.steps=800", "run.output_every=100"]
     ref, made, wall = kill_resume.reference(tmp_path, str(scene), sets)
     assert ref is not None and made > 0

@@ -4,7 +4,7 @@
 - reverse-mode gradients of the smooth perforation radius w.r.t. s00 and alpha match central finite
   differences of the same smooth model to 1e-4 (80 steps: the plate is perforated, r = 0.79 mm, and
   the horizon is inside the range where gradients describe the function, see
-  benchmarks/gradient_horizon.py);
+  studies/smooth-gradients/gradient_horizon.py);
 - forward mode (jvp) agrees with reverse mode; the three checkpointing schemes give the same gradient;
 - vmap over indenter speeds equals separate runs; jit of the forward equals the forward;
 - the stiff indenter (k = 1e20) and 600 m/s give finite gradients;
@@ -13,7 +13,6 @@
   overflow and bad parameters are reported.
 """
 
-import dataclasses
 
 import jax
 import jax.numpy as jnp

@@ -2,14 +2,14 @@
 semantics) at s00 = 0.00627, alpha = 0.25 at 200, 300 and 400 m/s; the calibration starts 30 % away
 (s00 x 0.7, alpha x 1.3) and fits the sharp model's radii; the smooth model's Jacobian is taken once
 at the start and is the prior of a trend fitted through the points seen after it (what
-benchmarks/twin_calibration.py does on the full plate).
+studies/twin-experiment/twin_calibration.py does on the full plate).
 
-Plate: plate-impact with a 6 mm plate clamped beyond 5 mm (benchmarks/twin_calibration.py --reduced),
-`hole_steps` at 200 m/s.
+Plate: plate-impact with a 6 mm plate clamped beyond 5 mm (studies/twin-experiment/twin_calibration.py
+--reduced), `hole_steps` at 200 m/s.
 
-What it can and cannot check: the sharp radius is rough in the parameters (benchmarks/noise_floor.py:
-about 0.1 mm of scatter about its trend on the full plate, 8 % of s00 and 0.1 of alpha for three radii),
-so no estimator pins s00 to 2 % from three radii at this resolution.  The test checks what must hold
+What it can and cannot check: the sharp radius is rough in the parameters
+(studies/noise-floor/noise_floor.py: about 0.1 mm of scatter about its trend on the full plate, 8 % of
+s00 and 0.1 of alpha for three radii), so no estimator pins s00 to 2 % from three radii at this resolution.  The test checks what must hold
 anyway: the fit descends from the start to radii within the scatter, and the truth lies inside the
 uncertainty the calibration reports (3 sigma), i.e. the error bar is honest.
 """

@@ -1,5 +1,5 @@
 """Stability on stiff and extreme cases (issue 13, part 2): the guard's verdict on the corners of the
-scan, and the failure modes the full scan found (benchmarks/stability_scan.py,
+scan, and the failure modes the full scan found (studies/stability-scan/stability_scan.py,
 studies/stability-scan/README.md),
 each on a small case.
 
@@ -31,8 +31,9 @@ REDUCED = SMALL_PLATE + ["material.alpha=0.25"]
 @pytest.fixture(scope="module")
 def corners(tmp_path_factory):
     out = tmp_path_factory.mktemp("scan") / "scan.json"
-    p = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "stability_scan.py"), "--corners", "--json",
-                        str(out)], capture_output=True, text=True, timeout=1200)
+    script = os.path.join(ROOT, "studies", "stability-scan", "stability_scan.py")
+    p = subprocess.run([sys.executable, script, "--corners", "--json", str(out)], capture_output=True, text=True,
+                       timeout=1200)
     assert p.returncode == 0, p.stderr[-3000:]
     return json.loads(out.read_text())
 

@@ -7,7 +7,7 @@ Cases: pdjax's calibration scene ``plate-impact`` (clamped plate r 10 mm, 2 mm, 
 m/s by the sphere with the paper's indenter stiffness k = 1e20, alpha 0 and 0.25; and ``paper-table1``
 (the unsupported 5 mm puck of LAMMPS's example) with k = 1e20, alpha 0 and 0.25.  2000 steps, frames every
 20 steps, float64 (pdjax's LAMMPS arithmetic).  pdjax runs the scene (`pdjax.run`); LAMMPS runs the same
-scene written as a LAMMPS input (plate: `benchmarks/vs_lammps.py`'s ``plate_script``; puck:
+scene written as a LAMMPS input (plate: `pdjax.validation.lammps_plate.plate_script`; puck:
 ``pdjax/validation/scripts/in.lammps-example`` with Table 1's numbers), checked to be the same scene by reading it back
 with pdjax's LAMMPS reader; its deflections come from `pdjax.validation.deflection.lammps_deflections`,
 computed as pdjax computes them.  With the spread runs (default) LAMMPS also runs with 2 OpenMP threads
@@ -24,7 +24,6 @@ import json
 import os
 import platform
 import re
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -33,17 +32,17 @@ from typing import Any
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before LAMMPS loads OpenMP (see pdjax.validation.compare)
 
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import numpy as np  # noqa: E402
 
 import pdjax  # noqa: E402
 from pdjax import metrics  # noqa: E402
-from pdjax.lammps import parse_lammps_text, scene_from_deck, strip_final_run  # noqa: E402
+from pdjax.lammps import parse_lammps_text, scene_from_deck  # noqa: E402
+from pdjax.validation.lammps_run import strip_final_run  # noqa: E402
 from pdjax.output import h5md  # noqa: E402
 from pdjax.validation.compare import JITTER  # noqa: E402
 from pdjax.validation.deflection import lammps_deflections  # noqa: E402
-from vs_lammps import plate_script  # noqa: E402
+from pdjax.validation.lammps_plate import plate_script  # noqa: E402
 
 STIFFNESS, SPEED, STEPS, EVERY = 1e20, 300.0, 2000, 20
 CASES = ["plate-impact/0", "plate-impact/0.25", "paper-table1/0", "paper-table1/0.25"]

@@ -38,11 +38,7 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
-try:
-    import pdjax.lammps as lmpval
-except ImportError:  # pdjax not installed: use the checkout
-    sys.path.insert(0, str(ROOT))
-    import pdjax.lammps as lmpval
+import pdjax.validation.lammps_run as lmpval  # noqa: E402
 
 INPUT = HERE.parents[1] / "pdjax" / "validation" / "scripts" / "in.lammps-example"
 OUTPUT = HERE / "lammps_example_ref.npz"

@@ -20,13 +20,17 @@ m = 6, 45225 nodes, 29 M bonds) at half the sharp limit; the m = 3 path is also 
 finest (1/6 mm), since each horizon is another model.  Every time step is T / steps, so all runs end
 at T; frames every ~0.4 us give the force history (peak refined by a parabola through the top three).
 
-    python benchmarks/error_vs_time.py                        # the study, 26 cases, ~85 min here (saves as it goes)
-    python benchmarks/error_vs_time.py --analyse --plot docs/error_vs_time.png --markdown docs/error_vs_time_table.md
-    python benchmarks/error_vs_time.py --quick --out /tmp/q.json   # three cases on the 985-node plate (CI)
-    python benchmarks/error_vs_time.py --deflection-history     # why the deflection at 31.6 us reads 0
+From the repository's root:
+
+    python -m pdjax.validation.error_vs_time                  # the study, 26 cases, ~85 min here (saves as it goes)
+    python -m pdjax.validation.error_vs_time --analyse --plot docs/error_vs_time.png --markdown docs/error_vs_time_table.md
+    python -m pdjax.validation.error_vs_time --quick --out /tmp/q.json  # three cases on the 985-node plate (CI)
+    python -m pdjax.validation.error_vs_time --deflection-history       # why the deflection at 31.6 us reads 0
 
 Runs are saved after each case to ``--out`` (JSON, the member-mean damage fields beside it as .npz)
-and skipped when found there, so an interrupted study goes on where it stopped.
+and skipped when found there, so an interrupted study goes on where it stopped.  ``--out`` defaults to
+the study's record, `OUT` (studies/error-vs-time/error_vs_time.json of the repository pdjax runs from);
+pdjax installed on its own has no such folder, and then needs ``--out``.
 """
 
 from __future__ import annotations
@@ -35,14 +39,15 @@ import argparse
 import dataclasses
 import json
 import math
-import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, Callable, Sequence
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import numpy as np
 
-import numpy as np  # noqa: E402
+if TYPE_CHECKING:
+    from pdjax.simulation import RunResult
 
 BULK = 69e9  # Pa (paper, Table 1): micromodulus 18 K / (pi horizon^4)
 S00, ALPHA, SPEED = 0.00627, 0.25, 200.0
@@ -52,13 +57,20 @@ JITTER = 1e-9  # m/s: initial velocities for the round-off floor
 REDUCED = ["target.radius=0.004", "clamp.0.radius=0.003"]  # the 985-node plate of the tests
 GRID_SIGMA = 5e-4  # m: the common grid's smoothing (the coarsest lattice spacing)
 GRID_STEP = 2.5e-4  # m between grid points
-OUT = Path(__file__).with_name("error_vs_time.json")
+#: The study's folder in the repository this module runs from (pdjax installed editable, or run in place).
+STUDY = Path(__file__).resolve().parents[2] / "studies" / "error-vs-time"
+#: Where the runs are saved by default: the study's record; None where there is no study folder.
+OUT: Path | None = STUDY / "error_vs_time.json" if STUDY.is_dir() else None
 QUANTITIES = (("perforation_radius", "radius", 1e3, "mm"), ("ejected_fraction", "ejected", 1e2, "%"),
               ("back_face_deflection", "deflection", 1e3, "mm"), ("peak_force", "peak force", 1e-3, "kN"))
 
 
-def micromodulus(horizon: float) -> float:
-    return 18.0 * BULK / (math.pi * horizon**4)
+def micromodulus(horizon: float, bulk_modulus: float = BULK) -> float:
+    """PMB's micromodulus c = 18 K / (pi horizon^4) (N/m^6) of ``horizon`` (m) and the bulk modulus K
+    (Pa): the library's (`pdjax.scene.micromodulus`)."""
+    from pdjax import scene
+
+    return scene.micromodulus(bulk_modulus, horizon)
 
 
 def lattice_sets(a: float, horizon: float, s00: float = S00) -> list[str]:
@@ -123,6 +135,9 @@ def damage_grid(x0: np.ndarray, damage: np.ndarray, spacing: float, center: np.n
 
 @dataclasses.dataclass
 class Case:
+    """One case of the study: the lattice, horizon and s00 it runs, its time step, its ensemble size and
+    its other scene overrides (``sets``)."""
+
     name: str
     group: str
     a: float = 5e-4
@@ -137,6 +152,7 @@ class Case:
 
 
 def cases(quick: bool) -> list[Case]:
+    """The study's cases, in the table's order; ``quick``: the CI's three on the reduced plate."""
     if quick:  # the CI's: base, one knob, a finer reference, on the reduced plate
         return [Case("base", "base", members=2), Case("dt 0.5", "time step", dt_factor=0.5, members=2),
                 Case("a 0.375 m4", "spacing, horizon 1.5 mm", a=3.75e-4, dt_factor=0.5, members=1, reference=True)]
@@ -161,10 +177,12 @@ def cases(quick: bool) -> list[Case]:
 
 
 def base_sets(plate: list[str]) -> list[str]:
+    """The calibration scene's overrides of plate-impact (alpha, speed) on the plate ``plate`` gives."""
     return plate + [f"material.alpha={ALPHA!r}", f"indenter.velocity=[0,{-SPEED!r},0]"]
 
 
-def run_case(case: Case, plate: list[str], t_end: float, log=print) -> tuple[dict, list[np.ndarray]]:
+def run_case(case: Case, plate: list[str], t_end: float,
+             log: Callable[[str], object] = print) -> tuple[dict, list[np.ndarray]]:
     """Every member of ``case``: what it reads at t_end and what it cost; each member's damage grid."""
     import pdjax
     from pdjax import impact_points
@@ -216,11 +234,11 @@ def run_case(case: Case, plate: list[str], t_end: float, log=print) -> tuple[dic
     return row, fields
 
 
-def _damage(res) -> np.ndarray:
+def _damage(res: RunResult) -> np.ndarray:
     return np.asarray(res.observables["damage"], np.float64)
 
 
-_SHARP = {}
+_SHARP: dict[tuple[str, ...], float] = {}
 
 
 def sharp_of(plate: list[str]) -> float:
@@ -304,12 +322,15 @@ def shown_quantities(ans: list[dict]) -> list[tuple]:
 
 
 def hidden_note(ans: list[dict]) -> str:
+    """A line for each quantity the table leaves out (`shown_quantities`), with its largest value."""
     hidden = [qq for qq in QUANTITIES if qq not in shown_quantities(ans)]
     return "".join(f"\n\nNot shown: {label}, at most {scale * _largest(ans, q):.2g} {unit} in every answer."
                    for q, label, scale, unit in hidden)
 
 
 def table(ans: list[dict], ref: dict, path_ref: dict | None) -> str:
+    """The markdown table of every answer: its case, cost, values and errors against ``ref`` (the
+    reference is marked, and so is ``path_ref``, the m = 3 path's finest lattice)."""
     qs = shown_quantities(ans)
     hdr = ("| case | group | nodes | bonds | dt / sharp | steps | K | ms/step | stepping s | "
            + " | ".join(f"{label} {unit} | err" for _, label, _, unit in qs) + " | damage L1 |")
@@ -382,6 +403,7 @@ def plot(ans: list[dict], ref: dict, path: Path) -> None:
 
 
 def load(out: Path) -> tuple[list[dict], dict]:
+    """The saved runs of ``out`` (its rows) and the damage fields beside it; none when not there yet."""
     rows = json.loads(out.read_text())["rows"] if out.exists() else []
     npz = out.with_suffix(".npz")
     fields = dict(np.load(npz)) if npz.exists() else {}
@@ -389,11 +411,14 @@ def load(out: Path) -> tuple[list[dict], dict]:
 
 
 def save(out: Path, rows: list[dict], fields: dict, meta: dict) -> None:
+    """Write the runs to ``out`` (JSON, ``meta`` and ``rows``) and the damage fields beside it (.npz, float32)."""
     out.write_text(json.dumps({**meta, "rows": rows}, indent=1))
     np.savez_compressed(out.with_suffix(".npz"), **{k: np.asarray(v, np.float32) for k, v in fields.items()})
 
 
 def analyse(rows: list[dict], fields: dict) -> tuple[list[dict], dict, dict | None, str]:
+    """(answers with their errors, the reference, the m = 3 path's finest, the tables as markdown) of
+    the saved runs."""
     ans = answers(rows, fields)
     ref = next(a for a in ans if a["row"]["reference"] and a["name"] == a["row"]["name"])
     errors(ans, ref)
@@ -444,9 +469,38 @@ def deflection_history(plate: list[str], t_end: float) -> None:
         print(f"  {1e6 * t[i]:5.1f} us  {1e3 * defl[i]:.4f} mm")
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--out", type=Path, default=OUT, help="the saved runs (JSON; damage fields beside it as .npz)")
+def run_study(out: Path, quick: bool, only: Sequence[str] | None, rows: list[dict], fields: dict) -> None:
+    """Run every case of `cases` not in ``rows`` yet (only those named in ``only``, when given), adding
+    each to ``rows`` and ``fields`` and saving them to ``out`` after it."""
+    import pdjax
+
+    plate = REDUCED if quick else []
+    t_end = calibration_time(plate)
+    meta = {"plate": "reduced" if quick else "full", "t_end": t_end, "speed": SPEED, "alpha": ALPHA,
+            "dtype": "float64 unless the case sets run.dtype"}
+    print(f"plate-impact{' (reduced)' if quick else ''}, {SPEED:g} m/s, alpha {ALPHA:g}: read at "
+          f"{1e6 * t_end:.2f} us; base sharp limit {sharp_of(plate):.4g} s", flush=True)
+    done = {r["name"] for r in rows}
+    for case in cases(quick):
+        if case.name in done or (only and case.name not in only):
+            continue
+        print(f"{case.name} ({case.group}): {case.members} member(s)", flush=True)
+        row, fs = run_case(case, plate, t_end)
+        rows.append(row)
+        if fs:
+            fields[case.name] = np.mean(fs, axis=0)
+            if case.name == "base":
+                fields.update({f"base/{i}": f for i, f in enumerate(fs)})
+        save(out, rows, fields, meta)
+        pdjax.clear_caches()  # many distinct programs in one process: see pdjax.clear_caches
+
+
+def parser() -> argparse.ArgumentParser:
+    """The command line of ``python -m pdjax.validation.error_vs_time``."""
+    ap = argparse.ArgumentParser(prog="python -m pdjax.validation.error_vs_time", description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=OUT,
+                    help="the saved runs (JSON; damage fields beside it as .npz); default: "
+                    + (str(OUT).replace("%", "%%") if OUT else "none, give one"))
     ap.add_argument("--quick", action="store_true", help="three cases on the 985-node plate (the CI's)")
     ap.add_argument("--only", nargs="+", help="run only these cases (names as in the table)")
     ap.add_argument("--analyse", action="store_true", help="only the table and plot, from the saved runs")
@@ -454,6 +508,12 @@ def main(argv=None) -> int:
     ap.add_argument("--markdown", type=Path, help="write the table here too")
     ap.add_argument("--deflection-history", action="store_true",
                     help="only the base case's first member: its back-face deflection at every frame")
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the study (or, with ``--analyse``, only read it), print its tables and write what was asked."""
+    ap = parser()
     args = ap.parse_args(argv)
     import pdjax
 
@@ -462,28 +522,12 @@ def main(argv=None) -> int:
     if args.deflection_history:
         deflection_history(plate, calibration_time(plate))
         return 0
+    if args.out is None:
+        ap.error("--out: this pdjax has no study folder studies/error-vs-time beside it; give the file that "
+                 "holds the runs")
     rows, fields = load(args.out)
     if not args.analyse:
-        import pdjax
-
-        t_end = calibration_time(plate)
-        meta = {"plate": "reduced" if args.quick else "full", "t_end": t_end, "speed": SPEED, "alpha": ALPHA,
-                "dtype": "float64 unless the case sets run.dtype"}
-        print(f"plate-impact{' (reduced)' if args.quick else ''}, {SPEED:g} m/s, alpha {ALPHA:g}: read at "
-              f"{1e6 * t_end:.2f} us; base sharp limit {sharp_of(plate):.4g} s", flush=True)
-        done = {r["name"] for r in rows}
-        for case in cases(args.quick):
-            if case.name in done or (args.only and case.name not in args.only):
-                continue
-            print(f"{case.name} ({case.group}): {case.members} member(s)", flush=True)
-            row, fs = run_case(case, plate, t_end)
-            rows.append(row)
-            if fs:
-                fields[case.name] = np.mean(fs, axis=0)
-                if case.name == "base":
-                    fields.update({f"base/{i}": f for i, f in enumerate(fs)})
-            save(args.out, rows, fields, meta)
-            pdjax.clear_caches()  # many distinct programs in one process: see pdjax.clear_caches
+        run_study(args.out, args.quick, args.only, rows, fields)
     order = {c.name: i for i, c in enumerate(cases(args.quick))}
     rows.sort(key=lambda r: order.get(r["name"], len(order)))  # a case run again (--only) keeps its place
     if not any(r["reference"] for r in rows) or not any(r["name"] == "base" for r in rows):

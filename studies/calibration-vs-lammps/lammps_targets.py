@@ -9,8 +9,12 @@ positions and damage.  Writes every radius to ``--out`` (JSON; runs found there 
 prints the [[target]] tables of two calibration files: centred radii (``impact_points = "scene"``)
 and the offsets' means (``impact_points = K``).
 
-    python benchmarks/lammps_targets.py                      # 3 sets x 3 speeds x (1 + 4) runs, ~15 min
-    python benchmarks/lammps_targets.py --reduced --out tests/data/lammps_targets_reduced.json
+    python studies/calibration-vs-lammps/lammps_targets.py          # 3 sets x 3 speeds x (1 + 4) runs, ~15 min
+    python studies/calibration-vs-lammps/lammps_targets.py --reduced --steps 400 --threads 1 \\
+        --out tests/data/lammps_targets_reduced.json                 # the cross-code test's data
+
+The LAMMPS input is `pdjax.validation.lammps_plate.plate_script`; ``--out`` defaults to lammps_targets.json
+next to this script, which examples/lammps-*.toml were made from.
 """
 
 from __future__ import annotations
@@ -24,12 +28,10 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from pdjax import impact_points  # noqa: E402
-from vs_lammps import plate_script  # noqa: E402
+from pdjax import impact_points
+from pdjax.validation.lammps_plate import plate_script
 
 # (s00, alpha): never used to tune pdjax's calibration; C is issue 31's held-out set (studies/calibration-vs-lammps)
 SETS = {"A": (0.0058, 0.20), "B": (0.0068, 0.30), "C": (0.0045, 0.15)}

@@ -9,9 +9,9 @@ r = c + b_s ln(s00) + b_a alpha per speed, and reports the scatter about it and 
 Gauss-Newton covariance sigma^2 (B^T B)^-1 of (ln s00, alpha) with sigma the scatter, the precision that
 any estimator fitting these three radii can have (the truth's own radii carry the same scatter).
 
-    python benchmarks/noise_floor.py              # plate-impact, 6285 nodes, float64: 377 s of runs alone
-                                                  # (906 s beside a test run), ~17 min with sizing
-    python benchmarks/noise_floor.py --reduced    # the smaller plate of the twin benchmark
+    python studies/noise-floor/noise_floor.py              # plate-impact, 6285 nodes, float64: 377 s of runs
+                                                           # alone (906 s beside a test run), ~17 min with sizing
+    python studies/noise-floor/noise_floor.py --reduced    # the smaller plate of twin_calibration.py --reduced
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import pdjax
+from inverse.twin import sharp_forward
 from pdjax.forward import hole_steps
-from twin_calibration import sharp_forward
 
 pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
 

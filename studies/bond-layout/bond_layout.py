@@ -1,7 +1,7 @@
 """What the bond kernel would gain from a half-bond lattice layout (issue 10, what bounds the step).
 
-    python benchmarks/bond_layout.py                  # calibration scene, float64 and float32
-    python benchmarks/bond_layout.py --scene lammps-example --set ...
+    python studies/bond-layout/bond_layout.py  # calibration scene, float64 and float32
+    python studies/bond-layout/bond_layout.py --scene lammps-example --set ...
 
 pdjax stores each bond at both ends, in [N, M] rows padded to the full lattice stencil (M = 122 slots
 for a 3-spacing horizon), and reads partners by a gather.  On a lattice every slot is a fixed offset,
@@ -23,17 +23,14 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-import pdjax  # noqa: E402
-from pdjax import material  # noqa: E402
-from pdjax.terms import breakage, pmb  # noqa: E402
+import pdjax
+from pdjax import material
+from pdjax.terms import breakage, pmb
 
 pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
 

@@ -13,8 +13,8 @@ the table gives, per model:
 - the time per step;
 - last, the sharp model in float32: how far round-off alone moves the result.
 
-    python benchmarks/smooth_convergence.py                    # alpha 0 and 0.25, 300 m/s, 3 seeds
-    python benchmarks/smooth_convergence.py --alpha 0.25 --widths 0.1 0.01 1e-4 1e-6
+    python studies/smooth-gradients/smooth_convergence.py  # alpha 0 and 0.25, 300 m/s, 3 seeds
+    python studies/smooth-gradients/smooth_convergence.py --alpha 0.25 --widths 0.1 0.01 1e-4 1e-6
 """
 
 from __future__ import annotations

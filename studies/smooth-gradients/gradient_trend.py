@@ -2,10 +2,10 @@
 
 r_hole at 9 values of s00 over +-20 % and at 9 values of alpha over +-0.1 (each set one vmapped
 call), and the least-squares slope of each, to compare with the gradients printed by
-benchmarks/gradient_horizon.py.  Smooth damage w = 0.1, alpha = 0.25, 300 m/s, float64.
+studies/smooth-gradients/gradient_horizon.py.  Smooth damage w = 0.1, alpha = 0.25, 300 m/s, float64.
 
-    python benchmarks/gradient_trend.py --steps 211 --full   # plate-impact at hole_steps (8 min here)
-    python benchmarks/gradient_trend.py --steps 100          # the reduced plate
+    python studies/smooth-gradients/gradient_trend.py --steps 211 --full  # plate-impact at hole_steps (8 min here)
+    python studies/smooth-gradients/gradient_trend.py --steps 100         # the reduced plate
 """
 
 from __future__ import annotations

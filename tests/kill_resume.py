@@ -1,6 +1,6 @@
 """Kill a run at a random moment, resume it, and compare with a run never stopped, N times over.
 
-    python benchmarks/kill_resume.py [--kills 20] [--seed 0] [--scene plate-impact] [--set key=value ...]
+    python tests/kill_resume.py [--kills 20] [--seed 0] [--scene plate-impact] [--set key=value ...]
 
 Runs the scene once uninterrupted (``pdjax run ... -o ref.h5 --dump ref.dump``), then, for each trial,
 starts the same run as a separate process, sends it SIGINT, SIGTERM or SIGKILL (in turn) at a moment

@@ -7,9 +7,9 @@ with Levenberg-Marquardt; the Jacobian comes from the smooth model (width w, fro
 mode) and the residuals from the sharp model (``--residuals sharp``, default: the model that is fitted
 is the LAMMPS one) or from the smooth model itself (``--residuals smooth``).
 
-    python benchmarks/twin_calibration.py                     # full plate, 6285 nodes, float64
-    python benchmarks/twin_calibration.py --reduced           # the CI test's plate
-    python benchmarks/twin_calibration.py --start 1.3,0.7     # s00 * 1.3, alpha * 0.7
+    python studies/twin-experiment/twin_calibration.py                     # full plate, 6285 nodes, float64
+    python studies/twin-experiment/twin_calibration.py --reduced           # the CI test's plate
+    python studies/twin-experiment/twin_calibration.py --start 1.3,0.7     # s00 * 1.3, alpha * 0.7
 
 Prints the targets, one line per iteration, the recovered values, their errors, iterations and wall
 time (targets excluded and included).
@@ -26,8 +26,8 @@ import jax.numpy as jnp
 import inverse
 import pdjax
 from inverse.report import plot_history, summary
+from inverse.twin import sharp_forward
 from pdjax.forward import hole_steps, make_forward
-from pdjax.smooth_metrics import Temperatures
 
 pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
 
@@ -36,13 +36,10 @@ SPEEDS = (200.0, 300.0, 400.0)
 REDUCED = ["target.radius=0.006", "clamp.0.radius=0.005"]
 
 
-def sharp_forward(scene_overrides, steps):
-    sim = pdjax.setup(pdjax.load_scene("plate-impact", scene_overrides + ["material.alpha=0.25"]))
-    return make_forward(sim, steps=steps, damage="sharp", temperatures=Temperatures(0.0, 0.0, 0.0))
-
-
-def sharp_radii(scene_overrides, steps, speeds=SPEEDS, truth=TRUTH):
-    """Perforation radii of the sharp model (what LAMMPS computes) at ``truth``, one compiled call."""
+def sharp_radii(scene_overrides: list[str], steps: int, speeds=SPEEDS,
+                truth=TRUTH) -> tuple[list[float], list[float]]:
+    """Perforation radii and back-face deflections (m) of the sharp model (what LAMMPS computes) at ``truth``
+    and ``speeds``, one compiled call."""
     fwd = sharp_forward(scene_overrides, steps)
     fwd = fwd.sized_for([{"speed": v, **truth} for v in speeds])
     out = fwd.check(jax.jit(lambda v: fwd.map({"speed": v}, truth))(jnp.asarray(speeds)))
@@ -62,14 +59,14 @@ def main(argv=None):
                          "a fitted trend in between)")
     ap.add_argument("--roughness", type=float, default=0.1,
                     help="scale (log s00, logit alpha) below which the sharp radius is rough (default 0.1: "
-                         "its jumps, ~0.1 mm, outweigh the trend over shorter steps, benchmarks/noise_floor.py)")
+                         "its jumps, ~0.1 mm, outweigh the trend over shorter steps, studies/noise-floor/noise_floor.py)")
     ap.add_argument("--min-step", type=float, default=0.1,
                     help="floor of Levenberg-Marquardt's trust radius (the same roughness scale)")
     ap.add_argument("--sigma", type=float, default=None,
                     help="radius uncertainty (mm) of every target; default one lattice column")
     ap.add_argument("--plot", default=None, help="PNG of the history")
     ap.add_argument("--history", default=None, help="JSON of the result and its history (Result.save), which "
-                    "benchmarks/baseline_vs_gradient.py --gradient-history reads")
+                    "baseline_vs_gradient.py --gradient-history reads")
     args = ap.parse_args(argv)
     over = REDUCED if args.reduced else []
     scene = pdjax.load_scene("plate-impact", over)

@@ -1,7 +1,7 @@
 """Would a second-order trend shorten the walk?  Replays a calibration's history (no runs).
 
     pdjax calibrate examples/twin.toml --history twin-history.json
-    python benchmarks/walk_replay.py twin-history.json
+    python studies/calibration-time/walk_replay.py twin-history.json
 
 For every iteration k it refits, from the points evaluated up to k, the step `inverse.calibrate` takes
 (the linear trend `local_trends` at the best-ranked point, its least-squares point) and the step of a

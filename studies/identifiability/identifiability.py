@@ -7,8 +7,8 @@ the grid, then the misfit to the radii at the reference point (s00 = 0.00627, al
 a lattice column, which shows the valley of parameters the radii cannot tell apart.  Writes a PNG of
 the maps.
 
-    python benchmarks/identifiability.py                          # 5 x 5 grid, full plate (~7 min)
-    python benchmarks/identifiability.py --n 3 --reduced          # quick look
+    python studies/identifiability/identifiability.py                     # 5 x 5 grid, full plate (~7 min)
+    python studies/identifiability/identifiability.py --n 3 --reduced     # quick look
 """
 
 from __future__ import annotations

@@ -7,8 +7,8 @@ finite difference of the same smooth model over a step of 1e-5 (where the exact 
 matching it, it no longer describes the function) and a secant over +-5 % of s00 and +-0.05 in alpha
 (the slope an optimiser taking such steps sees).  float64.
 
-    python benchmarks/gradient_horizon.py                      # reduced plate (r 4 mm), fast
-    python benchmarks/gradient_horizon.py --full --widths 0.1  # the plate-impact scene itself
+    python studies/smooth-gradients/gradient_horizon.py                      # reduced plate (r 4 mm), fast
+    python studies/smooth-gradients/gradient_horizon.py --full --widths 0.1  # the plate-impact scene itself
 """
 
 from __future__ import annotations

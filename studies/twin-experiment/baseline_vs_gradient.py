@@ -1,6 +1,6 @@
 """Parameter error against wall time: gradient calibration against a derivative-free baseline.
 
-Same twin targets as benchmarks/twin_calibration.py (sharp radii at s00 = 0.00627, alpha = 0.25,
+Same twin targets as twin_calibration.py (sharp radii at s00 = 0.00627, alpha = 0.25,
 200/300/400 m/s, plate-impact, float64), same start 30 % away, same loss (weighted squared radius
 residuals of the sharp model):
 - gradient: `inverse.calibrate`, Levenberg-Marquardt, Jacobian of the smooth model (frozen gradient,
@@ -12,8 +12,8 @@ Prints one table (cumulative wall time, loss, and the errors of the best point s
 iteration) and saves a plot.  Wall times include compilation for both methods (what a user waits for),
 not the targets' own runs.
 
-    python benchmarks/baseline_vs_gradient.py --evals 30 --iters 12
-    python benchmarks/baseline_vs_gradient.py --reduced --evals 6 --iters 2      # smoke test
+    python studies/twin-experiment/baseline_vs_gradient.py --evals 30 --iters 12
+    python studies/twin-experiment/baseline_vs_gradient.py --reduced --evals 6 --iters 2      # smoke test
 """
 
 from __future__ import annotations
@@ -29,8 +29,9 @@ import numpy as np
 import inverse
 import pdjax
 from inverse import transforms
+from inverse.twin import sharp_forward
 from pdjax.forward import hole_steps, make_forward
-from twin_calibration import REDUCED, SPEEDS, TRUTH, sharp_forward, sharp_radii
+from twin_calibration import REDUCED, SPEEDS, TRUTH, sharp_radii
 
 pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
 
@@ -159,18 +160,23 @@ def main(argv=None):
     print(f"plate-impact{' (reduced)' if args.reduced else ''}, float64, {steps} steps; start {init}; "
           f"wall times include compilation; gradient setup (contact sizing) {t_setup:.1f} s counted; "
           f"Jacobian every {args.jacobian_every or 'start only'}")
+    _table(rows_nm, rows_lm)
+    _plot(args.plot, rows_nm, rows_lm)
+    print(f"plot: {args.plot}")
+
+
+def _table(nm, lm):
+    """The table of both methods' (wall s, loss, s00 error %, alpha error) rows, then one line each."""
     print("| method | evaluation | wall s | loss | s00 error % | alpha error |")
     print("|---|---|---|---|---|---|")
-    for k, (t, v, es, ea) in enumerate(rows_nm):
+    for k, (t, v, es, ea) in enumerate(nm):
         print(f"| Nelder-Mead (sharp) | {k} | {t:.1f} | {v:.4g} | {es:.2f} | {ea:.4f} |")
-    for k, (t, v, es, ea) in enumerate(rows_lm):
+    for k, (t, v, es, ea) in enumerate(lm):
         print(f"| Levenberg-Marquardt (smooth Jacobian) | {k} | {t:.1f} | {v:.4g} | {es:.2f} | {ea:.4f} |")
-    for name, rows in (("Nelder-Mead", rows_nm), ("Levenberg-Marquardt", rows_lm)):
+    for name, rows in (("Nelder-Mead", nm), ("Levenberg-Marquardt", lm)):
         t, _, es, ea = rows[-1]
         print(f"{name}: {len(rows)} evaluations, {t:.1f} s, best loss {min(r[1] for r in rows):.4g}, "
               f"s00 error {es:.2f} %, alpha error {ea:.4f}")
-    _plot(args.plot, rows_nm, rows_lm)
-    print(f"plot: {args.plot}")
 
 
 def _plot(path, nm, lm):

@@ -1,7 +1,7 @@
 """How the perforation radius grows over a run, and what each residual horizon would read (issue 11).
 
-    python benchmarks/hole_growth.py                       # plate-impact, 200/300/400 m/s, alpha 0.25 and 0
-    python benchmarks/hole_growth.py --speeds 200 --alphas 0.25 --every 25 --cap 800
+    python studies/settled-holes/hole_growth.py  # plate-impact, 200/300/400 m/s, alpha 0.25 and 0
+    python studies/settled-holes/hole_growth.py --speeds 200 --alphas 0.25 --every 25 --cap 800
 
 The sharp model (LAMMPS semantics, float64) runs through `Forward.settle` to the cap with the radius
 (`pdjax.metrics`) read every ``--every`` steps.  Printed per case: the radius at every check, then the
@@ -15,13 +15,10 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import pdjax  # noqa: E402
-from pdjax.forward import SETTLE_EVERY, SETTLE_WINDOW, hole_steps, make_forward, settled_at  # noqa: E402
-from pdjax.smooth_metrics import Temperatures  # noqa: E402
+import pdjax
+from pdjax.forward import SETTLE_EVERY, SETTLE_WINDOW, hole_steps, make_forward, settled_at
+from pdjax.smooth_metrics import Temperatures
 
 pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
 

@@ -1,7 +1,7 @@
 """One plate on one device against the same plate split over several (issue 12, item 2).
 
-    python benchmarks/plate_devices.py                              # plate-impact, alpha 0.25, 2 forced CPU devices
-    python benchmarks/plate_devices.py --devices 2 --steps 200 --set lattice.spacing=0.00025
+    python studies/devices/plate_devices.py  # plate-impact, alpha 0.25, 2 forced CPU devices
+    python studies/devices/plate_devices.py --devices 2 --steps 200 --set lattice.spacing=0.00025
 
 Both runs go through `pdjax.run` in this one process (compile time apart, chunks of ``--every``
 steps); the split one must reproduce the single-device trajectory bit for bit, which is checked.
@@ -31,9 +31,6 @@ import functools
 import re
 import sys
 import time
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 COLLECTIVE = re.compile(r"= (\w+)\[([\d,]*)\][^ ]* (all-gather|all-reduce|collective-permute|all-to-all|"
                         r"reduce-scatter)\(")

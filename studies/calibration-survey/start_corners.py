@@ -2,11 +2,13 @@
 start and from the four corners of the default bounds' central region (s00 x 0.7 and x 1.3 of the
 paper's 0.00627, alpha 0.05 and 0.45), the same answer or the same set of basins.
 
-    python benchmarks/start_corners.py examples/twin.toml --out benchmarks/start_corners_twin.json
-    python benchmarks/start_corners.py examples/twin.toml --set target.radius=0.006 --set clamp.0.radius=0.005 \\
-        --set run.steps=400 --out start_corners_reduced.json
-    python benchmarks/start_corners.py examples/twin.toml --survey 24 --out benchmarks/start_corners_twin_survey.json
-    python benchmarks/start_corners.py --analyse benchmarks/start_corners_twin.json
+    python studies/calibration-survey/start_corners.py examples/twin.toml \\
+        --out studies/calibration-survey/start_corners_twin.json
+    python studies/calibration-survey/start_corners.py examples/twin.toml --set target.radius=0.006 \\
+        --set clamp.0.radius=0.005 --set run.steps=400 --out start_corners_reduced.json
+    python studies/calibration-survey/start_corners.py examples/twin.toml --survey 24 \\
+        --out studies/calibration-survey/start_corners_twin_survey.json
+    python studies/calibration-survey/start_corners.py --analyse studies/calibration-survey/start_corners_twin.json
 
 Each start is one `inverse.fit` of the file with every other setting as the file has it (the models
 built once and reused); float64.  Saves after each start (resumable: starts already in --out are kept)
@@ -21,18 +23,15 @@ import argparse
 import itertools
 import json
 import math
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-import inverse  # noqa: E402
-import pdjax  # noqa: E402
-from inverse.spec import load_spec  # noqa: E402
+import inverse
+import pdjax
+from inverse.spec import load_spec
 
 pdjax.enable_x64()
 

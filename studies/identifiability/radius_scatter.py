@@ -6,7 +6,7 @@ plate-impact at s00 = 0.00627, alpha = 0.25 at 200, 300 and 400 m/s, unperturbed
 jittered initial velocities, float64, `hole_steps` at 200 m/s, and prints the radii, their spread, and
 the sensitivity of the mean to s00 and alpha over the same runs at s00 * (1 +- 0.05) and alpha +- 0.05.
 
-    python benchmarks/radius_scatter.py --seeds 4
+    python studies/identifiability/radius_scatter.py --seeds 4
 """
 
 from __future__ import annotations

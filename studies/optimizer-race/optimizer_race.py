@@ -15,20 +15,22 @@ The starts are the first N points of a Halton sequence over s00 x [0.7, 1.3] and
 that of its best point so far (Levenberg-Marquardt: its best-ranked point).  Wall times include
 compilation, as a user's run (the persistent compilation cache warm from the first start on).
 
-    python benchmarks/optimizer_race.py examples/lammps-a-reduced.toml --nm-evals 30 --de-evals 30  # ~75 min here
-    python benchmarks/optimizer_race.py examples/lammps-a-reduced.toml --methods levenberg-marquardt --keep
+    python studies/optimizer-race/optimizer_race.py examples/lammps-a-reduced.toml --nm-evals 30 --de-evals 30
+                                                     # ~75 min here
+    python studies/optimizer-race/optimizer_race.py examples/lammps-a-reduced.toml --methods levenberg-marquardt --keep
                                                      # rerun one method, keep the others' traces in --out
-    python benchmarks/optimizer_race.py examples/twin.toml --twin-targets --set target.radius=0.006 \\
+    python studies/optimizer-race/optimizer_race.py examples/twin.toml --twin-targets --set target.radius=0.006 \\
         --set clamp.0.radius=0.005 --starts 5                     # reduced plate, targets made there
-    python benchmarks/optimizer_race.py examples/twin.toml --analyse race.json   # table and plot again
+    python studies/optimizer-race/optimizer_race.py examples/twin.toml --analyse race.json   # table and plot again
 
 Levenberg-Marquardt runs up to the file's optimizer.max_iter (20 by default) and stops when it says it
 has converged; the baselines run a fixed number of evaluations (``--nm-evals``, ``--de-evals``).
 
 ``--twin-targets`` replaces the file's radii by the sharp model's at [truth], each the mean over impact
-points K+1..2K (the model's own ensemble uses 1..K), as examples/twin.toml was made.  Prints the table of
-median and range over the starts at a few wall times, the time each method first reaches s00 within
-3 % and alpha within 0.03 (the issue's goal), and saves the traces (JSON) and a plot.
+points K+1..2K (the model's own ensemble uses 1..K), as examples/twin.toml was made
+(`inverse.twin.twin_targets`).  Prints the table of median and range over the starts at a few wall
+times, the time each method first reaches s00 within 3 % and alpha within 0.03 (the issue's goal), and
+saves the traces (JSON) and a plot.
 """
 
 from __future__ import annotations
@@ -47,9 +49,9 @@ from scipy import optimize
 
 import inverse
 import pdjax
-from inverse import transforms
-from inverse import build_models
+from inverse import build_models, transforms
 from inverse.spec import load_spec
+from inverse.twin import twin_targets
 from pdjax.impact_points import halton
 
 pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
@@ -73,48 +75,6 @@ def errors(theta: dict, truth: dict) -> tuple[float, float]:
     return 100 * abs(theta["s00"] / truth["s00"] - 1), abs(theta["alpha"] - truth["alpha"])
 
 
-HISTORY_SHARE = 0.01  # a history target's windows run while each does at least this share of the work
-
-
-def twin_targets(spec, ref, truth: dict | None = None, history_every: int = 0, history_end: int | None = None) -> list:
-    """The file's targets with the sharp model's radii at ``truth`` (default the file's [truth]), each
-    the mean over impact points K+1..2K (the model's own ensemble uses 1..K); with impact_points =
-    "scene", the radius at the scene's own impact point (the model's: a centred twin is exact at its truth).  With ``history_every``
-    > 0 each also gives that mean's absorbed-energy history, at every ``history_every``-th step while
-    a window does at least 1 % of the final work (as benchmarks/ensemble_floor.work_windows cuts it)
-    and no later than ``history_end`` (the smooth model's horizon)."""
-    k = spec.impact_points
-    truth = spec.truth if truth is None else truth
-    if k == "scene":  # the model's own impact point, as a centred LAMMPS run shares the model's lattice
-        k, runs = 1, [{**t.overrides, **truth} for t in spec.targets]
-    else:
-        runs = [{**t.overrides, **truth, "indenter_center": tuple(c)} for t in spec.targets
-                for c in ref.impact_centers(2 * k)[k:]]
-    fwd = ref.sized_for(runs)
-    out = fwd.check(fwd.map({key: jnp.asarray([r[key] for r in runs]) for key in runs[0]}))
-    radii = np.asarray(out.perforation_radius).reshape(len(spec.targets), k).mean(axis=1)
-    work = np.asarray(out.energy_history, np.float64).reshape(len(spec.targets), k, -1).mean(axis=1)
-    targets = []
-    for t, r, w in zip(spec.targets, radii, work):
-        extra = {}
-        if history_every:
-            steps = np.arange(history_every, min(len(w), history_end or len(w)) + 1, history_every)
-            per = np.diff(np.concatenate([[0.0], w[steps - 1]]))
-            keep = np.flatnonzero(per >= HISTORY_SHARE * w[-1])
-            steps = steps[:keep[-1] + 1] if len(keep) else steps[:1]
-            extra = {"absorbed_energy_history": w[steps - 1].tolist(), "history_steps": steps.tolist()}
-        # the file's own radius sigma, if it gives one (a centred file's: the radius's scatter about its trend)
-        targets.append(inverse.Target(t.overrides, perforation_radius=float(r), label=t.label,
-                                      radius_sigma=t.radius_sigma, **extra))
-    return targets
-
-
-def calibrate_as_file(spec, fwd, ref, targets, init, max_iter, callback=None) -> inverse.Result:
-    """`inverse.fit` of the file (every field of it) from ``init`` on these models and targets."""
-    return inverse.fit(dataclasses.replace(spec, init=dict(init)), models=inverse.Models(fwd, ref), targets=targets,
-                       max_iter=max_iter, callback=callback)
-
-
 def run_gradient(spec, fwd, ref, targets, init, max_iter):
     t0 = time.perf_counter()
     trace = []
@@ -122,7 +82,9 @@ def run_gradient(spec, fwd, ref, targets, init, max_iter):
     def seen(h):
         trace.append((time.perf_counter() - t0, h.loss, *errors(h.best_params, spec.truth)))
 
-    res = calibrate_as_file(spec, fwd, ref, targets, init, max_iter, seen)
+    # `inverse.fit` of the file (every field of it) from ``init`` on these models and targets
+    res = inverse.fit(dataclasses.replace(spec, init=dict(init)), models=inverse.Models(fwd, ref), targets=targets,
+                      max_iter=max_iter, callback=seen)
     return trace, {"params": res.params, "stderr": res.stderr, "reason": res.reason, "wall_s": res.wall_s}
 
 

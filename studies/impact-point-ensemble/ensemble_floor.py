@@ -1,6 +1,6 @@
 """The information floor of an impact-point ensemble: how precisely K sub-lattice impact points pin s00 and alpha.
 
-`benchmarks/noise_floor.py` measured that three centred radii pin s00 to about 6 % and alpha to about
+`studies/noise-floor/noise_floor.py` measured that three centred radii pin s00 to about 6 % and alpha to about
 0.09: the centred radius is a trend plus a rough part that jumps with every 1 % of s00.  This measures
 what the ensemble of `pdjax.impact_points` buys.  The sharp model (LAMMPS semantics, float64,
 plate-impact, the scene's 800 steps: the holes the residuals read by default) runs
@@ -16,17 +16,18 @@ that of the centred radius has its roughness about its own plane in place of s /
 trend's slopes: its own, over +-5 %, are those of a rough function).  Both for three
 speeds (200, 300, 400 m/s) and six (200 ... 400 in steps of 40), with the CPU time each costs.
 
-    python benchmarks/ensemble_floor.py                       # 227 runs of 800 steps, ~65 min here
-    python benchmarks/ensemble_floor.py --analyse             # only the tables, from the saved runs
-    python benchmarks/ensemble_floor.py --speeds 200 300 400  # only the three speeds (111 runs)
-    python benchmarks/ensemble_floor.py --speeds 200 300 400 --steps 400 --set target.radius=0.006 \
-        --set clamp.0.radius=0.005 --out benchmarks/ensemble_floor_reduced.json  # the tests' reduced plate
+    python studies/impact-point-ensemble/ensemble_floor.py                  # 227 runs of 800 steps, ~65 min here
+    python studies/impact-point-ensemble/ensemble_floor.py --analyse        # only the tables, from the saved runs
+    python studies/impact-point-ensemble/ensemble_floor.py --speeds 200 300 400   # only the three speeds (111 runs)
+    python studies/impact-point-ensemble/ensemble_floor.py --speeds 200 300 400 --steps 400 \\
+        --set target.radius=0.006 --set clamp.0.radius=0.005 \\
+        --out studies/impact-point-ensemble/ensemble_floor_reduced.json          # the tests' reduced plate
 
 Besides the radius every run records the other observables of item 3 (`other_observables`): the
 back-face deflection, ejected fraction, mean damage, damaged-zone radius, absorbed energy and the
 reaction-force history (the indenter's work after every checkpointed chunk, windowed where it is done).
 
-Runs are saved after each batch to ``--out`` (default benchmarks/ensemble_floor.json) and skipped when
+Runs are saved after each batch to ``--out`` (default ensemble_floor.json next to this script) and skipped when
 found there, so an interrupted measurement goes on where it stopped; a saved run that lacks an
 observable recorded since is redone (it must give the same radii) and keeps its first timing.
 """
@@ -35,20 +36,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-import pdjax  # noqa: E402
-from pdjax import metrics  # noqa: E402
-from pdjax.forward import make_forward  # noqa: E402
-from pdjax.smooth_metrics import Temperatures  # noqa: E402
+import pdjax
+from pdjax import metrics
+from pdjax.forward import make_forward
+from pdjax.smooth_metrics import Temperatures
 
 pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
 
@@ -136,7 +134,7 @@ def other_observables(fwd, out) -> dict:
     indenter's work) and the reaction-force history: the indenter's work after every checkpointed
     chunk (J, ``work_history``, at the steps ``history_steps``), whose differences are the reaction
     force's impulse per chunk times the speed.  `work_windows` cuts it where the work is done."""
-    x0, spacing, thickness, axis = fwd._geometry.value
+    x0, spacing, thickness, axis = fwd.geometry
     # the history at the ends of the forward's chunks (28 steps at 800), the resolution the saved runs have
     steps = np.unique(np.append(np.arange(fwd.chunk, fwd.steps + 1, fwd.chunk), fwd.steps))
     u = np.asarray(out.u, np.float64)

@@ -3,21 +3,21 @@ in at least 90 % of them?
 
 Each twin has its own truth, the i-th point of a Halton sequence over s00 x [0.85, 1.15] and alpha in
 [0.15, 0.35] around the file's [truth] (s00 as a factor of it, alpha absolute), and its own targets: the
-sharp model's radii there, each the mean over impact points K+1..2K (`optimizer_race.twin_targets`: the
+sharp model's radii there, each the mean over impact points K+1..2K (`inverse.twin.twin_targets`: the
 model's ensemble uses points 1..K, so the targets carry a lattice scatter of their own, as a measurement
 by another code or an experiment would).  Every twin is calibrated as `pdjax calibrate` would calibrate
-the file, from the file's own init, with the file's defaults (`optimizer_race.calibrate_as_file`).
+the file, from the file's own init, with the file's defaults (`inverse.fit`).
 
 A twin is inside when |estimate - truth| <= 2 sigma for s00 and for alpha (each on its own: the marginal
 2-sigma interval that a user reads from the report), and "jointly" when the Mahalanobis distance in the
 reported covariance is inside the 95 % ellipse (chi^2 with 2 degrees of freedom, 5.99).
 
-    python benchmarks/twin_coverage.py examples/twin.toml --set target.radius=0.006 \\
+    python studies/twin-coverage/twin_coverage.py examples/twin.toml --set target.radius=0.006 \\
         --set clamp.0.radius=0.005 --set run.steps=400 --twins 12     # the reduced plate, ~3 min a twin here
-    python benchmarks/twin_coverage.py --analyse benchmarks/twin_coverage_reduced.json
-    python benchmarks/twin_coverage.py examples/twin.toml --set target.radius=0.006 \\
+    python studies/twin-coverage/twin_coverage.py --analyse studies/twin-coverage/twin_coverage_reduced.json
+    python studies/twin-coverage/twin_coverage.py examples/twin.toml --set target.radius=0.006 \\
         --set clamp.0.radius=0.005 --set run.steps=400 --twins 12 --history-every 28 \\
-        --out benchmarks/twin_coverage_history_reduced.json   # radii and absorbed-energy histories
+        --out studies/twin-coverage/twin_coverage_history_reduced.json   # radii and absorbed-energy histories
 
 Twins are saved after each one to ``--out`` and skipped when found there (same file, settings and truth),
 so an interrupted measurement goes on where it stopped.  Prints one line per twin and the coverage with a
@@ -29,26 +29,23 @@ for the uncertainty can be scored on the same fits (`--analyse`).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from optimizer_race import calibrate_as_file, twin_targets  # noqa: E402
-
-from inverse import transforms  # noqa: E402
-from inverse.calibrate import _covariance  # noqa: E402
-from inverse import build_models  # noqa: E402
-from inverse.optimizers import fit_trend, local_trends  # noqa: E402
-from inverse.uncertainty import ensemble_covariance, posterior_map, wider  # noqa: E402
-from inverse.spec import load_spec  # noqa: E402
-import pdjax  # noqa: E402
-from pdjax.impact_points import halton  # noqa: E402
+import inverse
+import pdjax
+from inverse import build_models, transforms
+from inverse.calibrate import gauss_newton_covariance, map_covariance, probe_covariance
+from inverse.optimizers import fit_trend, local_trends
+from inverse.spec import load_spec
+from inverse.twin import twin_targets
+from inverse.uncertainty import ensemble_covariance, posterior_map, wider
+from pdjax.impact_points import halton
 
 pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
 
@@ -92,7 +89,8 @@ def run_twin(spec, fwd, ref, truth: dict, history_every: int = 0) -> dict:
     t0 = time.perf_counter()
     targets = twin_targets(spec, ref, truth, history_every, history_end=min(fwd.steps, ref.steps))
     t_targets = time.perf_counter() - t0
-    res = calibrate_as_file(spec, fwd, ref, targets, spec.init, spec.optimizer["max_iter"])
+    res = inverse.fit(dataclasses.replace(spec, init=dict(spec.init)), models=inverse.Models(fwd, ref),
+                      targets=targets, max_iter=spec.optimizer["max_iter"])
     history = [{"absorbed_energy_history": list(t.absorbed_energy_history), "history_steps": list(t.history_steps)}
                if t.history_steps else {} for t in targets]
     return {"truth": truth, "targets": [t.perforation_radius for t in targets], "targets_s": t_targets,
@@ -173,11 +171,11 @@ def rescore(t: dict, rule: str) -> np.ndarray:
         D = np.array([float(dd[k]) for k in names])
         return wider(base, np.outer(D, D) * cz)
     if rule == "prior":
-        return _covariance(prior, C[b], zb, bnd, names)
+        return gauss_newton_covariance(prior, C[b], zb, bnd, names)
     if rule == "smooth":
         if "smooth_jacobian" not in t:
             return np.full((len(names), len(names)), np.nan)
-        return _covariance(np.array(t["smooth_jacobian"]), C[b], zb, bnd, names)
+        return gauss_newton_covariance(np.array(t["smooth_jacobian"]), C[b], zb, bnd, names)
     if rule == "corrected":  # the trend's information less what the noise in its fitted slopes adds to it
         dz = z - z[b]
         w = np.exp(-0.5 * np.sum(dz ** 2, axis=1) / (3.0 * rough) ** 2)
@@ -196,7 +194,7 @@ def rescore(t: dict, rule: str) -> np.ndarray:
     if rule == "wide":
         dz = z - z[b]
         c, J = fit_trend(dz, r, np.exp(-0.5 * np.sum(dz ** 2, axis=1) / (9.0 * rough) ** 2), prior, rough ** 2)
-        return _covariance(J, c, zb, bnd, names)
+        return gauss_newton_covariance(J, c, zb, bnd, names)
     if rule == "profile":
         cov = np.asarray(t["covariance"], float)
         tl = 0.5 * np.sum(C ** 2, axis=1)
@@ -218,8 +216,6 @@ NOISE = 0.5  # a point's residual noise variance in sigma units: the model's hal
 def _objective(spec, t: dict, forward, reference=None):
     """The saved twin's objective again (its targets, the fit's sigmas, the file's impact points), its
     contact lists sized at the reported point, and the bounds."""
-    import inverse
-
     names = t["names"]
     bnd = transforms.bounds_for(names, {n: tuple(b) for n, b in t["bounds"].items()})
     history = t.get("history_targets", [{}] * len(t["targets"]))
@@ -321,14 +317,12 @@ def near_members(spec, ref, t: dict, n: int) -> list:
 
 def probe(spec, ref, t: dict) -> dict:
     """What ``uncertainty = "probe"`` does at the end of a fit, on a twin saved without it: the same
-    `inverse.calibrate._probe` on the saved covariance at the reported point, with the fit's targets and
-    sigmas, and one more run at the twin's truth (its loss: 0.5 x the Mahalanobis distance squared if
+    `inverse.calibrate.probe_covariance` on the saved covariance at the reported point, with the fit's targets
+    and sigmas, and one more run at the twin's truth (its loss: 0.5 x the Mahalanobis distance squared if
     the covariance were right)."""
-    from inverse.calibrate import _probe
-
     obj, bnd = _objective(spec, t, ref)
-    out = _probe(obj, transforms.to_unconstrained(t["params"], bnd), np.asarray(t["covariance"], float), t["loss"],
-                 bnd, t["names"], True)
+    out = probe_covariance(obj, transforms.to_unconstrained(t["params"], bnd), np.asarray(t["covariance"], float),
+                           t["loss"], bnd, t["names"], True)
     out["covariance"] = out["covariance"].tolist()
     obj.resize(t["truth"])
     r = np.asarray(obj.evaluate(transforms.to_unconstrained(t["truth"], bnd), jacobian=False).residuals)
@@ -337,18 +331,17 @@ def probe(spec, ref, t: dict) -> dict:
 
 
 def mapped(spec, ref, t: dict) -> dict:
-    """What ``uncertainty = "map"`` does at the end of a fit, on a twin saved without it: `inverse.calibrate._map`
-    of the covariance the fit reported (its probe's where one was added) at the reported point, with the
-    fit's targets and sigmas."""
-    from inverse.calibrate import _map
-
+    """What ``uncertainty = "map"`` does at the end of a fit, on a twin saved without it:
+    `inverse.calibrate.map_covariance` of the covariance the fit reported (its probe's where one was added) at
+    the reported point, with the fit's targets and sigmas."""
     obj, bnd = _objective(spec, t, ref)
-    out = _map(obj, transforms.to_unconstrained(t["params"], bnd), _mapped_from(t, {}), t["loss"], bnd, t["names"])
+    out = map_covariance(obj, transforms.to_unconstrained(t["params"], bnd), mapped_from(t, {}), t["loss"], bnd,
+                         t["names"])
     out["covariance"] = out["covariance"].tolist()
     return out
 
 
-def _mapped_from(t: dict, m: dict) -> np.ndarray:
+def mapped_from(t: dict, m: dict) -> np.ndarray:
     """The covariance a twin's map starts from: the one its map ``m`` recorded, else the probes' or the
     reported one (physical units)."""
     if "mapped_covariance" in m:
@@ -373,7 +366,7 @@ def remapped(t: dict) -> dict:
         assert all(math.isclose(float(a[n]), q["params"][n], rel_tol=1e-9) for a, q in zip(th, got) for n in names)
         return np.array([t["loss"] + q["rise"] for q in got])
 
-    pm = posterior_map(losses, np.array([float(zb[n]) for n in names]), _mapped_from(t, m) / np.outer(D, D),
+    pm = posterior_map(losses, np.array([float(zb[n]) for n in names]), mapped_from(t, m) / np.outer(D, D),
                        t["loss"])
     return dict(m, covariance=(np.outer(D, D) * pm.cz).tolist(), closed=pm.closed, lowest_rise=pm.lowest_rise)
 

@@ -4,41 +4,37 @@ the slope that the calibration's covariance needs?
 The calibration's one derivative run is the smooth model's Jacobian (width w, frozen gradient) at the
 first impact point of each target (`inverse.Objective`); it is the prior of the trend through the sharp
 points.  This prints it at the truth (s00 0.00627, alpha 0.25; dr/d ln s00 and dr/d alpha, mm), next to
-the slopes of the plane that `benchmarks/ensemble_floor.py` fitted through the sharp model's 4-member
-means at the truth and +-5 % in s00, +-0.04 in alpha (read from its JSON, no new sharp runs), with that
+the slopes of the plane that `ensemble_floor.py` (next to this script) fitted through the sharp model's
+4-member means at the truth and +-5 % in s00, +-0.04 in alpha (read from its JSON, no new sharp runs), with that
 plane's noise (1 sigma: the 4-member mean's standard error through the plane's design).
 
-    python benchmarks/smooth_slopes.py                                   # full plate (examples/twin.toml)
-    python benchmarks/smooth_slopes.py --set target.radius=0.006 --set clamp.0.radius=0.005 \\
-        --set run.steps=400 --floor benchmarks/ensemble_floor_reduced.json      # the reduced plate
+    python studies/impact-point-ensemble/smooth_slopes.py                # full plate (examples/twin.toml)
+    python studies/impact-point-ensemble/smooth_slopes.py --set target.radius=0.006 --set clamp.0.radius=0.005 \\
+        --set run.steps=400 --floor studies/impact-point-ensemble/ensemble_floor_reduced.json   # the reduced plate
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from ensemble_floor import ALPHA, MEMBERS_SIDE, S00, SIDE, key, plane  # first: it turns 64-bit JAX on
 
-from ensemble_floor import ALPHA, MEMBERS_SIDE, S00, SIDE, key, plane  # noqa: E402
-
-import inverse  # noqa: E402
-import pdjax  # noqa: E402
-from inverse import transforms  # noqa: E402
-from inverse import build_models  # noqa: E402
-from inverse.spec import load_spec  # noqa: E402
+import inverse
+import pdjax
+from inverse import build_models, transforms
+from inverse.spec import load_spec
 
 pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--file", default=str(Path(__file__).resolve().parents[1] / "examples" / "twin.toml"))
+    ap.add_argument("--file", default=str(Path(__file__).resolve().parents[2] / "examples" / "twin.toml"))
     ap.add_argument("--set", action="append", default=[], help="scene override, as pdjax calibrate --set")
     ap.add_argument("--floor", type=Path, default=Path(__file__).with_name("ensemble_floor.json"))
     args = ap.parse_args(argv)

@@ -1,9 +1,9 @@
 """Stability on stiff and extreme cases (issue 13, part 2): where the solver breaks, and what the guard says.
 
-    python benchmarks/stability_scan.py --json benchmarks/stability_scan.json      # the scan, plate-impact
-    python benchmarks/stability_scan.py --plate reduced --json out.json            # the scan, 985-node plate
-    python benchmarks/stability_scan.py --corners                                  # corners, reduced plate (CI)
-    python benchmarks/stability_scan.py --analyse benchmarks/stability_scan.json --plot docs/stability.png
+    python studies/stability-scan/stability_scan.py --json studies/stability-scan/stability_scan.json  # the scan, plate-impact
+    python studies/stability-scan/stability_scan.py --plate reduced --json out.json                    # the scan, 985-node plate
+    python studies/stability-scan/stability_scan.py --corners                                          # corners, reduced plate (CI)
+    python studies/stability-scan/stability_scan.py --analyse studies/stability-scan/stability_scan.json --plot docs/stability.png
 
 Forward cases: indenter stiffness k x impact speed x time step (a multiple of the scene's sharp limit
 2/omega_max, `pdjax.stability`) x float32/float64 x sharp/smooth damage, each through `pdjax.run` with
@@ -37,8 +37,6 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 STIFFNESS = (1e17, 1e18, 1e19, 1e20, 1e21, 1e22)
 SPEEDS = (100.0, 300.0, 1000.0, 3000.0)
