@@ -65,6 +65,12 @@ def _compiled_chunk(config: Config, n: int, state: State, model: Model, params: 
                      lambda: _program("chunk", config, n).lower(state, model, params).compile())
 
 
+def compiled_chunks() -> list[tuple[Config, Any]]:
+    """The compiled chunks this process holds, least recently used first: (config, compiled program)
+    pairs, for inspection (a program's ``as_text()`` is its optimised HLO)."""
+    return [(key[0], c) for key, c in _COMPILED.items()]
+
+
 def clear_programs() -> None:
     """Forget this module's compiled programs (`pdjax.clear_caches` also clears JAX's)."""
     _PROGRAMS.clear()

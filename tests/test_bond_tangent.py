@@ -150,11 +150,12 @@ def _ten_steps(kernel):
 
     def f(s00, alpha):
         q = p._replace(s00=s00, alpha=alpha)
-        st, total = state, []
-        for _ in range(10):
+
+        def one(st, _):  # a scan, not ten unrolled steps: the six programs below compile one step each
             st = step(st, model, q)
-            total.append(jnp.stack([1e10 * jnp.mean(st.u * st.u), jnp.mean(st.bonds.history), jnp.mean(st.bonds.s0)]))
-        return jnp.sum(jnp.stack(total), axis=0)
+            return st, jnp.stack([1e10 * jnp.mean(st.u * st.u), jnp.mean(st.bonds.history), jnp.mean(st.bonds.s0)])
+
+        return jnp.sum(jax.lax.scan(one, state, None, length=10)[1], axis=0)
 
     return f, (p.s00, p.alpha)
 

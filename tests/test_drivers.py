@@ -96,12 +96,12 @@ def test_a_second_run_of_a_scene_compiles_nothing_and_clear_caches_frees_the_pro
     before = _code_mappings()
     first = pdjax.run(pdjax.setup(pdjax.load_scene("plate-impact", over)), output=None, progress=False, log=None)
     grown = _code_mappings() - before
-    held = len(runner._COMPILED)
+    held = len(runner.compiled_chunks())
     second = pdjax.run(pdjax.setup(pdjax.load_scene("plate-impact", over)), output=None, progress=False, log=None)
-    assert len(runner._COMPILED) == held >= 1
+    assert len(runner.compiled_chunks()) == held >= 1
     assert _code_mappings() - before - grown < 0.1 * grown, (grown, _code_mappings() - before)
     np.testing.assert_array_equal(np.asarray(second.state.u), np.asarray(first.state.u))
     del first, second
     pdjax.clear_caches()
-    assert len(runner._COMPILED) == 0
+    assert len(runner.compiled_chunks()) == 0
     assert _code_mappings() - before < 0.7 * grown, (grown, _code_mappings() - before)

@@ -185,7 +185,7 @@ def main(argv=None) -> int:
     print(f"ratio 1 device / {args.devices} devices: {one.ms_per_step / two.ms_per_step:.2f}x; "
           f"trajectories equal bit for bit: {same}")
 
-    hlo = [c.as_text() for key, c in runner._COMPILED.items() if key[0].nodes is not None][-1]
+    hlo = [c.as_text() for cfg, c in runner.compiled_chunks() if cfg.nodes is not None][-1]
     coll = collectives(hlo)
     itemsize = np.dtype(sim.config.dtype).itemsize
     for where, rebuild in (("every step", False), ("each contact-list rebuild, besides", True)):
