@@ -19,9 +19,11 @@ from typing import Mapping, Sequence
 import jax.numpy as jnp
 import numpy as np
 
+import pdjax
 from inverse.spec import Spec
 from inverse.targets import Target
-from pdjax.forward import Forward
+from pdjax.forward import Forward, make_forward
+from pdjax.smooth_metrics import Temperatures
 
 HISTORY_SHARE = 0.01  # a history target's windows run while each does at least this share of the work
 
@@ -31,10 +33,6 @@ def sharp_forward(overrides: Sequence[str], steps: int, scene: str = "plate-impa
     the scene ``overrides``, over ``steps`` steps.  The scene's alpha is set to 0.25 so that the s0 history
     of Eq. 8 is compiled in (plate-impact's own alpha, 0, leaves it out); alpha is then a parameter that
     ``theta`` sets like s00."""
-    import pdjax
-    from pdjax.forward import make_forward
-    from pdjax.smooth_metrics import Temperatures
-
     sim = pdjax.setup(pdjax.load_scene(scene, list(overrides) + ["material.alpha=0.25"]))
     return make_forward(sim, steps=steps, damage="sharp", temperatures=Temperatures(0.0, 0.0, 0.0))
 

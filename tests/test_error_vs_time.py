@@ -121,3 +121,12 @@ def test_quick_study(tmp_path):
     assert evt.main(["--quick", "--out", str(out), "--plot", str(tmp_path / "p.png")]) == 0
     assert out.read_text() == before  # every case found: nothing run again
     assert (tmp_path / "p.png").stat().st_size > 10_000
+
+
+def test_an_unknown_case_is_refused_by_name(tmp_path, capsys):
+    """--only with a name no case has stops before any run, naming it and the cases there are."""
+    with pytest.raises(SystemExit):
+        evt.main(["--only", "bsae", "--out", str(tmp_path / "runs.json")])
+    err = capsys.readouterr().err
+    assert "--only 'bsae': no such case" in err and "base" in err
+    assert not (tmp_path / "runs.json").exists()

@@ -46,6 +46,13 @@ from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 
+import pdjax
+from pdjax import impact_points, metrics
+from pdjax.forward import hole_steps
+from pdjax.metrics import column_index  # the metrics' own grouping of nodes into lattice columns
+from pdjax.scene import micromodulus as pmb_micromodulus
+from pdjax.stability import UnstableRunError, step_limits
+
 if TYPE_CHECKING:
     from pdjax.simulation import RunResult
 
@@ -68,9 +75,7 @@ QUANTITIES = (("perforation_radius", "radius", 1e3, "mm"), ("ejected_fraction", 
 def micromodulus(horizon: float, bulk_modulus: float = BULK) -> float:
     """PMB's micromodulus c = 18 K / (pi horizon^4) (N/m^6) of ``horizon`` (m) and the bulk modulus K
     (Pa): the library's (`pdjax.scene.micromodulus`)."""
-    from pdjax import scene
-
-    return scene.micromodulus(bulk_modulus, horizon)
+    return pmb_micromodulus(bulk_modulus, horizon)
 
 
 def lattice_sets(a: float, horizon: float, s00: float = S00) -> list[str]:
@@ -113,8 +118,6 @@ def damage_grid(x0: np.ndarray, damage: np.ndarray, spacing: float, center: np.n
     initial position relative to the impact point ``center``, smoothed by a Gaussian of width ``sigma``
     (normalised, so lattices of any spacing give the same field for the same damage) at the points of
     a square grid of ``step`` within ``radius`` of the impact point.  L1 distance: the mean |difference|."""
-    from pdjax.metrics import column_index  # the metrics' own grouping of nodes into lattice columns
-
     across = [d for d in range(3) if d != axis]
     col = column_index(x0, spacing, axis)
     n = np.bincount(col)
@@ -184,10 +187,6 @@ def base_sets(plate: list[str]) -> list[str]:
 def run_case(case: Case, plate: list[str], t_end: float,
              log: Callable[[str], object] = print) -> tuple[dict, list[np.ndarray]]:
     """Every member of ``case``: what it reads at t_end and what it cost; each member's damage grid."""
-    import pdjax
-    from pdjax import impact_points
-    from pdjax.stability import UnstableRunError, step_limits
-
     sets = base_sets(plate) + lattice_sets(case.a, case.horizon, case.s00) + list(case.sets)
     t0 = time.perf_counter()
     probe = pdjax.setup(pdjax.load_scene("plate-impact", sets))
@@ -245,9 +244,6 @@ def sharp_of(plate: list[str]) -> float:
     """The sharp limit of the base case (the paper's lattice): the scene's 1e-7 s is a fraction of it."""
     key = tuple(plate)
     if key not in _SHARP:
-        import pdjax
-        from pdjax.stability import step_limits
-
         sim = pdjax.setup(pdjax.load_scene("plate-impact", base_sets(plate) + lattice_sets(5e-4, HORIZON)))
         _SHARP[key] = step_limits(sim.model, sim.params, False).sharp
     return _SHARP[key]
@@ -255,9 +251,6 @@ def sharp_of(plate: list[str]) -> float:
 
 def calibration_time(plate: list[str]) -> float:
     """Where the calibration reads the hole: hole_steps at 200 m/s, times the scene's 1e-7 s."""
-    import pdjax
-    from pdjax.forward import hole_steps
-
     scene = pdjax.load_scene("plate-impact", base_sets(plate))
     return hole_steps(scene) * scene.run.dt
 
@@ -444,8 +437,6 @@ def deflection_history(plate: list[str], t_end: float) -> None:
     every 100 steps (what the study's frames cost), twice each."""
     import h5py
 
-    import pdjax
-    from pdjax import impact_points, metrics
 
     sets = base_sets(plate) + lattice_sets(5e-4, HORIZON) + ["run.dt=1e-07", f"run.steps={round(t_end / 1e-7)}"]
     c = impact_points.centers(pdjax.load_scene("plate-impact", sets).indenter.center, 5e-4, 1, 1)[0]
@@ -472,8 +463,6 @@ def deflection_history(plate: list[str], t_end: float) -> None:
 def run_study(out: Path, quick: bool, only: Sequence[str] | None, rows: list[dict], fields: dict) -> None:
     """Run every case of `cases` not in ``rows`` yet (only those named in ``only``, when given), adding
     each to ``rows`` and ``fields`` and saving them to ``out`` after it."""
-    import pdjax
-
     plate = REDUCED if quick else []
     t_end = calibration_time(plate)
     meta = {"plate": "reduced" if quick else "full", "t_end": t_end, "speed": SPEED, "alpha": ALPHA,
@@ -515,8 +504,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run the study (or, with ``--analyse``, only read it), print its tables and write what was asked."""
     ap = parser()
     args = ap.parse_args(argv)
-    import pdjax
-
+    names = [c.name for c in cases(args.quick)]
+    unknown = [n for n in args.only or () if n not in names]
+    if unknown:  # a typo would otherwise run nothing and say only that there is nothing to compare
+        ap.error(f"--only {unknown[0]!r}: no such case; the cases are: {', '.join(names)}")
     pdjax.enable_x64()  # float64 runs need 64-bit JAX, which importing pdjax leaves off
     plate = REDUCED if args.quick else []
     if args.deflection_history:
